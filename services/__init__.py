@@ -1,0 +1,1 @@
+"""timesight services: perception, mapstore, planner and the robot simulator."""

@@ -1,0 +1,1 @@
+"""timesight mapstore service."""

@@ -1,0 +1,83 @@
+"""What every service process does the same way: settings, logging, the bus, liveliness, stopping."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+from shared.bus import Bus
+from shared.config import CommonSettings, load_settings
+from shared.lifecycle import setup_logging, stop_on_signals
+
+S = TypeVar("S", bound=CommonSettings)
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, help="TOML settings file (env TIMESIGHT_CONFIG)")
+    parser.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    parser.add_argument(
+        "--listen", action="append", metavar="ENDPOINT", help="Zenoh endpoint to listen on (repeatable)"
+    )
+    parser.add_argument("--mode", choices=["peer", "client", "router"], help="Zenoh session mode")
+    parser.add_argument("--robot", help="robot id (key chunk after the prefix)")
+
+
+def cli_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The common CLI flags as a nested settings override."""
+    zenoh: dict[str, Any] = {}
+    if args.connect:
+        zenoh["connect"] = args.connect
+    if args.listen:
+        zenoh["listen"] = args.listen
+    if args.mode:
+        zenoh["mode"] = args.mode
+    out: dict[str, Any] = {"zenoh": zenoh} if zenoh else {}
+    if args.robot:
+        out["robot"] = args.robot
+    return out
+
+
+def settings_from_args(cls: type[S], service: str, args: argparse.Namespace, extra: dict[str, Any] | None = None) -> S:
+    """Settings from --config (or TIMESIGHT_CONFIG), the environment, the common flags and ``extra``."""
+
+    path = args.config or (Path(os.environ["TIMESIGHT_CONFIG"]) if os.environ.get("TIMESIGHT_CONFIG") else None)
+    overrides = cli_overrides(args)
+    for key, value in (extra or {}).items():
+        if isinstance(value, dict):
+            overrides.setdefault(key, {}).update(value)
+        else:
+            overrides[key] = value
+    return load_settings(cls, service, path, overrides=overrides)
+
+
+def run_service(name: str, settings: CommonSettings, body: Callable[[Bus, Any], None]) -> int:
+    """Open the bus, declare ``{prefix}/{robot}/alive/{name}``, run ``body(bus, stop)`` until stopped."""
+    setup_logging(settings.log_level)
+    log = logging.getLogger(f"timesight.{name}")
+    stop = stop_on_signals()
+    with Bus.open(settings) as bus:
+        bus.declare_alive(name)
+        log.info(
+            "%s up for robot %s (zenoh %s, connect=%s)",
+            name,
+            settings.robot,
+            settings.zenoh.mode,
+            settings.zenoh.connect,
+        )
+        body(bus, stop)
+    log.info("%s stopped", name)
+    return 0
+
+
+def idle(bus: Bus, stop: Any) -> None:
+    """Body of a service that only holds its liveliness token."""
+    stop.wait()
