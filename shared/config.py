@@ -29,7 +29,12 @@ class ConfigError(ValueError):
 
 
 class ZenohSettings(Struct, frozen=True, forbid_unknown_fields=True):
-    """How a service joins the Zenoh network."""
+    """How a service joins the Zenoh network.
+
+    A peer links directly to the peers it learns of through the router (the router does not relay
+    between peers), so a peer must listen: with ``listen`` empty it listens on an ephemeral loopback
+    port. Across hosts or containers set ``listen = ["tcp/0.0.0.0:0"]`` (the compose file does).
+    """
 
     mode: Literal["peer", "client", "router"] = "peer"
     connect: list[str] = msgspec.field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
@@ -111,7 +116,7 @@ def _check_keys(cls: type[Struct], data: Mapping[str, Any], where: str, prefix: 
     fields = {f.name: f.type for f in msgspec.structs.fields(cls)}
     for key, value in data.items():
         if key not in fields:
-            raise ConfigError(f"{where}: unknown key {prefix}{key!r} (known: {', '.join(sorted(fields))})")
+            raise ConfigError(f"{where}: unknown key '{prefix}{key}' (known: {', '.join(sorted(fields))})")
         sub = _struct_type(fields[key])
         if sub is not None and isinstance(value, Mapping):
             _check_keys(sub, value, where, f"{prefix}{key}.")
