@@ -145,12 +145,16 @@ def test_peer_starts_first_and_survives_a_router_restart(spawn: object) -> None:
             router = spawn(["router", "--listen", endpoint])  # type: ignore[operator]
             wait_for_port(port)
             assert wait_until(lambda: rx.routers() and tx.routers(), 15), router.log()
+            goal = ActionGoal(goal_id=f"g{seq}", action="navigate")
             got = threading.Event()
-            sub = rx.subscribe(ACTION_GOAL, lambda m, s=seq: got.set() if m.goal_id == f"g{s}" else None)
+            sub = rx.subscribe(ACTION_GOAL, lambda m, g=goal, e=got: e.set() if m == g else None)
             pub = tx.publisher(ACTION_GOAL)
-            assert wait_until(
-                lambda s=seq: (pub.put(ActionGoal(goal_id=f"g{s}", action="navigate")), got.is_set())[1], 15
-            )
+
+            def delivered(p: object = pub, g: ActionGoal = goal, e: threading.Event = got) -> bool:
+                p.put(g)  # type: ignore[attr-defined]
+                return e.wait(0.1)
+
+            assert wait_until(delivered, 15)
             sub.undeclare()
             pub.undeclare()
             router.kill()
