@@ -9,7 +9,7 @@ field's type never changes (bump ``SCHEMA_VERSION`` instead).
 from __future__ import annotations
 
 import math
-from typing import Annotated, ClassVar, Literal
+from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
 
 import msgspec
 from msgspec import Meta, Struct
@@ -22,6 +22,13 @@ Pose = Annotated[list[float], Meta(min_length=16, max_length=16)]  # 4x4 row-maj
 BBox = Annotated[list[int], Meta(min_length=4, max_length=4)]  # x0, y0, x1, y1 pixels, exclusive max
 NonNegInt = Annotated[int, Meta(ge=0)]
 Probability = Annotated[float, Meta(ge=0.0, le=1.0)]
+
+# Large binary fields decode as zero-copy views into the received payload (msgspec supports
+# memoryview fields); senders may pass bytes. On the wire both are msgpack bin.
+if TYPE_CHECKING:
+    Blob = bytes | memoryview
+else:
+    Blob = memoryview
 
 RgbEncoding = Literal["rgb8", "jpeg", "png"]
 DepthEncoding = Literal["16UC1", "32FC1"]
@@ -85,9 +92,9 @@ class RGBDFrame(Message, frozen=True):
     camera: CameraInfo
     T_map_camera: Pose
     rgb_encoding: RgbEncoding
-    rgb: bytes
+    rgb: Blob
     depth_encoding: DepthEncoding
-    depth: bytes
+    depth: Blob
     depth_scale: Annotated[float, Meta(gt=0.0)] = 0.001  # metres per unit, 16UC1 only
 
     def __post_init__(self) -> None:
@@ -150,7 +157,7 @@ class Entity(Struct, frozen=True):
     bbox: BBox
     centroid: Vec3  # map frame, metres
     extent: Vec3  # map-frame axis-aligned size, metres
-    points: bytes = b""  # float32 (K, 3) map-frame surface sample, K <= 256
+    points: Blob = b""  # float32 (K, 3) map-frame surface sample, K <= 256
     attributes: dict[str, str] = {}
 
     def __post_init__(self) -> None:
@@ -173,7 +180,7 @@ class DepthCoarse(Struct, frozen=True):
     factor: Annotated[int, Meta(gt=0)]
     width: Annotated[int, Meta(gt=0)]
     height: Annotated[int, Meta(gt=0)]
-    data: bytes
+    data: Blob
 
     def __post_init__(self) -> None:
         if len(self.data) != self.width * self.height * 2:

@@ -11,6 +11,7 @@ from hypothesis.extra.numpy import arrays
 from shared.geometry import (
     backproject,
     check_transform,
+    check_transform_list,
     compose,
     decode_depth,
     encode_depth_16uc1,
@@ -19,6 +20,7 @@ from shared.geometry import (
     min_pool_depth,
     points_in_polygon,
     polygon_area,
+    pose_to_list,
     project,
     transform_points,
 )
@@ -132,3 +134,23 @@ def test_points_in_polygon_on_an_l_shape() -> None:
     pts = np.array([[0.5, 0.5], [3, 0.5], [0.5, 2.5], [3, 2.5], [-1, 0.5]])
     assert points_in_polygon(pts, poly).tolist() == [True, True, True, False, False]
     assert polygon_area(poly) == pytest.approx(6.0)
+
+
+@given(rigid())
+def test_wire_pose_check_accepts_rigid_transforms(T: np.ndarray) -> None:
+    check_transform_list(pose_to_list(T), "pose")
+
+
+@pytest.mark.parametrize(
+    ("values", "message"),
+    [
+        ([1.0] * 15, "not 16"),
+        ([2.0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1], "non-rigid"),
+        ([-1.0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1], "non-rigid"),  # a reflection
+        ([1.0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 1, 1], "last row"),
+        ([1.0, 0, 0, float("inf"), 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1], "non-finite"),
+    ],
+)
+def test_wire_pose_check_rejects(values: list[float], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        check_transform_list(values, "pose")
