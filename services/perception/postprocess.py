@@ -116,8 +116,9 @@ def sigmoid(logits: NDArray[np.floating]) -> F32:
 
 def mask_iou_matrix(a: Bool, b: Bool) -> F32:
     """IoU between (N, h, w) and (M, h, w) boolean masks, as (N, M)."""
-    fa = a.reshape(a.shape[0], -1).astype(np.float32)
-    fb = b.reshape(b.shape[0], -1).astype(np.float32)
+    n_px = int(np.prod(a.shape[1:]))
+    fa = a.reshape(a.shape[0], n_px).astype(np.float32)
+    fb = b.reshape(b.shape[0], n_px).astype(np.float32)
     inter = fa @ fb.T
     union = fa.sum(1)[:, None] + fb.sum(1)[None, :] - inter
     out: F32 = np.where(union > 0, inter / np.maximum(union, 1.0), 0.0).astype(np.float32)

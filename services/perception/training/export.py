@@ -1,0 +1,180 @@
+"""ONNX export of a trained SceneGraphNet with the contract's metadata, and static INT8 QDQ quantisation.
+
+``python -m services.perception.training.export --checkpoint CKPT --out MODEL.onnx [--int8 --calibration DIR]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import tempfile
+import warnings
+from collections.abc import Iterator
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import onnx
+import torch
+from onnxruntime.quantization import (
+    CalibrationDataReader,
+    CalibrationMethod,
+    QuantFormat,
+    QuantType,
+    quantize_static,
+)
+from onnxruntime.quantization.shape_inference import quant_pre_process
+
+from services.perception.postprocess import Thresholds
+from services.perception.training.checkpoint import load_checkpoint
+from services.perception.training.dataset import PSGExport
+from services.perception.training.network import SceneGraphNet
+
+log = logging.getLogger(__name__)
+
+OPSET = 17
+
+
+def contract_metadata(
+    net: SceneGraphNet,
+    class_names: list[str],
+    thing_class_ids: list[int],
+    predicate_names: list[str],
+    height: int,
+    width: int,
+    name: str,
+    thresholds: Thresholds | None = None,
+) -> dict[str, str]:
+    meta = {
+        "sg.contract": "1",
+        "sg.name": name,
+        "sg.class_names": json.dumps(class_names),
+        "sg.thing_class_ids": json.dumps(thing_class_ids),
+        "sg.predicate_names": json.dumps(predicate_names),
+        "sg.input_height": str(height),
+        "sg.input_width": str(width),
+        "sg.mask_stride": "4",
+        "sg.postprocess": "maskformer",
+        "sg.net_config": json.dumps(net.cfg.to_dict()),
+    }
+    if thresholds is not None:
+        meta["sg.thresholds"] = msgspec.json.encode(thresholds).decode()
+    return meta
+
+
+def set_metadata(path: Path, meta: dict[str, str]) -> None:
+    """Replace the ``sg.*`` metadata_props of the ONNX file at ``path`` in place."""
+    model = onnx.load(str(path))
+    kept = [p for p in model.metadata_props if not p.key.startswith("sg.")]
+    del model.metadata_props[:]
+    model.metadata_props.extend(kept)
+    for k, v in meta.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = k, v
+    onnx.save(model, str(path))
+
+
+def export_onnx(net: SceneGraphNet, path: Path, height: int, width: int, meta: dict[str, str]) -> Path:
+    """Trace ``net`` at a fixed (1, 3, height, width) input into ``path`` (opset 17) and attach ``meta``."""
+    net = net.eval()
+    dummy = torch.zeros(1, 3, height, width)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # The fixed input size makes every shape-derived Python value a constant of the graph, which is what the
+    # contract wants; the tracer warns about each, and the legacy (TorchScript) exporter is chosen on purpose
+    # (opset 17, as measured in NOTES.md), so both warnings are expected here.
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"torch\.onnx|typing_extensions")
+        warnings.filterwarnings("ignore", message="You are using the legacy TorchScript-based ONNX export")
+        torch.onnx.export(
+            net,
+            (dummy,),
+            str(path),
+            input_names=["image"],
+            output_names=["entity_logits", "mask_logits", "rel_pairs", "rel_logits"],
+            opset_version=OPSET,
+            dynamo=False,
+            do_constant_folding=True,
+        )
+    set_metadata(path, meta)
+    return path
+
+
+class FrameCalibration(CalibrationDataReader):  # type: ignore[misc]
+    """Feeds rendered export frames, resized to the model input, to onnxruntime's calibrator."""
+
+    def __init__(self, images: list[np.ndarray]) -> None:
+        self._iter: Iterator[dict[str, np.ndarray]] = iter({"image": x} for x in images)
+
+    def get_next(self) -> dict[str, np.ndarray] | None:
+        return next(self._iter, None)
+
+
+def calibration_images(roots: list[Path], height: int, width: int, count: int, seed: int) -> list[np.ndarray]:
+    """``count`` frames drawn evenly from the exports, as (1, 3, height, width) float32 0..255."""
+    import cv2
+
+    from shared.vocabulary import CLASSES, PREDICATES
+
+    exports = [PSGExport(r, list(CLASSES), list(PREDICATES)) for r in roots]
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(count):
+        ds = exports[i % len(exports)]
+        rgb = ds.rgb(int(rng.integers(len(ds))))
+        rgb = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+        out.append(np.ascontiguousarray(rgb.transpose(2, 0, 1)[None], dtype=np.float32))
+    return out
+
+
+def quantize_int8(fp32_path: Path, out_path: Path, images: list[np.ndarray]) -> Path:
+    """Static INT8: QDQ, per-channel S8 weights, U8 activations, MinMax calibration on ``images``."""
+    meta = {p.key: p.value for p in onnx.load(str(fp32_path)).metadata_props}
+    with tempfile.TemporaryDirectory() as tmp:
+        pre = Path(tmp) / "pre.onnx"
+        quant_pre_process(str(fp32_path), str(pre), skip_symbolic_shape=True)
+        quantize_static(
+            str(pre),
+            str(out_path),
+            FrameCalibration(images),
+            quant_format=QuantFormat.QDQ,
+            per_channel=True,
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            calibrate_method=CalibrationMethod.MinMax,
+            op_types_to_quantize=["Conv", "MatMul", "Gemm"],
+            extra_options={"ActivationSymmetric": False, "WeightSymmetric": True},
+        )
+    set_metadata(out_path, meta)
+    return out_path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--checkpoint", type=Path, required=True)
+    parser.add_argument("--out", type=Path, required=True, help="fp32 ONNX path")
+    parser.add_argument("--int8", type=Path, help="also write a static INT8 QDQ model here")
+    parser.add_argument("--calibration", type=Path, action="append", default=[], help="export dir(s) to calibrate on")
+    parser.add_argument("--calibration-frames", type=int, default=64)
+    parser.add_argument("--name", default="timesight-sg")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    ckpt = load_checkpoint(args.checkpoint)
+    net = SceneGraphNet(ckpt.net_config)
+    net.load_state_dict(ckpt.model_state)
+    h, w = ckpt.input_size
+    meta = contract_metadata(net, ckpt.class_names, ckpt.thing_class_ids, ckpt.predicate_names, h, w, args.name)
+    export_onnx(net, args.out, h, w, meta)
+    log.info("wrote %s (%.1f MB)", args.out, args.out.stat().st_size / 1e6)
+    if args.int8:
+        if not args.calibration:
+            parser.error("--int8 needs --calibration DIR")
+        images = calibration_images(args.calibration, h, w, args.calibration_frames, seed=0)
+        quantize_int8(args.out, args.int8, images)
+        log.info("wrote %s (%.1f MB)", args.int8, args.int8.stat().st_size / 1e6)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
