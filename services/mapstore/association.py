@@ -1,0 +1,154 @@
+"""Track-to-detection association: predicted masks from stored 3D points, IoU matrix, Hungarian (pure).
+
+The paper warps the previous mask by the camera motion (M'_{t-1} = ΔT·M_{t-1}); here each track's stored
+map-frame surface points are projected through the current ``T_camera_map``, which is the same warp done
+in 3D and also works for tracks last seen many frames ago. Masks are compared on a coarse grid of
+``factor``-pixel cells (the grid of the frame's ``depth_coarse``): a detection mask is sampled at cell
+centres, a predicted mask is the union of splatted projected points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
+
+from shared.messages import CameraInfo, RLEMask
+
+F64 = NDArray[np.float64]
+B = NDArray[np.bool_]
+I64 = NDArray[np.int64]
+
+MAX_SPLAT_HALF_CELLS = 2
+_UNASSIGNABLE = 1e6
+
+
+@dataclass(frozen=True)
+class Grid:
+    """Coarse image grid: cell (r, c) covers pixels [r·factor, (r+1)·factor) × [c·factor, (c+1)·factor)."""
+
+    rows: int
+    cols: int
+    factor: int
+
+    @property
+    def cells(self) -> int:
+        return self.rows * self.cols
+
+    @classmethod
+    def for_camera(cls, camera: CameraInfo, factor: int) -> Grid:
+        return cls(rows=camera.height // factor, cols=camera.width // factor, factor=factor)
+
+
+def rle_to_grid(rle: RLEMask, grid: Grid) -> B:
+    """Sample a run-length mask (image size) at the centre pixel of every grid cell; (cells,) bool.
+
+    Binary search of the sample pixels in the run boundaries: no full-size decode.
+    """
+    half = grid.factor // 2
+    r = np.arange(grid.rows) * grid.factor + half
+    c = np.arange(grid.cols) * grid.factor + half
+    samples = (r[:, None] * rle.width + c[None, :]).ravel()
+    ends = np.cumsum(np.asarray(rle.counts, dtype=np.int64))
+    run = np.searchsorted(ends, samples, side="right")
+    out: B = (run % 2) == 1
+    return out
+
+
+def project_points(camera: CameraInfo, T_camera_map: F64, points: F64) -> tuple[F64, F64, F64]:
+    """Project (..., 3) map-frame points; returns pixel u, v and camera depth z, each shaped (...)."""
+    p = points @ T_camera_map[:3, :3].T + T_camera_map[:3, 3]
+    z = p[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        safe = np.where(z > 1e-6, z, np.nan)
+        u = camera.fx * p[..., 0] / safe + camera.cx
+        v = camera.fy * p[..., 1] / safe + camera.cy
+    return u, v, z
+
+
+def predicted_masks(
+    camera: CameraInfo, T_camera_map: F64, points: F64, valid: B, grid: Grid, splat_radius_m: float
+) -> B:
+    """Rasterise each track's points (T, K, 3) map frame, ``valid`` (T, K), into (T, cells) bool masks.
+
+    Each point covers a square of cells whose half-width is its world radius projected at its depth
+    (at most ``MAX_SPLAT_HALF_CELLS``), so a sparse sample still fills the silhouette.
+    """
+    T = points.shape[0]
+    out = np.zeros((T, grid.cells), dtype=bool)
+    if T == 0:
+        return out
+    u, v, z = project_points(camera, T_camera_map, points)
+    ok = valid & np.isfinite(u) & np.isfinite(v) & (z > 1e-6)
+    t_idx, k_idx = np.nonzero(ok)
+    if t_idx.size == 0:
+        return out
+    uu, vv, zz = u[t_idx, k_idx], v[t_idx, k_idx], z[t_idx, k_idx]
+    col = np.floor(uu / grid.factor).astype(np.int64)
+    row = np.floor(vv / grid.factor).astype(np.int64)
+    half = np.clip(np.ceil(camera.fx * splat_radius_m / zz / grid.factor - 0.5), 0, MAX_SPLAT_HALF_CELLS)
+    span = np.arange(-MAX_SPLAT_HALF_CELLS, MAX_SPLAT_HALF_CELLS + 1)
+    grid_r, grid_c = np.meshgrid(span, span, indexing="ij")
+    dr, dc = grid_r.ravel(), grid_c.ravel()
+    cheb = np.maximum(np.abs(dr), np.abs(dc))
+    use = cheb[None, :] <= half[:, None]
+    rr = row[:, None] + dr[None, :]
+    cc = col[:, None] + dc[None, :]
+    use &= (rr >= 0) & (rr < grid.rows) & (cc >= 0) & (cc < grid.cols)
+    flat = t_idx[:, None] * grid.cells + rr * grid.cols + cc
+    out.ravel()[flat[use]] = True
+    return out
+
+
+def iou_matrix(pred: B, det: B) -> F64:
+    """IoU of every predicted mask (T, cells) with every detection mask (M, cells); (T, M)."""
+    a = pred.astype(np.float32)
+    b = det.astype(np.float32)
+    inter = (a @ b.T).astype(np.float64)
+    union = a.sum(axis=1)[:, None] + b.sum(axis=1)[None, :] - inter
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out: F64 = np.where(union > 0, inter / union, 0.0)
+    return out
+
+
+@dataclass(frozen=True)
+class AssociationParams:
+    iou_min: float  # λ_IoU
+    tiny_mask_cells: int
+    tiny_gate_m: float
+    max_distance_m: float
+
+
+def associate(
+    iou: F64,
+    same_label: B,
+    distance_m: F64,
+    pred_area: I64,
+    det_area: I64,
+    params: AssociationParams,
+) -> list[tuple[int, int]]:
+    """Hungarian assignment of tracks (rows) to detections (columns); returns accepted (track, detection) pairs.
+
+    A pair is admissible when the labels agree, the 3D centroid distance is within ``max_distance_m`` and
+    either IoU > λ_IoU or the distance is within ``tiny_gate_m`` (the 3D gate, which is what decides for
+    tiny masks). Among admissible pairs the assignment maximises the summed score: the IoU, or the
+    nearness 1 − d/gate (scaled by λ_IoU unless a mask is tiny, so overlap wins over mere proximity).
+    """
+    if iou.size == 0:
+        return []
+    tiny = (pred_area[:, None] < params.tiny_mask_cells) | (det_area[None, :] < params.tiny_mask_cells)
+    close = distance_m <= params.max_distance_m
+    by_iou = iou > params.iou_min
+    near = distance_m <= params.tiny_gate_m
+    admissible = same_label & close & (by_iou | near)
+    if not admissible.any():
+        return []
+    # Near in 3D admits any pair (stale points, tiny masks); for large masks it scores below λ_IoU.
+    nearness = np.clip(1.0 - distance_m / params.tiny_gate_m, 0.0, 1.0)
+    score = np.maximum(iou, nearness * np.where(tiny, 1.0, params.iou_min))
+    cost = np.where(admissible, -score, _UNASSIGNABLE)
+    rows, cols = linear_sum_assignment(cost)
+    keep = admissible[rows, cols]
+    return [(int(r), int(c)) for r, c in zip(rows[keep], cols[keep], strict=True)]

@@ -1,0 +1,782 @@
+"""MapCore: the semantic map that Detections and RobotState messages update, emitting revision-ordered MapEvents.
+
+Pure (numpy + scipy, no transport). One call per message; each call returns the events it produced, each
+event carrying the revision it produced. The snapshot always equals the state reached by applying every
+event up to its revision (objects and relations are published records, refreshed only by events).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import msgspec
+import numpy as np
+from numpy.typing import NDArray
+
+from services.mapstore.association import AssociationParams, Grid, associate, iou_matrix, predicted_masks, rle_to_grid
+from services.mapstore.dynamics import VisibilityParams, coarse_depth, expected_visibility, probability, update_logodds
+from services.mapstore.graph import (
+    IN_ROOM,
+    EvidenceParams,
+    GeometryParams,
+    RelationEvidence,
+    RelKey,
+    RoomGraph,
+    geometric_relations,
+    without_pairs,
+)
+from services.mapstore.settings import CoreSettings, FilterMode
+from services.mapstore.tracking import ParticleBank
+from shared.geometry import invert, pose_from_list
+from shared.messages import (
+    Detections,
+    Entity,
+    EventKind,
+    MapEvent,
+    MapObject,
+    MapRelation,
+    MapSnapshot,
+    ObjectState,
+    RobotState,
+    Room,
+)
+from shared.vocabulary import THING_CLASSES
+
+__all__ = ["CoreSettings", "FilterMode", "MapCore"]
+
+F64 = NDArray[np.float64]
+log = logging.getLogger(__name__)
+
+TENTATIVE = "tentative"
+STATE_VERSION = 1
+_THINGS = frozenset(THING_CLASSES)
+
+
+@dataclass
+class _Track:
+    """One tracked thing; ``id`` is None until the track is confirmed."""
+
+    key: int
+    label: str
+    slot: int
+    state: str  # TENTATIVE or an ObjectState
+    logodds: float
+    first_seen_ns: int
+    last_seen_ns: int
+    extent: F64
+    id: str | None = None
+    hits: int = 1
+    tentative_misses: int = 0
+    colours: dict[str, float] = field(default_factory=dict)
+    held_from: list[float] | None = None
+    held_from_room: str | None = None
+    published: MapObject | None = None
+
+
+class _TrackState(msgspec.Struct, frozen=True):
+    key: int
+    label: str
+    state: str
+    mean: list[float]
+    std: list[float]
+    logodds: float
+    first_seen_ns: int
+    last_seen_ns: int
+    extent: list[float]
+    points: bytes  # float32 (K, 3) map frame
+    id: str | None
+    hits: int
+    tentative_misses: int
+    colours: dict[str, float]
+    held_from: list[float] | None
+    held_from_room: str | None
+    published: MapObject | None
+
+
+class _Grave(msgspec.Struct, frozen=True):
+    obj: MapObject
+    removed_ns: int
+
+
+class _CoreState(msgspec.Struct, frozen=True):
+    version: int
+    revision: int
+    next_key: int
+    id_counters: dict[str, int]
+    holding: str | None
+    held_key: int | None
+    last_stamp_ns: int
+    tracks: list[_TrackState]
+    evidence: list[tuple[str, str, str, float]]
+    active: list[tuple[str, str, str]]
+    relations: list[MapRelation]
+    graveyard: list[_Grave]
+
+
+class MapCore:
+    """Tracks, semantic graph and revision counter of one robot's map.
+
+    ``rng`` drives the particle filters; ``clock_ns`` (default: the newest input stamp) stamps snapshots.
+    """
+
+    def __init__(
+        self,
+        rooms: list[Room],
+        settings: CoreSettings,
+        rng: np.random.Generator,
+        clock_ns: Callable[[], int] | None = None,
+    ) -> None:
+        self.settings = settings
+        self.rooms = RoomGraph(rooms)
+        self.revision = 0
+        self._rng = rng
+        self._clock = clock_ns
+        self._bank = ParticleBank(settings, rng)
+        k = settings.points_per_track
+        self._pts = np.zeros((self._bank.capacity, k, 3))
+        self._pts_n = np.zeros(self._bank.capacity, dtype=np.int64)
+        self._tracks: dict[int, _Track] = {}
+        self._next_key = 1
+        self._id_counters: dict[str, int] = {}
+        self._holding: str | None = None
+        self._held_key: int | None = None
+        self._last_stamp_ns = 0
+        self._evidence = RelationEvidence(
+            EvidenceParams(alpha=settings.relation_alpha, add=settings.relation_add, remove=settings.relation_remove)
+        )
+        self._relations: dict[RelKey, MapRelation] = {}
+        self._graveyard: list[_Grave] = []
+        self._assoc = AssociationParams(
+            iou_min=settings.iou_min,
+            tiny_mask_cells=settings.tiny_mask_cells,
+            tiny_gate_m=settings.tiny_gate_m,
+            max_distance_m=settings.associate_max_m,
+        )
+        self._vis = VisibilityParams(
+            min_range_m=settings.min_range_m,
+            max_range_m=settings.max_range_m,
+            image_margin_px=settings.image_margin_px,
+            occlusion_margin_m=settings.occlusion_margin_m,
+            min_unoccluded_fraction=settings.min_unoccluded_fraction,
+        )
+        self._geom = GeometryParams(on_tolerance_m=settings.on_tolerance_m, next_to_m=settings.next_to_m)
+
+    # ------------------------------------------------------------------------- public reads
+
+    def snapshot(self) -> MapSnapshot:
+        """The map at the current revision."""
+        objects = sorted((t.published for t in self._tracks.values() if t.published is not None), key=lambda o: o.id)
+        relations = [self._relations[k] for k in sorted(self._relations)]
+        stamp = self._clock() if self._clock is not None else self._last_stamp_ns
+        return MapSnapshot(
+            revision=self.revision, stamp_ns=stamp, rooms=self.rooms.rooms, objects=objects, relations=relations
+        )
+
+    def shortest_room_path(self, a: str, b: str) -> list[str]:
+        """Room ids from ``a`` to ``b`` through doors; [] if unreachable."""
+        return self.rooms.shortest_room_path(a, b)
+
+    def track_count(self) -> int:
+        """Live tracks, tentative ones included."""
+        return len(self._tracks)
+
+    # ------------------------------------------------------------------------- detections
+
+    def apply_detections(self, det: Detections) -> list[MapEvent]:
+        """Fold one processed frame into the map; returns the events it produced, revision-ordered."""
+        s = self.settings
+        now = det.stamp_ns
+        self._last_stamp_ns = max(self._last_stamp_ns, now)
+        events: list[MapEvent] = []
+        T_map_cam = pose_from_list(det.T_map_camera)
+        T_cam_map = invert(T_map_cam)
+        dc = det.depth_coarse
+        grid = Grid(rows=dc.height, cols=dc.width, factor=dc.factor)
+        depth = coarse_depth(dc)
+
+        ents = self._usable_entities(det, T_cam_map)
+        labels = {e.label for e, _ in ents}
+        tracks = list(self._tracks.values())
+        cand = [t for t in tracks if t.label in labels]
+        det_masks = (
+            np.stack([rle_to_grid(e.mask, grid) for e, _ in ents]) if ents else np.zeros((0, grid.cells), dtype=bool)
+        )
+        pairs: list[tuple[int, int]] = []
+        if cand and ents:
+            slots = np.asarray([t.slot for t in cand], dtype=np.int64)
+            pts, valid = self._points_of(slots)
+            pred = predicted_masks(det.camera, T_cam_map, pts, valid, grid, s.splat_radius_m)
+            iou = iou_matrix(pred, det_masks)
+            centroids = np.asarray([e.centroid for e, _ in ents], dtype=np.float64)
+            dist = np.linalg.norm(self._bank.mean[slots][:, None, :] - centroids[None, :, :], axis=2)
+            same = np.asarray([[t.label == e.label for e, _ in ents] for t in cand], dtype=bool)
+            pairs = associate(
+                iou, same, dist, pred.sum(axis=1).astype(np.int64), det_masks.sum(axis=1).astype(np.int64), self._assoc
+            )
+        matched_track = {cand[ti].key: di for ti, di in pairs}
+        matched_det = {di for _, di in pairs}
+        entity_track: dict[int, _Track] = {}
+
+        # -- filter updates of matched, not-held tracks (one vectorised pass)
+        upd = [(cand[ti], di) for ti, di in pairs if cand[ti].state != "held"]
+        if upd:
+            slots = np.asarray([t.slot for t, _ in upd], dtype=np.int64)
+            z = np.asarray([ents[di][0].centroid for _, di in upd], dtype=np.float64)
+            depth_m = np.asarray([ents[di][1] for _, di in upd], dtype=np.float64)
+            outcome = self._bank.update(slots, z, depth_m)
+            for k, (t, di) in enumerate(upd):
+                e = ents[di][0]
+                if outcome.reinit[k]:
+                    self._store_points(t.slot, e)
+                    t.extent = np.asarray(e.extent, dtype=np.float64)
+                elif outcome.in_gate[k]:
+                    self._store_points(t.slot, e)
+                    t.extent = 0.7 * t.extent + 0.3 * np.asarray(e.extent, dtype=np.float64)
+        for ti, di in pairs:
+            t = cand[ti]
+            e = ents[di][0]
+            entity_track[e.index] = t
+            t.hits += 1
+            t.last_seen_ns = now
+            t.tentative_misses = 0
+            colour = e.attributes.get("colour")
+            if colour:
+                for c in list(t.colours):
+                    t.colours[c] *= s.colour_decay
+                t.colours[colour] = t.colours.get(colour, 0.0) + 1.0
+
+        # -- unmatched detections start tentative tracks (held object seen in the gripper excepted)
+        held = self._tracks.get(self._held_key) if self._held_key is not None else None
+        for di, (e, depth_e) in enumerate(ents):
+            if di in matched_det:
+                continue
+            if (
+                held is not None
+                and e.label == held.label
+                and np.linalg.norm(np.asarray(e.centroid) - self._bank.mean[held.slot]) <= s.held_absorb_radius_m
+            ):
+                entity_track[e.index] = held
+                held.last_seen_ns = now
+                continue
+            t = self._new_track(e, depth_e, now)
+            entity_track[e.index] = t
+
+        # -- existence: hits up, visible misses down, occluded untouched
+        live = [t for t in tracks if t.state != "held" and t.key in self._tracks]
+        if live:
+            slots = np.asarray([t.slot for t in live], dtype=np.int64)
+            pts, valid = self._points_of(slots)
+            ext = np.asarray([float(np.max(t.extent)) for t in live])
+            vis = expected_visibility(
+                det.camera, T_cam_map, self._bank.mean[slots], pts, valid, ext, depth, grid, self._vis
+            )
+            hit = np.asarray([t.key in matched_track for t in live], dtype=bool)
+            lo = update_logodds(
+                np.asarray([t.logodds for t in live]),
+                hit,
+                vis.visible,
+                s.logodds_hit,
+                s.logodds_miss,
+                s.logodds_max,
+            )
+            for k, t in enumerate(live):
+                t.logodds = float(lo[k])
+                if t.state == TENTATIVE and vis.visible[k] and not hit[k]:
+                    t.tentative_misses += 1
+
+        # -- lifecycle: drop, confirm, go missing, remove, come back
+        for t in list(self._tracks.values()):
+            if t.state == TENTATIVE:
+                if t.tentative_misses >= s.tentative_max_misses or now - t.first_seen_ns > s.tentative_timeout_s * 1e9:
+                    self._drop(t)
+                elif t.hits >= s.confirm_observations:
+                    events += self._confirm(t, now)
+        for t in list(self._tracks.values()):
+            if t.id is None or t.state == "held":
+                continue
+            p = float(probability(t.logodds))
+            if p < s.remove_below:
+                events += self._remove(t, now)
+            elif t.state == "present" and p < s.missing_below:
+                t.state = "missing"
+                events += self._publish(t, now)
+                events += self._merge_into_missing(t, now)
+            elif t.state == "missing" and t.key in matched_track and p >= s.missing_below:
+                t.state = "present"
+                events += self._publish(t, now)
+        for t in list(self._tracks.values()):
+            if t.id is not None and t.key in self._tracks:
+                events += self._publish(t, now)
+
+        # -- relations
+        reported: dict[RelKey, float] = {}
+        for r in det.relations:
+            if r.score < s.relation_min_score:
+                continue
+            a, b = entity_track.get(r.subject), entity_track.get(r.object)
+            if a is None or b is None or a.id is None or b.id is None or a.id == b.id:
+                continue
+            key = (a.id, r.predicate, b.id)
+            reported[key] = max(reported.get(key, 0.0), r.score)
+        seen_ids = sorted({t.id for t in entity_track.values() if t.id is not None and t.key in self._tracks})
+        seen_pairs = {(a, b) for a in seen_ids for b in seen_ids if a != b}
+        self._evidence.observe(seen_pairs, reported)
+        events += self._refresh_relations(now)
+        return events
+
+    def _usable_entities(self, det: Detections, T_cam_map: F64) -> list[tuple[Entity, float]]:
+        """Thing-class entities above the score, within range, with their camera depth (m)."""
+        s = self.settings
+        out: list[tuple[Entity, float]] = []
+        for e in det.entities:
+            if e.label not in _THINGS or e.score < s.min_score:
+                continue
+            c = T_cam_map[:3, :3] @ np.asarray(e.centroid) + T_cam_map[:3, 3]
+            depth = float(c[2])
+            if s.min_range_m <= depth <= s.max_range_m:
+                out.append((e, depth))
+        return out
+
+    # ------------------------------------------------------------------------- robot state
+
+    def apply_state(self, state: RobotState) -> list[MapEvent]:
+        """Follow the gripper: a newly held label becomes ``held``; a released one is placed at the gripper."""
+        s = self.settings
+        now = state.stamp_ns
+        self._last_stamp_ns = max(self._last_stamp_ns, now)
+        T = pose_from_list(state.T_map_base)
+        gripper = T[:3, :3] @ np.asarray(s.gripper_offset_base_m) + T[:3, 3]
+        events: list[MapEvent] = []
+        held = self._tracks.get(self._held_key) if self._held_key is not None else None
+        if state.holding != self._holding:
+            if held is not None:
+                self._move_slot(held, gripper)
+                held.state = "present"
+                held.logodds = s.logodds_max
+                held.last_seen_ns = now
+                self._bank.reset(held.slot, gripper, np.full(3, s.place_sigma_m))
+                from_pos, from_room = held.held_from, held.held_from_room
+                held.held_from = held.held_from_room = None
+                events += self._publish(held, now, kind="object_moved", from_position=from_pos, from_room=from_room)
+                log.info("%s placed at %s", held.id, np.round(gripper, 3).tolist())
+            self._held_key = None
+            self._holding = state.holding
+            if state.holding is not None:
+                pick = self._pick_candidate(state.holding, gripper)
+                if pick is None:
+                    log.warning("robot holds a %s the map has no object for near the gripper", state.holding)
+                else:
+                    self._held_key = pick.key
+                    if pick.published is not None:
+                        pick.held_from = list(pick.published.position)
+                        pick.held_from_room = pick.published.room
+                    pick.state = "held"
+                    self._move_slot(pick, gripper)
+                    pick.last_seen_ns = now
+                    events += self._publish(pick, now, kind="object_updated")
+        elif held is not None:
+            self._move_slot(held, gripper)
+            pub = held.published
+            if pub is None or np.linalg.norm(gripper - np.asarray(pub.position)) >= s.held_publish_min_move_m:
+                events += self._publish(held, now, kind="object_updated")
+        events += self._refresh_relations(now)
+        return events
+
+    def _pick_candidate(self, label: str, gripper: F64) -> _Track | None:
+        best: _Track | None = None
+        best_d = self.settings.grasp_radius_m
+        for t in self._tracks.values():
+            if t.id is None or t.label != label or t.state == "held":
+                continue
+            d = float(np.linalg.norm(self._bank.mean[t.slot] - gripper))
+            if d <= best_d:
+                best, best_d = t, d
+        return best
+
+    def _move_slot(self, t: _Track, to: F64) -> None:
+        delta = np.asarray(to, dtype=np.float64) - self._bank.mean[t.slot]
+        self._bank.translate(t.slot, delta)
+        self._pts[t.slot, : self._pts_n[t.slot]] += delta
+
+    # ------------------------------------------------------------------------- admin
+
+    def remove_object(self, object_id: str) -> list[MapEvent]:
+        """Delete an object by id (admin); [] when no such object."""
+        for t in list(self._tracks.values()):
+            if t.id == object_id:
+                now = self._clock() if self._clock is not None else self._last_stamp_ns
+                events = self._remove(t, now)
+                return events + self._refresh_relations(now)
+        return []
+
+    # ------------------------------------------------------------------------- persistence
+
+    def export_state(self) -> bytes:
+        """msgpack of everything needed to resume: tracks (mean, std, evidence), relations, revision."""
+        tracks = []
+        for t in sorted(self._tracks.values(), key=lambda t: t.key):
+            n = int(self._pts_n[t.slot])
+            tracks.append(
+                _TrackState(
+                    key=t.key,
+                    label=t.label,
+                    state=t.state,
+                    mean=self._bank.mean[t.slot].tolist(),
+                    std=self._bank.std[t.slot].tolist(),
+                    logodds=t.logodds,
+                    first_seen_ns=t.first_seen_ns,
+                    last_seen_ns=t.last_seen_ns,
+                    extent=t.extent.tolist(),
+                    points=self._pts[t.slot, :n].astype("<f4").tobytes(),
+                    id=t.id,
+                    hits=t.hits,
+                    tentative_misses=t.tentative_misses,
+                    colours=dict(t.colours),
+                    held_from=t.held_from,
+                    held_from_room=t.held_from_room,
+                    published=t.published,
+                )
+            )
+        state = _CoreState(
+            version=STATE_VERSION,
+            revision=self.revision,
+            next_key=self._next_key,
+            id_counters=dict(self._id_counters),
+            holding=self._holding,
+            held_key=self._held_key,
+            last_stamp_ns=self._last_stamp_ns,
+            tracks=tracks,
+            evidence=[(k[0], k[1], k[2], v) for k, v in sorted(self._evidence.evidence.items())],
+            active=sorted(self._evidence.active),
+            relations=[self._relations[k] for k in sorted(self._relations)],
+            graveyard=list(self._graveyard),
+        )
+        return msgspec.msgpack.encode(state)
+
+    @classmethod
+    def import_state(
+        cls,
+        data: bytes,
+        rooms: list[Room],
+        settings: CoreSettings,
+        rng: np.random.Generator,
+        clock_ns: Callable[[], int] | None = None,
+    ) -> MapCore:
+        """Rebuild a core from :meth:`export_state`; particles are re-drawn from each track's mean and std."""
+        state = msgspec.msgpack.decode(data, type=_CoreState)
+        if state.version != STATE_VERSION:
+            raise ValueError(f"map state version {state.version}, this core reads {STATE_VERSION}")
+        core = cls(rooms, settings, rng, clock_ns)
+        core.revision = state.revision
+        core._next_key = state.next_key
+        core._id_counters = dict(state.id_counters)
+        core._holding = state.holding
+        core._held_key = state.held_key
+        core._last_stamp_ns = state.last_stamp_ns
+        for ts in state.tracks:
+            slot = core._bank.add(np.asarray(ts.mean), np.asarray(ts.std))
+            core._ensure_point_capacity()
+            pts = np.frombuffer(ts.points, dtype="<f4").reshape(-1, 3).astype(np.float64)
+            core._pts[slot, : pts.shape[0]] = pts
+            core._pts_n[slot] = pts.shape[0]
+            core._tracks[ts.key] = _Track(
+                key=ts.key,
+                label=ts.label,
+                slot=slot,
+                state=ts.state,
+                logodds=ts.logodds,
+                first_seen_ns=ts.first_seen_ns,
+                last_seen_ns=ts.last_seen_ns,
+                extent=np.asarray(ts.extent, dtype=np.float64),
+                id=ts.id,
+                hits=ts.hits,
+                tentative_misses=ts.tentative_misses,
+                colours=dict(ts.colours),
+                held_from=ts.held_from,
+                held_from_room=ts.held_from_room,
+                published=ts.published,
+            )
+        core._evidence.evidence = {(s, p, o): v for s, p, o, v in state.evidence}
+        core._evidence.active = {(s, p, o) for s, p, o in state.active}
+        core._relations = {(r.subject, r.predicate, r.object): r for r in state.relations}
+        core._graveyard = list(state.graveyard)
+        return core
+
+    # ------------------------------------------------------------------------- internals: tracks
+
+    def _ensure_point_capacity(self) -> None:
+        cap = self._bank.capacity
+        if self._pts.shape[0] < cap:
+            extra = cap - self._pts.shape[0]
+            self._pts = np.concatenate([self._pts, np.zeros((extra, *self._pts.shape[1:]))])
+            self._pts_n = np.concatenate([self._pts_n, np.zeros(extra, dtype=np.int64)])
+
+    def _store_points(self, slot: int, e: Entity) -> None:
+        """Keep up to ``points_per_track`` of the entity's map-frame surface points (or its centroid)."""
+        pts = np.frombuffer(e.points, dtype="<f4").reshape(-1, 3).astype(np.float64)
+        if pts.shape[0] == 0:
+            pts = np.asarray([e.centroid], dtype=np.float64)
+        k = self.settings.points_per_track
+        if pts.shape[0] > k:
+            pts = pts[np.linspace(0, pts.shape[0] - 1, k).astype(np.int64)]
+        self._pts[slot, : pts.shape[0]] = pts
+        self._pts_n[slot] = pts.shape[0]
+
+    def _points_of(self, slots: NDArray[np.int64]) -> tuple[F64, NDArray[np.bool_]]:
+        pts = self._pts[slots]
+        valid = np.arange(pts.shape[1])[None, :] < self._pts_n[slots][:, None]
+        return pts, valid
+
+    def _new_track(self, e: Entity, depth_m: float, now: int) -> _Track:
+        slot = self._bank.add_measured(np.asarray(e.centroid, dtype=np.float64), depth_m)
+        self._ensure_point_capacity()
+        self._store_points(slot, e)
+        t = _Track(
+            key=self._next_key,
+            label=e.label,
+            slot=slot,
+            state=TENTATIVE,
+            logodds=self.settings.logodds_init,
+            first_seen_ns=now,
+            last_seen_ns=now,
+            extent=np.asarray(e.extent, dtype=np.float64),
+        )
+        colour = e.attributes.get("colour")
+        if colour:
+            t.colours[colour] = 1.0
+        self._next_key += 1
+        self._tracks[t.key] = t
+        return t
+
+    def _drop(self, t: _Track) -> None:
+        """Forget a track silently (tentative or merged)."""
+        self._tracks.pop(t.key, None)
+        self._bank.free(t.slot)
+        self._pts_n[t.slot] = 0
+        if self._held_key == t.key:
+            self._held_key = None
+
+    def _confirm(self, t: _Track, now: int) -> list[MapEvent]:
+        """A tentative track becomes an object, or is recognised as a missing/removed one that moved here."""
+        s = self.settings
+        window_ns = s.moved_window_s * 1e9
+        here = self._bank.mean[t.slot]
+        best: _Track | None = None
+        best_d = np.inf
+        for o in self._tracks.values():
+            if o.id is None or o.label != t.label or o.state != "missing":
+                continue
+            d = float(np.linalg.norm(self._bank.mean[o.slot] - here))
+            if d < best_d:
+                best, best_d = o, d
+        if best is not None:
+            return self._take_over(best, t, now)
+        graves = [g for g in self._graveyard if g.obj.label == t.label and now - g.removed_ns <= window_ns]
+        if graves:
+            g = min(graves, key=lambda g: float(np.linalg.norm(np.asarray(g.obj.position) - here)))
+            self._graveyard.remove(g)
+            t.id = g.obj.id
+            t.first_seen_ns = min(t.first_seen_ns, g.obj.first_seen_ns)
+            t.hits += g.obj.observations
+            t.state = "present"
+            t.published = g.obj
+            gap = float(np.linalg.norm(np.asarray(g.obj.position) - here))
+            log.info("%s reappeared %.2f m from where it was removed", t.id, gap)
+            return self._publish(t, now, kind="object_moved", from_position=list(g.obj.position), from_room=g.obj.room)
+        n = self._id_counters.get(t.label, 0) + 1
+        self._id_counters[t.label] = n
+        t.id = f"{t.label}-{n}"
+        t.state = "present"
+        return self._publish(t, now)
+
+    def _take_over(self, old: _Track, new: _Track, now: int) -> list[MapEvent]:
+        """``old`` (missing, same label) moved to where ``new`` is: ``old`` keeps its id and takes ``new``'s filter."""
+        events: list[MapEvent] = []
+        if new.id is not None and new.published is not None:
+            events += self._emit("object_removed", new.published, now)
+            self._evidence.rename(new.id, old.id or new.id)
+        pub = old.published
+        mean, std = self._bank.mean[new.slot].copy(), self._bank.std[new.slot].copy()
+        self._bank.reset(old.slot, mean, std)
+        n = int(self._pts_n[new.slot])
+        self._pts[old.slot, :n] = self._pts[new.slot, :n]
+        self._pts_n[old.slot] = n
+        old.extent = new.extent.copy()
+        old.state = "present"
+        old.logodds = max(new.logodds, self.settings.logodds_init)
+        old.last_seen_ns = max(old.last_seen_ns, new.last_seen_ns)
+        old.hits += new.hits
+        for c, v in new.colours.items():
+            old.colours[c] = old.colours.get(c, 0.0) + v
+        self._drop(new)
+        log.info("%s moved (seen again as a new %s)", old.id, old.label)
+        events += self._publish(
+            old,
+            now,
+            kind="object_moved",
+            from_position=None if pub is None else list(pub.position),
+            from_room=None if pub is None else pub.room,
+        )
+        return events
+
+    def _merge_into_missing(self, old: _Track, now: int) -> list[MapEvent]:
+        """``old`` just went missing: a same-label object first seen after it was last seen is it, moved."""
+        window_ns = self.settings.moved_window_s * 1e9
+        here = self._bank.mean[old.slot]
+        cands = [
+            t
+            for t in self._tracks.values()
+            if t.id is not None
+            and t.key != old.key
+            and t.label == old.label
+            and t.state == "present"
+            and t.first_seen_ns >= old.last_seen_ns
+            and now - t.first_seen_ns <= window_ns
+        ]
+        if not cands:
+            return []
+        new = min(cands, key=lambda t: float(np.linalg.norm(self._bank.mean[t.slot] - here)))
+        return self._take_over(old, new, now)
+
+    def _remove(self, t: _Track, now: int) -> list[MapEvent]:
+        events: list[MapEvent] = []
+        if t.published is not None and t.id is not None:
+            events += self._emit("object_removed", t.published, now)
+            self._graveyard.append(_Grave(obj=t.published, removed_ns=now))
+            window_ns = self.settings.moved_window_s * 1e9
+            self._graveyard = [g for g in self._graveyard if now - g.removed_ns <= window_ns]
+            self._evidence.forget(t.id)
+        self._drop(t)
+        return events
+
+    # ------------------------------------------------------------------------- internals: publishing
+
+    def _object_of(self, t: _Track) -> MapObject:
+        assert t.id is not None
+        mean = self._bank.mean[t.slot]
+        std = self._bank.std[t.slot]
+        colour = max(sorted(t.colours), key=lambda c: t.colours[c]) if t.colours else None
+        state: ObjectState = "present" if t.state == TENTATIVE else t.state  # type: ignore[assignment]
+        return MapObject(
+            id=t.id,
+            label=t.label,
+            room=self.rooms.room_of(mean[:2]),
+            position=[round(float(v), 4) for v in mean],
+            std=[round(float(v), 4) for v in std],
+            extent=[round(float(v), 4) for v in t.extent],
+            confidence=round(float(probability(t.logodds)), 3),
+            state=state,
+            first_seen_ns=t.first_seen_ns,
+            last_seen_ns=t.last_seen_ns,
+            observations=t.hits,
+            attributes={"colour": colour} if colour else {},
+        )
+
+    def _publish(
+        self,
+        t: _Track,
+        now: int,
+        kind: EventKind | None = None,
+        from_position: list[float] | None = None,
+        from_room: str | None = None,
+    ) -> list[MapEvent]:
+        """Emit an object event when ``t``'s public record changed enough (always when ``kind`` is given)."""
+        s = self.settings
+        obj = self._object_of(t)
+        pub = t.published
+        if kind is None:
+            if pub is None:
+                kind = "object_added"
+            else:
+                moved = float(np.linalg.norm(np.asarray(obj.position) - np.asarray(pub.position)))
+                ratio = np.maximum(np.asarray(obj.std), 1e-4) / np.maximum(np.asarray(pub.std), 1e-4)
+                if moved >= s.move_event_min_m and t.state != "held":
+                    kind, from_position, from_room = "object_moved", list(pub.position), pub.room
+                elif (
+                    moved >= s.publish_min_move_m
+                    or obj.state != pub.state
+                    or obj.room != pub.room
+                    or obj.attributes != pub.attributes
+                    or bool(np.any((ratio > s.publish_std_ratio) | (ratio < 1.0 / s.publish_std_ratio)))
+                    or abs(obj.confidence - pub.confidence) >= s.publish_confidence_step
+                    or obj.last_seen_ns - pub.last_seen_ns >= s.publish_max_age_s * 1e9
+                ):
+                    kind = "object_updated"
+                else:
+                    return []
+        t.published = obj
+        return self._emit(kind, obj, now, from_position, from_room)
+
+    def _emit(
+        self,
+        kind: EventKind,
+        payload: MapObject | MapRelation,
+        now: int,
+        from_position: list[float] | None = None,
+        from_room: str | None = None,
+    ) -> list[MapEvent]:
+        self.revision += 1
+        return [
+            MapEvent(
+                revision=self.revision,
+                kind=kind,
+                payload=payload,
+                stamp_ns=now,
+                from_position=from_position,
+                from_room=from_room,
+            )
+        ]
+
+    def _refresh_relations(self, now: int) -> list[MapEvent]:
+        """Recompute the relation set (model ∪ geometry ∪ rooms) from published objects; emit the difference."""
+        s = self.settings
+        objs = [t.published for t in self._tracks.values() if t.published is not None and t.id is not None]
+        ids = {o.id for o in objs}
+        want: dict[RelKey, float] = {}
+        for key in self._evidence.active:
+            if key[0] in ids and key[2] in ids:
+                want[key] = round(self._evidence.evidence.get(key, s.relation_add), 3)
+        placed = [o for o in objs if o.state != "held"]
+        if len(placed) >= 2:
+            geo = geometric_relations(
+                [o.id for o in placed],
+                np.asarray([o.position for o in placed], dtype=np.float64),
+                np.asarray([o.extent for o in placed], dtype=np.float64),
+                [o.room for o in placed],
+                self._geom,
+            )
+            for key in without_pairs(geo, self._evidence.pairs()):
+                want.setdefault(key, s.geometric_confidence)
+        for o in objs:
+            if o.room is not None:
+                want[(o.id, IN_ROOM, o.room)] = 1.0
+        events: list[MapEvent] = []
+        for key in sorted(set(self._relations) - set(want)):
+            events += self._emit("relation_removed", self._relations.pop(key), now)
+        for key in sorted(set(want) - set(self._relations)):
+            rel = MapRelation(subject=key[0], predicate=key[1], object=key[2], confidence=want[key])
+            self._relations[key] = rel
+            events += self._emit("relation_added", rel, now)
+        return events
+
+
+def replay(events: Sequence[MapEvent]) -> tuple[dict[str, MapObject], dict[RelKey, MapRelation]]:
+    """Objects and relations after applying ``events`` in order (what a subscriber to map events holds)."""
+    objects: dict[str, MapObject] = {}
+    relations: dict[RelKey, MapRelation] = {}
+    for ev in sorted(events, key=lambda e: e.revision):
+        p = ev.payload
+        if isinstance(p, MapObject):
+            if ev.kind == "object_removed":
+                objects.pop(p.id, None)
+            else:
+                objects[p.id] = p
+        else:
+            key = (p.subject, p.predicate, p.object)
+            if ev.kind == "relation_removed":
+                relations.pop(key, None)
+            else:
+                relations[key] = p
+    return objects, relations

@@ -1,0 +1,105 @@
+"""Missing-object reasoning: should a track have been seen in this frame, and its existence log-odds (pure).
+
+A track is *expected visible* when its centroid projects inside the image (less a margin), lies within
+the depth range, and at least ``min_unoccluded_fraction`` of its projected surface points are not behind
+the frame's min-pooled coarse depth by more than a margin (half the object's largest extent plus
+``occlusion_margin_m``, so its own far side does not count as occluded). Cells without a depth reading
+say nothing. An expected-visible track without a detection loses existence; an occluded one does not.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from services.mapstore.association import Grid, project_points
+from shared.messages import CameraInfo, DepthCoarse
+
+F64 = NDArray[np.float64]
+B = NDArray[np.bool_]
+
+
+def coarse_depth(dc: DepthCoarse) -> NDArray[np.float32]:
+    """The Detections' min-pooled depth as a (height, width) float32 array in metres, 0 = no reading."""
+    out: NDArray[np.float32] = np.frombuffer(dc.data, dtype="<f2").reshape(dc.height, dc.width).astype(np.float32)
+    return out
+
+
+@dataclass(frozen=True)
+class VisibilityParams:
+    min_range_m: float
+    max_range_m: float
+    image_margin_px: float
+    occlusion_margin_m: float
+    min_unoccluded_fraction: float
+
+
+@dataclass(frozen=True)
+class Visibility:
+    """Per track (aligned with the input rows)."""
+
+    in_view: B  # centroid in the image margin and depth range
+    visible: B  # in view and not occluded: a miss here is evidence of absence
+    occluded: B  # in view but hidden behind nearer depth (or no depth reading)
+
+
+def expected_visibility(
+    camera: CameraInfo,
+    T_camera_map: F64,
+    centroids: F64,
+    points: F64,
+    valid: B,
+    extent_max_m: F64,
+    depth: NDArray[np.float32],
+    grid: Grid,
+    params: VisibilityParams,
+) -> Visibility:
+    """Visibility of tracks with centroids (T, 3), surface points (T, K, 3) + ``valid`` (T, K), map frame.
+
+    ``depth`` is the coarse depth (rows, cols) on ``grid``; ``extent_max_m`` (T,) the largest extent.
+    """
+    T = centroids.shape[0]
+    if T == 0:
+        empty = np.zeros(0, dtype=bool)
+        return Visibility(empty, empty, empty)
+    u, v, z = project_points(camera, T_camera_map, centroids)
+    m = params.image_margin_px
+    with np.errstate(invalid="ignore"):
+        in_view = (
+            np.isfinite(u)
+            & (u >= m)
+            & (u < camera.width - m)
+            & (v >= m)
+            & (v < camera.height - m)
+            & (z >= params.min_range_m)
+            & (z <= params.max_range_m)
+        )
+    pu, pv, pz = project_points(camera, T_camera_map, points)
+    with np.errstate(invalid="ignore"):
+        col = np.floor(pu / grid.factor)
+        row = np.floor(pv / grid.factor)
+        inside = valid & np.isfinite(col) & (col >= 0) & (col < grid.cols) & (row >= 0) & (row < grid.rows)
+    ci = np.where(inside, col, 0).astype(np.int64)
+    ri = np.where(inside, row, 0).astype(np.int64)
+    observed = depth[ri, ci].astype(np.float64)
+    known = inside & (observed > 0)
+    margin = params.occlusion_margin_m + 0.5 * extent_max_m[:, None]
+    unoccluded = known & (pz <= observed + margin)
+    n_known = known.sum(axis=1)
+    frac = np.where(n_known > 0, unoccluded.sum(axis=1) / np.maximum(n_known, 1), 0.0)
+    visible = in_view & (n_known > 0) & (frac >= params.min_unoccluded_fraction)
+    return Visibility(in_view=in_view, visible=visible, occluded=in_view & ~visible)
+
+
+def update_logodds(logodds: F64, hit: B, miss: B, hit_step: float, miss_step: float, max_logodds: float) -> F64:
+    """Existence log-odds after one frame: +hit_step where detected, −miss_step where visible but missed."""
+    out: F64 = np.minimum(logodds + hit_step * hit - miss_step * (miss & ~hit), max_logodds)
+    return out
+
+
+def probability(logodds: F64 | float) -> F64:
+    """Logistic of the log-odds."""
+    out: F64 = 1.0 / (1.0 + np.exp(-np.asarray(logodds, dtype=np.float64)))
+    return out

@@ -1,0 +1,89 @@
+"""Settings of the map store core: filter mode, association, existence and relation thresholds."""
+
+from __future__ import annotations
+
+import enum
+from typing import Annotated
+
+import msgspec
+from msgspec import Meta, Struct
+
+PositiveFloat = Annotated[float, Meta(gt=0.0)]
+NonNegFloat = Annotated[float, Meta(ge=0.0)]
+Fraction = Annotated[float, Meta(ge=0.0, le=1.0)]
+PositiveInt = Annotated[int, Meta(gt=0)]
+
+
+class FilterMode(enum.StrEnum):
+    """How a track turns centroid measurements into a position (see docs/TRACKING.md)."""
+
+    PAPER = "paper"  # the paper's filter as written: diffusion, w = 1/(1+d), weighted mean
+    ROBUST = "robust"  # static map-frame model, depth-scaled Gaussian likelihood, ESS resampling, gating
+    NONE = "none"  # raw latest centroid (benchmark arm)
+
+
+class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """Every tunable of :class:`services.mapstore.core.MapCore`; lengths in metres, times in seconds."""
+
+    # --- filter
+    filter_mode: FilterMode = FilterMode.ROBUST
+    particles: PositiveInt = 500
+    paper_sigma0_m: Annotated[list[float], Meta(min_length=3, max_length=3)] = msgspec.field(
+        default_factory=lambda: [0.05, 0.05, 0.05]
+    )  # the paper's Σ0 diagonal (initial spread and per-update diffusion), map axes
+    meas_sigma_base_m: PositiveFloat = 0.012  # centroid noise at zero depth (robust likelihood)
+    meas_sigma_per_m2: NonNegFloat = 0.008  # growth with depth²: σ(z) = base + k z²
+    init_sigma_scale: PositiveFloat = 2.0  # initial particle spread in units of σ(z)
+    process_sigma_m: NonNegFloat = 0.002  # static-object process noise per update
+    resample_ess_fraction: Fraction = 0.5  # resample when ESS < fraction · N
+    gate_chi2: PositiveFloat = 16.27  # Mahalanobis² gate (3 dof, 99.9 %)
+    reinit_after: PositiveInt = 2  # agreeing out-of-gate measurements (since the last in-gate one) that re-initialise
+    reinit_buffer: PositiveInt = 6  # how many such measurements are remembered
+    reinit_agree_sigmas: PositiveFloat = 4.0  # how close those measurements must be, in σ(z)
+    # --- association
+    iou_min: Fraction = 0.2  # λ_IoU: predicted-vs-detected mask IoU needed to associate
+    tiny_mask_cells: PositiveInt = 6  # masks smaller than this (coarse cells) use the 3D gate instead
+    tiny_gate_m: PositiveFloat = 0.15  # 3D centroid gate for tiny masks
+    associate_max_m: PositiveFloat = 1.0  # no association across a larger 3D centroid distance
+    points_per_track: PositiveInt = 96  # surface points kept per track for mask prediction
+    splat_radius_m: PositiveFloat = 0.02  # world radius of one projected surface point
+    # --- tracks and dynamics
+    min_score: Fraction = 0.3  # entities below this score are ignored
+    max_range_m: PositiveFloat = 6.0  # detections and visibility beyond this depth are ignored
+    min_range_m: NonNegFloat = 0.2
+    confirm_observations: PositiveInt = 2  # hits that turn a tentative track into an object
+    tentative_max_misses: PositiveInt = 2  # visible misses that drop a tentative track
+    tentative_timeout_s: PositiveFloat = 10.0
+    logodds_hit: PositiveFloat = 0.85
+    logodds_miss: PositiveFloat = 0.6
+    logodds_max: PositiveFloat = 2.5
+    logodds_init: float = 0.4
+    missing_below: Fraction = 0.35  # existence probability under which an object is `missing`
+    remove_below: Fraction = 0.12  # ... and under which it is removed
+    image_margin_px: NonNegFloat = 8.0  # a centroid this close to the border is not expected visible
+    occlusion_margin_m: NonNegFloat = 0.05  # surface point behind observed depth by more → occluded
+    min_unoccluded_fraction: Fraction = 0.5  # of projected surface points, to count as visible
+    moved_window_s: PositiveFloat = 120.0  # a same-label track (re)appearing within this is a move
+    move_event_min_m: PositiveFloat = 0.1  # position jump reported as object_moved instead of updated
+    # --- publishing
+    publish_min_move_m: PositiveFloat = 0.02  # position change that is published (object_updated)
+    publish_std_ratio: PositiveFloat = 1.5  # std change by this factor is published
+    publish_confidence_step: Fraction = 0.1
+    publish_max_age_s: PositiveFloat = 5.0  # last_seen is republished at least this often while seen
+    # --- relations
+    relation_min_score: Fraction = 0.3  # model predicates below this score are not evidence
+    relation_alpha: Fraction = 0.35  # evidence EMA step per frame where both ends are seen
+    relation_add: Fraction = 0.5  # hysteresis: added at or above ...
+    relation_remove: Fraction = 0.2  # ... removed below
+    on_tolerance_m: PositiveFloat = 0.05  # bottom of subject to top of object
+    next_to_m: PositiveFloat = 0.3  # gap between footprints
+    geometric_confidence: Fraction = 0.6
+    colour_decay: Fraction = 0.9  # per observation, for colour evidence
+    # --- holding
+    gripper_offset_base_m: Annotated[list[float], Meta(min_length=3, max_length=3)] = msgspec.field(
+        default_factory=lambda: [0.45, 0.0, 0.85]
+    )  # gripper position in the robot base frame
+    grasp_radius_m: PositiveFloat = 1.5  # a picked track must be this close to the gripper
+    held_absorb_radius_m: PositiveFloat = 0.5  # detections of the held label this near it are the held object
+    place_sigma_m: PositiveFloat = 0.05
+    held_publish_min_move_m: PositiveFloat = 0.25

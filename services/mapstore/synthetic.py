@@ -1,0 +1,227 @@
+"""Synthetic Detections from boxes through a pinhole camera, and the Table-1 centroid noise (tests, benchmarks).
+
+No simulator needed: each object is an axis-aligned box; the renderer z-buffers the boxes (and optional
+unlabelled occluders, e.g. a person) over a constant-depth background, so masks, bboxes, surface points
+and the min-pooled ``depth_coarse`` agree with each other the way perception's output does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from shared.geometry import invert, min_pool_depth, pose_to_list, project
+from shared.masks import encode_mask
+from shared.messages import CameraInfo, DepthCoarse, Detections, Entity, Relation
+
+F64 = NDArray[np.float64]
+
+# The paper's Table 1: one object at (0.67, 0.10, 0.95) m; raw centroid |bias| and error std per axis.
+TABLE1_TRUE = (0.67, 0.10, 0.95)
+TABLE1_RAW_BIAS = (0.07, -0.18, -0.02)
+TABLE1_RAW_STD = (0.35, 0.24, 0.03)
+
+
+@dataclass(frozen=True)
+class BleedNoise:
+    """Heavy-tailed, partly one-sided centroid error: a Gaussian inlier core plus mask-bleed outliers.
+
+    With probability ``p_bleed`` the mask bleeds onto the background or a neighbour and the centroid is
+    displaced by N(bleed_mean, diag(bleed_std)²); otherwise the error is N(0, diag(inlier_std)²).
+    :meth:`table1` solves the moments so that the raw error has the paper's no-filter bias and std.
+    """
+
+    inlier_std: tuple[float, float, float] = (0.02, 0.02, 0.01)
+    p_bleed: float = 0.4
+    bleed_mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    bleed_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @classmethod
+    def table1(
+        cls,
+        p_bleed: float = 0.4,
+        inlier_std: tuple[float, float, float] = (0.02, 0.02, 0.01),
+        bias: Sequence[float] = TABLE1_RAW_BIAS,
+        std: Sequence[float] = TABLE1_RAW_STD,
+    ) -> BleedNoise:
+        """Mixture whose mean is ``bias`` and std ``std`` per axis: m = b/p, s² = (σ² − σ_in² − p(1−p)m²)/p."""
+        b, sd, si = np.asarray(bias), np.asarray(std), np.asarray(inlier_std)
+        m = b / p_bleed
+        var = (sd**2 - si**2 - p_bleed * (1 - p_bleed) * m**2) / p_bleed
+        if np.any(var < 0):
+            raise ValueError(f"p_bleed={p_bleed} cannot give bias {list(b)} with std {list(sd)}")
+        return cls(
+            inlier_std=(float(si[0]), float(si[1]), float(si[2])),
+            p_bleed=p_bleed,
+            bleed_mean=(float(m[0]), float(m[1]), float(m[2])),
+            bleed_std=tuple(float(v) for v in np.sqrt(var)),  # type: ignore[arg-type]
+        )
+
+    def sample(self, rng: np.random.Generator, n: int) -> F64:
+        """(n, 3) errors in metres."""
+        e = rng.standard_normal((n, 3)) * np.asarray(self.inlier_std)
+        bleed = rng.random(n) < self.p_bleed
+        k = int(bleed.sum())
+        e[bleed] += np.asarray(self.bleed_mean) + rng.standard_normal((k, 3)) * np.asarray(self.bleed_std)
+        return e
+
+
+@dataclass(frozen=True)
+class Box:
+    """A labelled axis-aligned box in the map frame (centre and size in metres); label None = occluder."""
+
+    id: str
+    label: str | None
+    centre: tuple[float, float, float]
+    size: tuple[float, float, float]
+    colour: str = "red"
+
+
+def look_at(eye: Sequence[float], target: Sequence[float]) -> F64:
+    """T_map_camera of an OpenCV-optical camera at ``eye`` looking at ``target`` (map z up)."""
+    e, t = np.asarray(eye, dtype=np.float64), np.asarray(target, dtype=np.float64)
+    z = t - e
+    z /= np.linalg.norm(z)
+    x = np.cross(z, np.array([0.0, 0.0, 1.0]))
+    if np.linalg.norm(x) < 1e-6:
+        x = np.array([1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, e
+    return T
+
+
+def default_camera(width: int = 320, height: int = 240) -> CameraInfo:
+    f = 0.82 * width  # about 63° horizontal field of view
+    return CameraInfo(width=width, height=height, fx=f, fy=f, cx=width / 2.0, cy=height / 2.0)
+
+
+def _corners(b: Box) -> F64:
+    c, h = np.asarray(b.centre), 0.5 * np.asarray(b.size)
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+    out: F64 = c + signs * h
+    return out
+
+
+def _surface_points(b: Box, eye: F64, rng: np.random.Generator, k: int) -> F64:
+    """``k`` points on the faces of ``b`` that face the camera at ``eye``."""
+    c, h = np.asarray(b.centre), 0.5 * np.asarray(b.size)
+    faces = []
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            if sign * (eye[axis] - c[axis]) > h[axis]:
+                faces.append((axis, sign))
+    if not faces:
+        faces = [(0, 1.0)]
+    areas = np.array([np.prod(np.delete(2 * h, a)) for a, _ in faces])
+    pick = rng.choice(len(faces), size=k, p=areas / areas.sum())
+    uvw = rng.uniform(-1.0, 1.0, (k, 3)) * h
+    for i, (axis, sign) in enumerate(faces):
+        sel = pick == i
+        uvw[sel, axis] = sign * h[axis]
+    out: F64 = c + uvw
+    return out
+
+
+@dataclass
+class Renderer:
+    """Renders Detections of boxes seen from a camera pose; all randomness from the given rng."""
+
+    camera: CameraInfo = field(default_factory=default_camera)
+    factor: int = 8
+    background_depth_m: float = 6.0
+    points_per_entity: int = 64
+    min_area_px: int = 12
+    robot: str = "r1"
+
+    def render(
+        self,
+        boxes: Sequence[Box],
+        T_map_camera: F64,
+        rng: np.random.Generator,
+        *,
+        seq: int = 0,
+        stamp_ns: int = 0,
+        noise: Callable[[np.random.Generator, int], F64] | None = None,
+        p_detect: float = 1.0,
+        relations: Sequence[tuple[str, str, str, float]] = (),
+    ) -> Detections:
+        """One frame: z-buffered masks, noisy centroids (``noise(rng, 1)``), surface points, coarse depth.
+
+        ``relations`` are (subject box id, predicate, object box id, score), reported when both are detected.
+        """
+        cam = self.camera
+        W, H = cam.width, cam.height
+        T_cam_map = invert(T_map_camera)
+        eye = T_map_camera[:3, 3]
+        depth = np.full((H, W), self.background_depth_m, dtype=np.float32)
+        owner = np.full((H, W), -1, dtype=np.int64)
+        for i, b in enumerate(boxes):
+            corners = _corners(b)
+            p_cam = corners @ T_cam_map[:3, :3].T + T_cam_map[:3, 3]
+            if np.any(p_cam[:, 2] <= 0.05):
+                continue
+            uv, z = project(cam, p_cam)
+            hull = cv2.convexHull(np.round(uv).astype(np.int32))
+            poly = np.zeros((H, W), dtype=np.uint8)
+            cv2.fillConvexPoly(poly, hull, 1)
+            front = float(z.min())
+            sel = (poly > 0) & (front < depth)
+            depth[sel] = front
+            owner[sel] = i
+        entities: list[Entity] = []
+        index_of: dict[str, int] = {}
+        for i, b in enumerate(boxes):
+            if b.label is None:
+                continue
+            mask = owner == i
+            area = int(mask.sum())
+            if area < self.min_area_px or rng.random() >= p_detect:
+                continue
+            ys, xs = np.nonzero(mask)
+            err = noise(rng, 1)[0] if noise is not None else np.zeros(3)
+            centroid = np.asarray(b.centre) + err
+            pts = _surface_points(b, eye, rng, self.points_per_entity) + err
+            idx = len(entities)
+            index_of[b.id] = idx
+            entities.append(
+                Entity(
+                    index=idx,
+                    label=b.label,
+                    score=0.9,
+                    mask=encode_mask(mask),
+                    bbox=[int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1],
+                    centroid=[float(v) for v in centroid],
+                    extent=[float(v) for v in b.size],
+                    points=pts.astype("<f4").tobytes(),
+                    attributes={"colour": b.colour},
+                )
+            )
+        rels = [
+            Relation(subject=index_of[s], predicate=p, object=index_of[o], score=score)
+            for s, p, o, score in relations
+            if s in index_of and o in index_of
+        ]
+        pooled = min_pool_depth(depth, self.factor)
+        return Detections(
+            robot=self.robot,
+            seq=seq,
+            stamp_ns=stamp_ns,
+            camera=cam,
+            T_map_camera=pose_to_list(T_map_camera),
+            model="synthetic",
+            entities=entities,
+            relations=rels,
+            timings_ms={},
+            depth_coarse=DepthCoarse(
+                factor=self.factor,
+                width=pooled.shape[1],
+                height=pooled.shape[0],
+                data=pooled.astype("<f2").tobytes(),
+            ),
+        )
