@@ -1,0 +1,76 @@
+"""Dataset export: the files docs/DATASET.md promises, consistent with each other."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from services.cli import main as cli_main
+from shared.vocabulary import CLASSES, COLOURS, PREDICATES, STUFF_CLASSES, THING_CLASSES
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("ds")
+    code = cli_main(["sim", "export", "--world", "apartment,hospital", "--frames", "6", "--out", str(out),
+                     "--size", "120x160", "--seed", "5"])  # fmt: skip
+    assert code == 0
+    return out
+
+
+def test_meta(dataset: Path) -> None:
+    meta = json.loads((dataset / "meta.json").read_text())
+    assert meta["format"] == "timesight-psg" and meta["version"] == 1
+    assert meta["classes"] == list(CLASSES)
+    assert meta["thing_classes"] == list(THING_CLASSES)
+    assert meta["predicates"] == list(PREDICATES)
+    assert meta["camera"]["width"] == 160 and meta["camera"]["height"] == 120
+    assert meta["camera"]["fx"] == pytest.approx(131.25)
+    assert meta["depth_scale"] == 0.001
+    assert meta["frames"] == 6 and meta["worlds"] == ["apartment", "hospital"] and meta["seed"] == 5
+
+
+def test_frames_round_trip(dataset: Path) -> None:
+    relations = 0
+    for i in range(6):
+        stem = dataset / "frames" / f"{i:06d}"
+        rgb = cv2.imread(str(stem) + ".rgb.png", cv2.IMREAD_UNCHANGED)
+        depth = cv2.imread(str(stem) + ".depth.png", cv2.IMREAD_UNCHANGED)
+        pan = cv2.imread(str(stem) + ".panoptic.png", cv2.IMREAD_UNCHANGED)
+        record = json.loads((Path(str(stem) + ".json")).read_text())
+        assert rgb.shape == (120, 160, 3) and rgb.dtype == np.uint8
+        assert depth.shape == (120, 160) and depth.dtype == np.uint16
+        assert pan.shape == (120, 160) and pan.dtype == np.uint16
+        assert (depth == 0).any() and 300 < np.median(depth[depth > 0]) < 8000  # millimetres
+        assert record["world"] == ("apartment", "hospital")[i % 2]
+        T = np.asarray(record["T_map_camera"]).reshape(4, 4)
+        np.testing.assert_allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-6)
+        segments = {s["id"]: s for s in record["segments"]}
+        assert set(np.unique(pan)) - {0} == set(segments)
+        stuff = [s["label"] for s in segments.values() if not s["isthing"]]
+        assert len(stuff) == len(set(stuff)) and set(stuff) <= set(STUFF_CLASSES)
+        for s in segments.values():
+            mask = pan == s["id"]
+            ys, xs = np.nonzero(mask)
+            assert s["area"] == mask.sum() > 0
+            assert s["bbox"] == [xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]
+            assert CLASSES[s["class_id"]] == s["label"]
+            assert s["isthing"] == (s["label"] in THING_CLASSES)
+            assert s["attributes"]["colour"] in COLOURS
+            assert (s["object_id"] is None) == (not s["isthing"])
+        for r in record["relations"]:
+            assert r["subject"] in segments and r["object"] in segments and r["subject"] != r["object"]
+            assert r["predicate"] in PREDICATES
+        relations += len(record["relations"])
+    assert relations > 0
+
+
+def test_same_seed_same_dataset(dataset: Path, tmp_path: Path) -> None:
+    assert cli_main(["sim", "export", "--world", "apartment,hospital", "--frames", "2", "--out", str(tmp_path),
+                     "--size", "120x160", "--seed", "5"]) == 0  # fmt: skip
+    for name in ("000000.rgb.png", "000001.panoptic.png", "000001.json"):
+        assert (tmp_path / "frames" / name).read_bytes() == (dataset / "frames" / name).read_bytes()
