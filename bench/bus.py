@@ -106,7 +106,9 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             timings: dict[str, float] = {}
             codec_us = _codec_costs(frame, det)
 
-            print(f"rgbd: {len(frame_bytes) / 1e6:.2f} MB per frame, {args.frames} frames each way, paced at {args.fps} Hz")
+            print(
+                f"rgbd: {len(frame_bytes) / 1e6:.2f} MB per frame, {args.frames} frames each way, paced at {args.fps} Hz"
+            )
             period = 1.0 / args.fps
             for path in ("raw", "typed"):
                 t0 = time.perf_counter()
@@ -165,8 +167,13 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     result["burst_received"] = {p: len(lat[f"{p}:burst"]) for p in ("raw", "typed")}
     result["rgbd_fps"] = burst_fps["typed"]
     result["rgbd_overhead_ratio"] = burst_fps["raw"] / burst_fps["typed"] if burst_fps["typed"] else float("inf")
-    result["rgbd_codec_share_of_raw_latency"] = (codec_us["rgbd_encode"] + codec_us["rgbd_decode"]) / 1000 / max(
-        result["rgbd_p50_ms"]["raw"], 1e-9  # type: ignore[index]
+    result["rgbd_codec_share_of_raw_latency"] = (
+        (codec_us["rgbd_encode"] + codec_us["rgbd_decode"])
+        / 1000
+        / max(
+            result["rgbd_p50_ms"]["raw"],
+            1e-9,  # type: ignore[index]
+        )
     )
     return result
 
