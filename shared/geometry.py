@@ -126,7 +126,7 @@ def backproject(camera: CameraInfo, u: NDArray[np.floating], v: NDArray[np.float
     return np.stack([x, y, z], axis=-1)
 
 
-def decode_depth(encoding: str, data: bytes, width: int, height: int, depth_scale: float) -> F32:
+def decode_depth(encoding: str, data: bytes | memoryview, width: int, height: int, depth_scale: float) -> F32:
     """Depth buffer to float32 metres (H, W); no reading (0 or non-finite) becomes NaN."""
     if encoding == "16UC1":
         raw = np.frombuffer(data, dtype="<u2")

@@ -9,7 +9,7 @@ from numpy.typing import NDArray
 U8 = NDArray[np.uint8]
 
 
-def decode_rgb(encoding: str, data: bytes, width: int, height: int) -> U8:
+def decode_rgb(encoding: str, data: bytes | memoryview, width: int, height: int) -> U8:
     """Decode ``rgb8``, ``jpeg`` or ``png`` bytes to an (H, W, 3) uint8 RGB array.
 
     Raises ValueError naming the problem for unknown encodings, corrupt or truncated
