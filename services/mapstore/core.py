@@ -69,6 +69,7 @@ class _Track:
     id: str | None = None
     hits: int = 1
     tentative_misses: int = 0
+    miss_streak: int = 0  # consecutive frames expected visible but not detected
     colours: dict[str, float] = field(default_factory=dict)
     held_from: list[float] | None = None
     held_from_room: str | None = None
@@ -89,6 +90,7 @@ class _TrackState(msgspec.Struct, frozen=True):
     id: str | None
     hits: int
     tentative_misses: int
+    miss_streak: int
     colours: dict[str, float]
     held_from: list[float] | None
     held_from_room: str | None
@@ -283,8 +285,12 @@ class MapCore:
             )
             for k, t in enumerate(live):
                 t.logodds = float(lo[k])
-                if t.state == TENTATIVE and vis.visible[k] and not hit[k]:
-                    t.tentative_misses += 1
+                if hit[k]:
+                    t.miss_streak = 0
+                elif vis.visible[k]:
+                    t.miss_streak += 1
+                    if t.state == TENTATIVE:
+                        t.tentative_misses += 1
 
         # -- lifecycle: drop, confirm, go missing, remove, come back
         for t in list(self._tracks.values()):
@@ -433,6 +439,7 @@ class MapCore:
                     id=t.id,
                     hits=t.hits,
                     tentative_misses=t.tentative_misses,
+                    miss_streak=t.miss_streak,
                     colours=dict(t.colours),
                     held_from=t.held_from,
                     held_from_room=t.held_from_room,
@@ -493,6 +500,7 @@ class MapCore:
                 id=ts.id,
                 hits=ts.hits,
                 tentative_misses=ts.tentative_misses,
+                miss_streak=ts.miss_streak,
                 colours=dict(ts.colours),
                 held_from=ts.held_from,
                 held_from_room=ts.held_from_room,
@@ -559,14 +567,20 @@ class MapCore:
             self._held_key = None
 
     def _confirm(self, t: _Track, now: int) -> list[MapEvent]:
-        """A tentative track becomes an object, or is recognised as a missing/removed one that moved here."""
+        """A tentative track becomes an object, or is recognised as one that moved here.
+
+        It is a moved object when a same-label object is ``missing``, or was expected visible and missed in
+        at least as many frames as the tentative track took to confirm, or was removed within the window.
+        """
         s = self.settings
         window_ns = s.moved_window_s * 1e9
         here = self._bank.mean[t.slot]
         best: _Track | None = None
         best_d = np.inf
         for o in self._tracks.values():
-            if o.id is None or o.label != t.label or o.state != "missing":
+            if o.id is None or o.label != t.label or o.state == "held" or o.key == t.key:
+                continue
+            if o.state != "missing" and o.miss_streak < s.confirm_observations:
                 continue
             d = float(np.linalg.norm(self._bank.mean[o.slot] - here))
             if d < best_d:
@@ -605,6 +619,7 @@ class MapCore:
         self._pts_n[old.slot] = n
         old.extent = new.extent.copy()
         old.state = "present"
+        old.miss_streak = 0
         old.logodds = max(new.logodds, self.settings.logodds_init)
         old.last_seen_ns = max(old.last_seen_ns, new.last_seen_ns)
         old.hits += new.hits

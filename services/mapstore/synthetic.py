@@ -1,8 +1,8 @@
 """Synthetic Detections from boxes through a pinhole camera, and the Table-1 centroid noise (tests, benchmarks).
 
-No simulator needed: each object is an axis-aligned box; the renderer z-buffers the boxes (and optional
-unlabelled occluders, e.g. a person) over a constant-depth background, so masks, bboxes, surface points
-and the min-pooled ``depth_coarse`` agree with each other the way perception's output does.
+No simulator needed: each object is an axis-aligned box; the renderer ray-casts every pixel against the
+boxes (and optional unlabelled occluders, e.g. a person) over a constant-depth background, so masks,
+bboxes, visible surface points and the min-pooled ``depth_coarse`` agree the way perception's output does.
 """
 
 from __future__ import annotations
@@ -10,11 +10,10 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from shared.geometry import invert, min_pool_depth, pose_to_list, project
+from shared.geometry import min_pool_depth, pose_to_list
 from shared.masks import encode_mask
 from shared.messages import CameraInfo, DepthCoarse, Detections, Entity, Relation
 
@@ -101,33 +100,6 @@ def default_camera(width: int = 320, height: int = 240) -> CameraInfo:
     return CameraInfo(width=width, height=height, fx=f, fy=f, cx=width / 2.0, cy=height / 2.0)
 
 
-def _corners(b: Box) -> F64:
-    c, h = np.asarray(b.centre), 0.5 * np.asarray(b.size)
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
-    out: F64 = c + signs * h
-    return out
-
-
-def _surface_points(b: Box, eye: F64, rng: np.random.Generator, k: int) -> F64:
-    """``k`` points on the faces of ``b`` that face the camera at ``eye``."""
-    c, h = np.asarray(b.centre), 0.5 * np.asarray(b.size)
-    faces = []
-    for axis in range(3):
-        for sign in (-1.0, 1.0):
-            if sign * (eye[axis] - c[axis]) > h[axis]:
-                faces.append((axis, sign))
-    if not faces:
-        faces = [(0, 1.0)]
-    areas = np.array([np.prod(np.delete(2 * h, a)) for a, _ in faces])
-    pick = rng.choice(len(faces), size=k, p=areas / areas.sum())
-    uvw = rng.uniform(-1.0, 1.0, (k, 3)) * h
-    for i, (axis, sign) in enumerate(faces):
-        sel = pick == i
-        uvw[sel, axis] = sign * h[axis]
-    out: F64 = c + uvw
-    return out
-
-
 @dataclass
 class Renderer:
     """Renders Detections of boxes seen from a camera pose; all randomness from the given rng."""
@@ -157,23 +129,30 @@ class Renderer:
         """
         cam = self.camera
         W, H = cam.width, cam.height
-        T_cam_map = invert(T_map_camera)
+        u, v = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+        rays_cam = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones_like(u)], axis=-1).reshape(-1, 3)
+        rays = rays_cam @ T_map_camera[:3, :3].T  # map frame, unit camera-z: the ray parameter is depth
         eye = T_map_camera[:3, 3]
-        depth = np.full((H, W), self.background_depth_m, dtype=np.float32)
-        owner = np.full((H, W), -1, dtype=np.int64)
-        for i, b in enumerate(boxes):
-            corners = _corners(b)
-            p_cam = corners @ T_cam_map[:3, :3].T + T_cam_map[:3, 3]
-            if np.any(p_cam[:, 2] <= 0.05):
-                continue
-            uv, z = project(cam, p_cam)
-            hull = cv2.convexHull(np.round(uv).astype(np.int32))
-            poly = np.zeros((H, W), dtype=np.uint8)
-            cv2.fillConvexPoly(poly, hull, 1)
-            front = float(z.min())
-            sel = (poly > 0) & (front < depth)
-            depth[sel] = front
-            owner[sel] = i
+        depth_flat = np.full(H * W, self.background_depth_m)
+        owner_flat = np.full(H * W, -1, dtype=np.int64)
+        if boxes:
+            lo = np.asarray([np.asarray(b.centre) - 0.5 * np.asarray(b.size) for b in boxes])
+            hi = np.asarray([np.asarray(b.centre) + 0.5 * np.asarray(b.size) for b in boxes])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv = 1.0 / rays  # (P, 3)
+                t0 = (lo[:, None, :] - eye) * inv[None]  # (B, P, 3) slab entry/exit per axis
+                t1 = (hi[:, None, :] - eye) * inv[None]
+            t_near = np.nanmax(np.minimum(t0, t1), axis=2)
+            t_far = np.nanmin(np.maximum(t0, t1), axis=2)
+            hit = (t_near <= t_far) & (t_far > 0.05)
+            t_hit = np.where(hit, np.maximum(t_near, 0.05), np.inf)
+            nearest = np.argmin(t_hit, axis=0)
+            best = t_hit[nearest, np.arange(H * W)]
+            front = best < depth_flat
+            depth_flat = np.where(front, best, depth_flat)
+            owner_flat = np.where(front, nearest, -1)
+        depth = depth_flat.reshape(H, W).astype(np.float32)
+        owner = owner_flat.reshape(H, W)
         entities: list[Entity] = []
         index_of: dict[str, int] = {}
         for i, b in enumerate(boxes):
@@ -186,7 +165,9 @@ class Renderer:
             ys, xs = np.nonzero(mask)
             err = noise(rng, 1)[0] if noise is not None else np.zeros(3)
             centroid = np.asarray(b.centre) + err
-            pts = _surface_points(b, eye, rng, self.points_per_entity) + err
+            pick = rng.choice(area, size=min(area, self.points_per_entity), replace=False)
+            flat = ys[pick] * W + xs[pick]
+            pts = eye + rays[flat] * depth_flat[flat][:, None] + err  # the visible surface, shifted like the centroid
             idx = len(entities)
             index_of[b.id] = idx
             entities.append(

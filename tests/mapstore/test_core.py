@@ -1,0 +1,234 @@
+"""MapCore end to end on synthetic frames: confirmation, events ↔ snapshot, removal vs occlusion, moves, holding."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from services.mapstore.core import MapCore, replay
+from services.mapstore.settings import CoreSettings, FilterMode
+from services.mapstore.synthetic import Box, Renderer, look_at
+from shared.geometry import make_transform, pose_to_list, rot_z
+from shared.messages import Detections, MapEvent, RobotState, Room
+
+TABLE = Box("table", "table", (2.0, 2.0, 0.4), (1.2, 0.8, 0.8), "brown")
+BOTTLE = Box("bottle", "bottle", (2.2, 2.0, 0.9), (0.07, 0.07, 0.2), "blue")
+CUP = Box("cup", "cup", (1.7, 2.1, 0.85), (0.08, 0.08, 0.1), "white")
+EYE = (0.4, 0.8, 1.5)
+AT = (2.0, 2.0, 0.7)
+STEP_NS = 200_000_000
+
+
+class Scene:
+    """Feeds rendered frames from a camera swaying around EYE into a MapCore; keeps every event."""
+
+    def __init__(self, core: MapCore, seed: int) -> None:
+        self.core = core
+        self.rng = np.random.default_rng(seed)
+        self.renderer = Renderer()
+        self.k = 0
+        self.events: list[MapEvent] = []
+
+    def frame(self, boxes: Sequence[Box], relations: Sequence[tuple[str, str, str, float]] = ()) -> list[MapEvent]:
+        sway = 0.15 * np.sin(0.7 * self.k)
+        T = look_at([EYE[0], EYE[1] + sway, EYE[2]], AT)
+        det = self.renderer.render(boxes, T, self.rng, seq=self.k, stamp_ns=self.k * STEP_NS, relations=relations)
+        return self.feed(det)
+
+    def feed(self, det: Detections) -> list[MapEvent]:
+        ev = self.core.apply_detections(det)
+        self.k += 1
+        self.events += ev
+        return ev
+
+    def state(self, xy: tuple[float, float], yaw: float, holding: str | None) -> list[MapEvent]:
+        T = make_transform(rot_z(yaw), [xy[0], xy[1], 0.0])
+        ev = self.core.apply_state(
+            RobotState(robot="r1", stamp_ns=self.k * STEP_NS, T_map_base=pose_to_list(T), holding=holding)
+        )
+        self.k += 1
+        self.events += ev
+        return ev
+
+    def obj(self, label: str):
+        objs = [o for o in self.core.snapshot().objects if o.label == label]
+        assert len(objs) == 1, objs
+        return objs[0]
+
+
+@pytest.fixture(params=[FilterMode.ROBUST, FilterMode.PAPER, FilterMode.NONE], ids=lambda m: m.value)
+def mode(request: pytest.FixtureRequest) -> FilterMode:
+    return FilterMode(request.param)
+
+
+def make(rooms: list[Room], seed: int, **kw: object) -> Scene:
+    settings = CoreSettings(**kw)  # type: ignore[arg-type]
+    return Scene(MapCore(rooms, settings, np.random.default_rng(seed)), seed)
+
+
+def test_objects_confirm_and_events_replay_to_the_snapshot(rooms: list[Room], seed: int, mode: FilterMode) -> None:
+    sc = make(rooms, seed, filter_mode=mode)
+    first = sc.frame([TABLE, BOTTLE, CUP])
+    assert [e for e in first if e.kind == "object_added"] == []  # tentative after one observation
+    for _ in range(8):
+        sc.frame([TABLE, BOTTLE, CUP], relations=[("bottle", "on", "table", 0.9)])
+    snap = sc.core.snapshot()
+    assert sorted(o.id for o in snap.objects) == ["bottle-1", "cup-1", "table-1"]
+    for o, box in ((sc.obj("bottle"), BOTTLE), (sc.obj("cup"), CUP), (sc.obj("table"), TABLE)):
+        assert np.linalg.norm(np.asarray(o.position) - box.centre) < 0.05, (mode, o)
+        assert o.room == "kitchen" and o.state == "present" and o.attributes == {"colour": box.colour}
+    revs = [e.revision for e in sc.events]
+    assert revs == list(range(1, len(revs) + 1)) and snap.revision == revs[-1]
+    objects, relations = replay(sc.events)
+    assert objects == {o.id: o for o in snap.objects}
+    assert relations == {(r.subject, r.predicate, r.object): r for r in snap.relations}
+    keys = set(relations)
+    assert ("bottle-1", "on", "table-1") in keys and ("cup-1", "on", "table-1") in keys
+    assert ("bottle-1", "in", "kitchen") in keys
+
+
+def test_a_spurious_detection_creates_no_object(rooms: list[Room], seed: int) -> None:
+    sc = make(rooms, seed)
+    sc.frame([TABLE, BOTTLE])
+    for _ in range(6):
+        sc.frame([TABLE])
+    assert [o.label for o in sc.core.snapshot().objects] == ["table"]
+    assert not any(e.kind == "object_added" and e.payload.label == "bottle" for e in sc.events)  # type: ignore[union-attr]
+    assert sc.core.track_count() == 1
+
+
+def test_vanished_object_is_removed_but_an_occluded_one_is_kept(rooms: list[Room], seed: int) -> None:
+    sc = make(rooms, seed)
+    for _ in range(5):
+        sc.frame([TABLE, BOTTLE, CUP])
+    person = Box("person", None, (1.3, 1.75, 0.9), (0.3, 0.3, 1.8))  # between the camera and the cup only
+    removed_at = None
+    for k in range(25):
+        ev = sc.frame([TABLE, CUP, person])  # the bottle is gone; the cup is hidden behind the person
+        if removed_at is None and any(e.kind == "object_removed" and e.payload.id == "bottle-1" for e in ev):  # type: ignore[union-attr]
+            removed_at = k
+    assert removed_at is not None and removed_at <= 10
+    cup = sc.obj("cup")
+    assert cup.state == "present" and cup.confidence > 0.9
+    assert "bottle-1" not in {o.id for o in sc.core.snapshot().objects}
+
+
+def test_an_object_moved_across_the_table_keeps_its_id(rooms: list[Room], seed: int) -> None:
+    sc = make(rooms, seed)
+    for _ in range(5):
+        sc.frame([TABLE, BOTTLE, CUP])
+    old = sc.obj("bottle")
+    moved = replace(BOTTLE, centre=(1.5, 1.8, 0.9))  # 0.72 m: its old spot stays in view, empty
+    n = 0
+    for n in range(1, 4):  # noqa: B007 - n is read after the loop
+        sc.frame([TABLE, moved, CUP])
+        if np.linalg.norm(np.asarray(sc.obj("bottle").position) - moved.centre) < 0.05:
+            break
+    b = sc.obj("bottle")
+    assert b.id == old.id and n <= 3, (n, b)
+    mv = [e for e in sc.events if e.kind == "object_moved"]
+    assert mv and mv[-1].payload.id == old.id and mv[-1].from_position == old.position  # type: ignore[union-attr]
+    assert [o.label for o in sc.core.snapshot().objects].count("bottle") == 1
+
+
+def test_a_small_move_re_initialises_the_filter(rooms: list[Room], seed: int) -> None:
+    sc = make(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP])
+    nudged = replace(BOTTLE, centre=(2.2, 2.2, 0.9))  # 0.2 m: the masks still overlap
+    for _ in range(3):
+        sc.frame([TABLE, nudged, CUP])
+    b = sc.obj("bottle")
+    assert b.id == "bottle-1" and np.linalg.norm(np.asarray(b.position) - nudged.centre) < 0.05
+
+
+def test_held_object_follows_the_gripper_and_is_placed(rooms: list[Room], seed: int) -> None:
+    sc = make(rooms, seed)
+    for _ in range(5):
+        sc.frame([TABLE, BOTTLE, CUP])
+    start = sc.obj("bottle").position
+    offset = np.asarray(CoreSettings().gripper_offset_base_m)
+    # the robot stands so its gripper is at the bottle, facing +x
+    base = (BOTTLE.centre[0] - offset[0], BOTTLE.centre[1])
+    sc.state(base, 0.0, None)
+    ev = sc.state(base, 0.0, "bottle")
+    held = sc.obj("bottle")
+    assert held.state == "held" and any(e.kind == "object_updated" for e in ev)
+    # walk to the hall, yawed 90°: the gripper is 0.45 m along +y of the base
+    for x in np.linspace(base[0], 6.0, 8):
+        sc.state((float(x), 1.0), np.pi / 2, "bottle")
+    g = np.array([6.0, 1.0 + offset[0], offset[2]])
+    assert np.linalg.norm(np.asarray(sc.obj("bottle").position) - g) < 1e-6
+    assert sc.obj("bottle").room == "hall"
+    ev = sc.state((6.0, 1.0), np.pi / 2, None)
+    placed = sc.obj("bottle")
+    assert placed.state == "present" and placed.id == held.id
+    mv = [e for e in ev if e.kind == "object_moved"]
+    assert mv and mv[0].from_position == start and mv[0].from_room == "kitchen"
+    assert np.linalg.norm(np.asarray(placed.position) - g) < 1e-6
+
+
+def test_the_held_object_seen_in_the_gripper_is_not_a_new_object(rooms: list[Room], seed: int) -> None:
+    sc = make(rooms, seed)
+    for _ in range(5):
+        sc.frame([TABLE, BOTTLE, CUP])
+    offset = np.asarray(CoreSettings().gripper_offset_base_m)
+    base = (BOTTLE.centre[0] - offset[0], BOTTLE.centre[1])
+    sc.state(base, 0.0, "bottle")
+    in_hand = replace(BOTTLE, centre=(BOTTLE.centre[0], BOTTLE.centre[1], offset[2]))
+    for _ in range(5):
+        sc.frame([TABLE, CUP, in_hand])
+    assert [o.id for o in sc.core.snapshot().objects if o.label == "bottle"] == ["bottle-1"]
+    assert sc.obj("bottle").state == "held"
+
+
+def test_export_import_resumes_the_same_map(rooms: list[Room], seed: int) -> None:
+    sc = make(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP], relations=[("bottle", "on", "table", 0.9)])
+    data = sc.core.export_state()
+    back = MapCore.import_state(data, rooms, CoreSettings(), np.random.default_rng(seed + 1))
+    assert back.snapshot() == sc.core.snapshot()
+    assert back.revision == sc.core.revision
+    sc2 = Scene(back, seed + 2)
+    sc2.k = sc.k
+    for _ in range(4):
+        sc2.frame([TABLE, BOTTLE, CUP], relations=[("bottle", "on", "table", 0.9)])
+    assert not any(e.kind in ("object_added", "object_removed") for e in sc2.events)
+    assert sorted(o.id for o in back.snapshot().objects) == ["bottle-1", "cup-1", "table-1"]
+    with pytest.raises(Exception):  # noqa: B017 - msgspec raises its own DecodeError
+        MapCore.import_state(b"not msgpack", rooms, CoreSettings(), np.random.default_rng(0))
+
+
+def test_remove_object_admin(rooms: list[Room], seed: int) -> None:
+    sc = make(rooms, seed)
+    for _ in range(4):
+        sc.frame([TABLE, BOTTLE])
+    ev = sc.core.remove_object("bottle-1")
+    assert ev[0].kind == "object_removed" and ev[0].payload.id == "bottle-1"  # type: ignore[union-attr]
+    assert all(e.kind == "relation_removed" for e in ev[1:]) and len(ev) >= 2
+    assert sc.core.remove_object("bottle-1") == []
+    assert [o.id for o in sc.core.snapshot().objects] == ["table-1"]
+    assert all("bottle-1" not in (r.subject, r.object) for r in sc.core.snapshot().relations)
+
+
+def test_stuff_low_scores_and_far_entities_are_ignored(rooms: list[Room], seed: int) -> None:
+    sc = make(rooms, seed, min_score=0.95)  # the renderer scores 0.9
+    for _ in range(4):
+        sc.frame([TABLE, BOTTLE])
+    assert sc.core.snapshot().objects == []
+    sc = make(rooms, seed)
+    floor = Box("floor", "floor", (2.0, 2.0, -0.05), (3.0, 3.0, 0.1))
+    for _ in range(4):
+        sc.frame([floor])
+    assert sc.core.snapshot().objects == []
+
+
+def test_snapshot_stamp_comes_from_the_clock(rooms: list[Room]) -> None:
+    core = MapCore(rooms, CoreSettings(), np.random.default_rng(0), clock_ns=lambda: 123)
+    snap = core.snapshot()
+    assert snap.stamp_ns == 123 and snap.revision == 0 and snap.rooms == sorted(rooms, key=lambda r: r.id)
+    assert core.shortest_room_path("kitchen", "study") == ["kitchen", "hall", "study"]

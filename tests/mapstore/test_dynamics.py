@@ -1,0 +1,92 @@
+"""Missing-object reasoning: in view, occluded by nearer depth, or visible and therefore expected."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.mapstore.association import Grid
+from services.mapstore.dynamics import VisibilityParams, coarse_depth, expected_visibility, probability, update_logodds
+from services.mapstore.synthetic import Box, Renderer, look_at
+from shared.geometry import invert, pose_from_list
+
+PARAMS = VisibilityParams(
+    min_range_m=0.2, max_range_m=6.0, image_margin_px=8.0, occlusion_margin_m=0.05, min_unoccluded_fraction=0.5
+)
+TARGET = Box("b", "bottle", (2.0, 0.0, 0.6), (0.08, 0.08, 0.2))
+
+
+def _visibility(boxes: list[Box], eye: list[float], rng: np.random.Generator, track_at: tuple[float, float, float]):
+    """Visibility of a track at ``track_at`` (a 3x3x3 lattice of TARGET's size there) in a frame of ``boxes``."""
+    r = Renderer()
+    T = look_at(eye, [2.0, 0.0, 0.6])
+    det = r.render(boxes, T, rng)
+    lattice = np.stack(np.meshgrid(*[np.linspace(-0.5, 0.5, 3)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    pts = (np.asarray(track_at) + lattice * np.asarray(TARGET.size))[None]
+    grid = Grid(det.depth_coarse.height, det.depth_coarse.width, det.depth_coarse.factor)
+    return expected_visibility(
+        det.camera,
+        invert(pose_from_list(det.T_map_camera)),
+        np.asarray([track_at]),
+        pts,
+        np.ones(pts.shape[:2], bool),
+        np.array([0.2]),
+        coarse_depth(det.depth_coarse),
+        grid,
+        PARAMS,
+    )
+
+
+def test_an_empty_spot_in_view_is_visible(rng: np.random.Generator) -> None:
+    v = _visibility([], [0.0, 0.0, 1.0], rng, TARGET.centre)
+    assert v.in_view[0] and v.visible[0] and not v.occluded[0]
+
+
+def test_an_object_present_is_visible(rng: np.random.Generator) -> None:
+    v = _visibility([TARGET], [0.0, 0.0, 1.0], rng, TARGET.centre)
+    assert v.visible[0]
+
+
+def test_a_person_in_front_occludes(rng: np.random.Generator) -> None:
+    person = Box("p", None, (1.0, 0.0, 0.9), (0.4, 0.5, 1.8))
+    v = _visibility([person], [0.0, 0.0, 1.0], rng, TARGET.centre)
+    assert v.in_view[0] and v.occluded[0] and not v.visible[0]
+
+
+def test_behind_the_camera_or_beyond_range_is_not_in_view(rng: np.random.Generator) -> None:
+    v = _visibility([], [1.0, 0.0, 1.0], rng, (0.0, 0.0, 0.6))  # a spot behind the camera
+    assert not v.in_view[0] and not v.visible[0]
+    v = _visibility([], [-6.0, 0.0, 1.0], rng, TARGET.centre)  # 8 m away
+    assert not v.in_view[0]
+
+
+def test_no_depth_reading_says_nothing() -> None:
+    from services.mapstore.synthetic import default_camera
+
+    cam = default_camera()
+    T_cam_map = invert(look_at([0.0, 0.0, 1.0], [2.0, 0.0, 1.0]))
+    grid = Grid(cam.height // 8, cam.width // 8, 8)
+    v = expected_visibility(
+        cam,
+        T_cam_map,
+        np.array([[2.0, 0.0, 1.0]]),
+        np.array([[[2.0, 0.0, 1.0]]]),
+        np.ones((1, 1), bool),
+        np.array([0.1]),
+        np.zeros((grid.rows, grid.cols), np.float32),
+        grid,
+        PARAMS,
+    )
+    assert v.in_view[0] and not v.visible[0]
+
+
+def test_logodds_hits_misses_and_cap() -> None:
+    lo = update_logodds(
+        np.array([0.0, 0.0, 2.4, 0.0]),
+        np.array([True, False, True, True]),
+        np.array([False, True, False, True]),
+        0.85,
+        0.6,
+        2.5,
+    )
+    np.testing.assert_allclose(lo, [0.85, -0.6, 2.5, 0.85])  # a hit outweighs a simultaneous miss
+    assert float(probability(0.0)) == 0.5
