@@ -1,16 +1,135 @@
-"""``timesight planner``: holds its liveliness token until its issue lands the real service."""
+"""``timesight planner``: wires the task planner, executor, HTTP API, mapstore client and robot link."""
 
 from __future__ import annotations
 
 import argparse
+import logging
+import threading
+from contextlib import ExitStack
+from typing import Any
 
-from services.runtime import add_common_arguments, idle, run_service, settings_from_args
-from shared.config import CommonSettings
+import uvicorn
+
+from services.planner.api import PlannerCore, create_app
+from services.planner.clients import HttpMapClient, ZenohRobotLink
+from services.planner.executor import Executor, ExecutorConfig
+from services.planner.explainer import Explainer, RulesExplainer
+from services.planner.llm import ChatClient, LLMExplainer, OpenAIBackend
+from services.planner.planning import Backend, TaskPlanner, Uncertainty
+from services.planner.rules import RulesBackend
+from services.planner.settings import BackendKind, PlannerSettings
+from services.planner.skill_planner import Geometry, SkillPlanner
+from services.planner.store import TaskStore
+from services.planner.tasks import TaskBook
+from services.runtime import add_common_arguments, run_service, settings_from_args
+from shared.bus import Bus
+from shared.topics import ACTION_FEEDBACK, ACTION_RESULT, MAP_EVENTS, STATE
+
+log = logging.getLogger("timesight.planner")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_common_arguments(parser)
+    parser.add_argument("--backend", choices=[b.value for b in BackendKind], help="task-planner backend")
+    parser.add_argument("--map-url", help="the mapstore's HTTP base URL")
+    parser.add_argument("--host", help="HTTP bind address")
+    parser.add_argument("--port", type=int, help="HTTP port")
+    parser.add_argument("--db", help="SQLite file for tasks")
+    parser.add_argument("--llm-url", help="OpenAI-compatible base URL, e.g. http://127.0.0.1:8080/v1")
+    parser.add_argument("--llm-model", help="model name sent to the LLM endpoint")
+    parser.add_argument("--user-position", type=float, nargs=2, metavar=("X", "Y"), help="map-frame x y of the user")
+
+
+def overrides(args: argparse.Namespace) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for flag, key in (("backend", "backend"), ("map_url", "map_url"), ("host", "host"), ("port", "port"),
+                      ("db", "db_path")):  # fmt: skip
+        if getattr(args, flag, None) is not None:
+            out[key] = getattr(args, flag)
+    llm = {k: v for k, v in (("url", args.llm_url), ("model", args.llm_model)) if v is not None}
+    if llm:
+        out["llm"] = llm
+    if args.user_position is not None:
+        out["user_position"] = list(args.user_position)
+    return out
+
+
+def make_chat_client(settings: PlannerSettings) -> ChatClient:
+    llm = settings.llm
+    return ChatClient(
+        llm.url,
+        llm.model,
+        llm.api_key,
+        llm.timeout_s,
+        llm.retries,
+        llm.response_format,
+        llm.temperature,
+        llm.max_tokens,
+    )
+
+
+def make_backend(settings: PlannerSettings) -> tuple[Backend, Explainer]:
+    """The configured task-planner backend and explainer."""
+    rules_explainer: Explainer = RulesExplainer()
+    if settings.backend == BackendKind.OPENAI:
+        client = make_chat_client(settings)
+        explainer = LLMExplainer(client) if settings.llm.explain else rules_explainer
+        return OpenAIBackend(client), explainer
+    rules: Backend = RulesBackend()
+    return rules, rules_explainer
+
+
+def build_core(settings: PlannerSettings, map_source: Any, robot: Any) -> PlannerCore:
+    """Everything but the transport: book, task planner, skill planner, explainer, executor."""
+    backend, explainer = make_backend(settings)
+    planner = TaskPlanner(
+        backend, settings.max_plan_attempts, Uncertainty(std_m=settings.look_std_m, age_s=settings.look_age_s)
+    )
+    skills = SkillPlanner(
+        Geometry(
+            approach_distance_m=settings.approach_distance_m,
+            reach_m=settings.reach_m,
+            robot_radius_m=settings.robot_radius_m,
+            goal_timeout_s=settings.goal_timeout_s,
+        )
+    )
+    user_xy = (settings.user_position[0], settings.user_position[1]) if len(settings.user_position) >= 2 else None
+    book = TaskBook(TaskStore(settings.db_path))
+    config = ExecutorConfig(
+        max_replans=settings.max_replans,
+        moved_tolerance_m=settings.moved_tolerance_m,
+        result_grace_s=settings.result_grace_s,
+    )
+    executor = Executor(book, planner, skills, explainer, map_source, robot, user_xy, config)
+    return PlannerCore(book, executor, planner, map_source, user_xy, settings.token)
+
+
+def serve(settings: PlannerSettings, bus: Bus, stop: threading.Event) -> None:
+    """Run the planner until ``stop`` is set (blocks)."""
+    with ExitStack() as stack:
+        map_client = HttpMapClient(settings.map_url, settings.map_timeout_s)
+        stack.callback(map_client.close)
+        core = build_core(settings, map_client, ZenohRobotLink(bus))
+        executor = core.executor
+        bus.subscribe(ACTION_RESULT, executor.post)
+        bus.subscribe(ACTION_FEEDBACK, executor.post)
+        bus.subscribe(STATE, executor.post)
+        bus.subscribe(MAP_EVENTS, executor.post)
+        worker = threading.Thread(target=executor.run, args=(stop,), name="planner-executor", daemon=True)
+        worker.start()
+        stack.callback(worker.join, 10.0)
+        server = uvicorn.Server(
+            uvicorn.Config(create_app(core), host=settings.host, port=settings.port, log_level=settings.log_level)
+        )
+        http = threading.Thread(target=server.run, name="planner-http", daemon=True)
+        http.start()
+        log.info("planner HTTP on http://%s:%d (backend %s)", settings.host, settings.port, settings.backend.value)
+        stop.wait()
+        server.should_exit = True
+        http.join(10.0)
+        executor.wake()
 
 
 def main(args: argparse.Namespace) -> int:
-    return run_service("planner", settings_from_args(CommonSettings, "planner", args), idle)
+    settings = settings_from_args(PlannerSettings, "planner", args, overrides(args))
+    return run_service("planner", settings, lambda bus, stop: serve(settings, bus, stop))

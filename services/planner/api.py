@@ -1,0 +1,186 @@
+"""FastAPI routes over the planner: tasks, their events (SSE), cancel, skills, health and metrics."""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import time
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+from typing import Annotated, Any
+
+import msgspec
+from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request
+from fastapi.responses import JSONResponse, Response
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from pydantic import BaseModel, Field
+
+from services.planner.executor import Executor
+from services.planner.mapview import MapView, Point2
+from services.planner.planning import TaskPlanner
+from services.planner.ports import MapSource, MapUnavailable
+from services.planner.request import PlanRequest
+from services.planner.skills import plan_schema, skills_json
+from services.planner.tasks import TERMINAL, TaskBook, TaskRecord
+
+
+class MsgspecResponse(JSONResponse):
+    """JSON rendered by msgspec, so Structs (task records) encode directly."""
+
+    def render(self, content: Any) -> bytes:
+        return msgspec.json.encode(content)
+
+
+class TaskRequest(BaseModel):
+    instruction: str = Field(min_length=1, max_length=1000, description="what the robot should do")
+
+
+@dataclass
+class PlannerCore:
+    """What the routes need: the book, the executor, the task planner and the map."""
+
+    book: TaskBook
+    executor: Executor
+    planner: TaskPlanner
+    map_source: MapSource
+    user_xy: Point2 | None
+    token: str = ""
+
+
+class Metrics:
+    """The planner's Prometheus metrics, in a registry of their own."""
+
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry()
+        self.submitted = Counter(
+            "planner_tasks_submitted", "POST /tasks by outcome", ["outcome"], registry=self.registry
+        )
+        self.planning = Histogram(
+            "planner_planning_seconds", "task planning latency", ["backend"], registry=self.registry
+        )
+        self.tasks = Gauge("planner_tasks", "tasks by state", ["state"], registry=self.registry)
+        self.goals = Gauge("planner_goals_sent", "ActionGoals sent since start", registry=self.registry)
+
+
+def create_app(core: PlannerCore) -> FastAPI:
+    """The planner's HTTP API; blocking work (planning, SQLite) runs in threads."""
+    app = FastAPI(title="timesight planner", version="1")
+    metrics = Metrics()
+    app.state.core = core
+    app.state.metrics = metrics
+
+    def authorise(authorization: Annotated[str | None, Header()] = None) -> None:
+        if not core.token:
+            return
+        if not authorization or not authorization.lower().startswith("bearer "):
+            raise HTTPException(401, "a bearer token is required", headers={"WWW-Authenticate": "Bearer"})
+        if not hmac.compare_digest(authorization[7:].strip().encode(), core.token.encode()):
+            raise HTTPException(403, "the bearer token is not valid")
+
+    def task_or_404(task_id: str) -> TaskRecord:
+        task = core.book.get(task_id)
+        if task is None:
+            raise HTTPException(404, f"no task {task_id!r}")
+        return task
+
+    @app.post("/tasks", status_code=202, dependencies=[Depends(authorise)], response_class=MsgspecResponse)
+    async def create_task(body: TaskRequest) -> MsgspecResponse:
+        """Plan an instruction against the current map and queue it; 422 when it cannot be grounded."""
+        return await asyncio.to_thread(_submit, core, metrics, body.instruction)
+
+    @app.get("/tasks", response_class=MsgspecResponse)
+    async def list_tasks(
+        state: str | None = None, limit: Annotated[int, Query(ge=1, le=1000)] = 100
+    ) -> MsgspecResponse:
+        return MsgspecResponse({"tasks": await asyncio.to_thread(core.book.list_tasks, state, limit)})
+
+    @app.get("/tasks/{task_id}", response_class=MsgspecResponse)
+    async def get_task(task_id: str) -> MsgspecResponse:
+        return MsgspecResponse(task_or_404(task_id))
+
+    @app.post("/tasks/{task_id}/cancel", status_code=202, dependencies=[Depends(authorise)])
+    async def cancel_task(task_id: str) -> MsgspecResponse:
+        task = task_or_404(task_id)
+        if task.state in TERMINAL:
+            raise HTTPException(409, f"task {task_id} already ended ({task.state})")
+        return MsgspecResponse(await asyncio.to_thread(core.executor.cancel, task_id), status_code=202)
+
+    @app.get("/tasks/{task_id}/events", response_class=EventSourceResponse)
+    async def task_events(
+        task_id: str,
+        request: Request,
+        last_event_id: Annotated[str | None, Header()] = None,
+        after: int = 0,
+    ) -> AsyncIterator[ServerSentEvent]:
+        """The task's log as Server-Sent Events (id = seq; resumable with Last-Event-ID); ends with the task."""
+        task_or_404(task_id)
+        seq = int(last_event_id) if last_event_id and last_event_id.isdigit() else after
+        while not await request.is_disconnected():
+            events = await asyncio.to_thread(core.book.wait_events, task_id, seq, 1.0)
+            for event in events:
+                seq = event.seq
+                yield ServerSentEvent(raw_data=msgspec.json.encode(event).decode(), event=event.kind, id=str(seq))
+            task = core.book.get(task_id)
+            if not events and task is not None and task.state in TERMINAL:
+                return
+
+    @app.get("/skills")
+    async def skills() -> dict[str, Any]:
+        return {"skills": skills_json(), "plan_schema": plan_schema()}
+
+    @app.get("/healthz")
+    async def healthz() -> dict[str, Any]:
+        return {
+            "status": "ok",
+            "backend": core.planner.backend.name,
+            "robot_state": core.executor.robot_state() is not None,
+        }
+
+    @app.get("/metrics")
+    async def prometheus() -> Response:
+        counts: dict[str, int] = {}
+        for t in core.book.list_tasks(limit=100_000):
+            counts[t.state] = counts.get(t.state, 0) + 1
+        for state in ("queued", "running", "replanning", *sorted(TERMINAL)):
+            metrics.tasks.labels(state).set(counts.get(state, 0))
+        metrics.goals.set(core.executor.goals_sent)
+        return Response(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
+
+    return app
+
+
+def _submit(core: PlannerCore, metrics: Metrics, instruction: str) -> MsgspecResponse:
+    """Blocking: snapshot, plan, create the task, queue it."""
+    try:
+        view = MapView(core.map_source.snapshot(), core.user_xy)
+    except MapUnavailable as e:
+        metrics.submitted.labels("map_unavailable").inc()
+        raise HTTPException(503, f"the map is unavailable: {e}") from e
+    try:
+        prompt = core.map_source.prompt()
+    except MapUnavailable:
+        prompt = None
+    state = core.executor.robot_state()
+    request = PlanRequest(
+        instruction=instruction,
+        view=view,
+        holding=core.executor.holding(view),
+        robot_xy=None if state is None else (state.T_map_base[3], state.T_map_base[7]),
+        map_prompt=prompt,
+    )
+    t0 = time.perf_counter()
+    outcome = core.planner.plan(request)
+    metrics.planning.labels(outcome.backend).observe(time.perf_counter() - t0)
+    metrics.submitted.labels(outcome.status).inc()
+    if outcome.status == "unavailable":
+        raise HTTPException(503, f"the planner backend is unavailable: {outcome.error}")
+    if outcome.status == "failed":
+        raise HTTPException(422, {"reason": outcome.error, "instruction": instruction, "attempts": outcome.attempts})
+    if outcome.status == "clarify":
+        task = core.book.create(instruction, outcome.backend, state="needs_clarification", question=outcome.question)
+        return MsgspecResponse(task, status_code=202)
+    steps = outcome.plan.steps if outcome.plan is not None else []
+    task = core.book.create(instruction, outcome.backend, steps)
+    core.executor.submit(task.id)
+    return MsgspecResponse(task, status_code=202)

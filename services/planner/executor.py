@@ -1,0 +1,476 @@
+"""Executor + Controller: runs tasks step by step, follows results, watches the map, explains and replans.
+
+One worker thread (:meth:`Executor.run`) executes one task at a time, in submission order.
+Everything that arrives from outside (results, feedback, robot state, map events, cancels)
+goes through :meth:`Executor.post` / :meth:`Executor.cancel`, which only record it and wake
+the worker, so Zenoh and HTTP threads never block.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from services.planner.explainer import Explainer, Failure
+from services.planner.mapview import MapView, Point2
+from services.planner.planning import TaskPlanner
+from services.planner.ports import MapSource, MapUnavailable, RobotLink
+from services.planner.request import PlanRequest
+from services.planner.skill_planner import SkillPlanner, SkillPlanningError
+from services.planner.tasks import TERMINAL, StepRecord, TaskBook, TaskRecord
+from shared.messages import ActionFeedback, ActionGoal, ActionResult, MapEvent, MapObject, RobotState
+
+log = logging.getLogger("timesight.planner.executor")
+
+WATCHED_SKILLS = frozenset({"GOTO", "LOOK_AT", "PICK"})
+ARRIVED_M = 0.3  # a navigate goal counts as reached when the base is this close (restart check)
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    """Bounds on execution (seconds, metres)."""
+
+    max_replans: int = 3
+    moved_tolerance_m: float = 0.10
+    result_grace_s: float = 10.0
+    reconcile_s: float = 5.0  # after a restart, how long to wait for the robot to say where it is
+    history_len: int = 2000  # map events kept for the explainer
+
+
+@dataclass
+class _Watch:
+    """The object the running step acts on, and the belief its goal was computed from."""
+
+    object_id: str
+    position: list[float]
+    alert: Failure | None = None
+
+
+class Executor:
+    """Runs tasks from a TaskBook against a map source and a robot link."""
+
+    def __init__(
+        self,
+        book: TaskBook,
+        planner: TaskPlanner,
+        skills: SkillPlanner,
+        explainer: Explainer,
+        map_source: MapSource,
+        robot: RobotLink,
+        user_xy: Point2 | None,
+        config: ExecutorConfig,
+        clock: Callable[[], int] = time.time_ns,
+    ) -> None:
+        self.book = book
+        self.planner = planner
+        self.skills = skills
+        self.explainer = explainer
+        self.map_source = map_source
+        self.robot = robot
+        self.user_xy = user_xy
+        self.config = config
+        self._clock = clock
+        self._cond = threading.Condition()
+        self._queue: deque[str] = deque()
+        self._results: dict[str, ActionResult] = {}
+        self._state: RobotState | None = None
+        self._feedback: ActionFeedback | None = None
+        self._history: deque[MapEvent] = deque(maxlen=config.history_len)
+        self._watch: _Watch | None = None
+        self._approached: dict[str, list[float]] = {}
+        self._holding: str | None = None
+        self._holding_known = False
+        self.goals_sent = 0
+
+    # ------------------------------------------------------------------ from outside
+    def post(self, item: ActionResult | ActionFeedback | RobotState | MapEvent) -> None:
+        """Record a message from the robot or the map and wake the worker (never blocks long)."""
+        with self._cond:
+            if isinstance(item, ActionResult):
+                self._results[item.goal_id] = item
+            elif isinstance(item, RobotState):
+                self._state = item
+            elif isinstance(item, MapEvent):
+                self._history.append(item)
+                self._check_watch(item)
+            elif isinstance(item, ActionFeedback):
+                self._feedback = item
+            self._cond.notify_all()
+
+    def submit(self, task_id: str) -> None:
+        with self._cond:
+            self._queue.append(task_id)
+            self._cond.notify_all()
+
+    def cancel(self, task_id: str) -> TaskRecord:
+        """Ask a task to stop; a queued task is cancelled at once, a running one at its next check."""
+        task = self.book.get(task_id)
+        if task is None:
+            raise KeyError(task_id)
+        if task.state == "queued":
+            with self._cond:
+                if task_id in self._queue:
+                    self._queue.remove(task_id)
+            return self.book.transition(task_id, "cancelled", "cancelled before it started")
+        task = self.book.request_cancel(task_id)
+        with self._cond:
+            self._cond.notify_all()
+        return task
+
+    def robot_state(self) -> RobotState | None:
+        with self._cond:
+            return self._state
+
+    def holding(self, view: MapView) -> str | None:
+        """The map id of the object in the gripper, as the executor knows it."""
+        with self._cond:
+            state = self._state
+        self._sync_holding(view, state)
+        return self._holding
+
+    def history(self) -> list[MapEvent]:
+        with self._cond:
+            return list(self._history)
+
+    # ------------------------------------------------------------------ worker loop
+    def run(self, stop: threading.Event) -> None:
+        """Resume unfinished tasks, then execute submitted ones until ``stop`` is set (blocks)."""
+        resumed = self.book.unfinished()
+        with self._cond:
+            self._queue.extendleft(reversed([t.id for t in resumed if t.id not in self._queue]))
+        while not stop.is_set():
+            with self._cond:
+                if not self._queue:
+                    self._cond.wait(0.2)
+                    continue
+                task_id = self._queue.popleft()
+            task = self.book.get(task_id)
+            if task is None or task.state in TERMINAL:
+                continue
+            try:
+                self._run_task(task, stop)
+            except Exception as e:
+                log.exception("task %s crashed", task_id)
+                current = self.book.get(task_id)
+                if current is not None and current.state not in TERMINAL:
+                    self.book.transition(task_id, "failed", f"planner error: {e}", error=f"planner error: {e}")
+
+    def wake(self) -> None:
+        with self._cond:
+            self._cond.notify_all()
+
+    # -------------------------------------------------------------------- one task
+    def _run_task(self, task: TaskRecord, stop: threading.Event) -> None:
+        self._approached.clear()
+        self._holding_known = False
+        if task.state == "queued":
+            task = self.book.transition(task.id, "running", "started")
+        elif task.state == "replanning" and not self._replan(
+            task.id, Failure("interrupted", "planner restarted while replanning", None, None, self._clock())
+        ):
+            return
+        while not stop.is_set():
+            task = self.book.get(task.id) or task
+            if task.state in TERMINAL:
+                return
+            if task.cancel_requested:
+                self.book.transition(task.id, "cancelled", "cancelled")
+                return
+            pending = [s for s in task.current_steps() if s.status in ("pending", "active")]
+            if not pending:
+                self.book.transition(task.id, "succeeded", "all steps succeeded")
+                return
+            step = pending[0]
+            failure = self._resume_step(task, step) if step.status == "active" else self._run_step(task, step)
+            if failure is None:
+                continue
+            if failure.reason == "cancelled" and (self.book.get(task.id) or task).cancel_requested:
+                self.book.transition(task.id, "cancelled", "cancelled while a goal was running")
+                return
+            if not self._replan(task.id, failure):
+                return
+
+    def _run_step(self, task: TaskRecord, step: StepRecord) -> Failure | None:
+        now = self._clock()
+        try:
+            view = self._view()
+        except MapUnavailable as e:
+            return self._fail_step(task, step, Failure("map_unavailable", str(e), step.to_step(), None, now))
+        state = self.robot_state()
+        robot_xy = None if state is None else (state.T_map_base[3], state.T_map_base[7])
+        self._sync_holding(view, state)
+        holding_label = view.objects[self._holding].label if self._holding in view.objects else None
+        if holding_label is None and state is not None:
+            holding_label = state.holding
+        goal_id = f"{task.id}-p{step.plan}-s{step.index}"
+        moved = self._moved_since_approach(step, view)
+        if moved is not None:
+            return self._fail_step(task, step, moved)
+        try:
+            goal = self.skills.goal(step.to_step(), view, goal_id, robot_xy, holding_label, now)
+        except SkillPlanningError as e:
+            return self._fail_step(task, step, Failure(e.reason, str(e), step.to_step(), None, now))
+        watch = None
+        if step.skill in WATCHED_SKILLS and step.target in view.objects:
+            watch = _Watch(step.target, list(view.objects[step.target].position))
+            if step.skill == "GOTO":
+                self._approached[step.target] = list(view.objects[step.target].position)
+
+        def activate(t: TaskRecord) -> str:
+            s = _find(t, step)
+            s.status, s.goal, s.started_ns = "active", goal, now
+            return f"step {step.index + 1} {step.skill} {step.target}: sent {goal.action} goal {goal_id}"
+
+        self.book.update(task.id, activate, kind="step")  # persisted before sending: a restart knows it may run
+        with self._cond:
+            self._watch = watch
+        self.robot.send_goal(goal)
+        self.goals_sent += 1
+        return self._await(task, step, goal)
+
+    def _await(self, task: TaskRecord, step: StepRecord, goal: ActionGoal) -> Failure | None:
+        """Block until the goal's result, a map alert, a cancel, or the goal's timeout."""
+        deadline = time.monotonic() + goal.timeout_s + self.config.result_grace_s
+        last_progress = -1.0
+        try:
+            while True:
+                with self._cond:
+                    result = self._results.pop(goal.goal_id, None)
+                    alert = self._watch.alert if self._watch else None
+                    feedback = self._feedback
+                    if result is None and alert is None:
+                        self._cond.wait(0.1)
+                if result is not None:
+                    return self._finish(task, step, goal, result)
+                if alert is not None:
+                    self.robot.cancel_goal(goal.goal_id)
+                    self._drain_result(goal.goal_id)
+                    return self._fail_step(task, step, alert, goal)
+                current = self.book.get(task.id)
+                if current is not None and current.cancel_requested:
+                    self.robot.cancel_goal(goal.goal_id)
+                    self._drain_result(goal.goal_id)
+                    return self._fail_step(
+                        task, step, Failure("cancelled", "cancelled by the user", step.to_step(), goal, self._clock())
+                    )
+                if (
+                    feedback is not None
+                    and feedback.goal_id == goal.goal_id
+                    and feedback.progress - last_progress >= 0.1
+                ):
+                    last_progress = feedback.progress
+                    self._record_progress(task, step, feedback)
+                if time.monotonic() > deadline:
+                    self.robot.cancel_goal(goal.goal_id)
+                    return self._fail_step(
+                        task,
+                        step,
+                        Failure("timeout", f"no result within {goal.timeout_s:.0f} s", step.to_step(), goal,
+                                self._clock()),
+                    )  # fmt: skip
+        finally:
+            with self._cond:
+                self._watch = None
+
+    def _drain_result(self, goal_id: str) -> None:
+        """After a cancel, wait briefly for the robot's last word on the goal so it does not linger."""
+        deadline = time.monotonic() + self.config.result_grace_s
+        with self._cond:
+            while goal_id not in self._results and time.monotonic() < deadline:
+                self._cond.wait(0.1)
+            self._results.pop(goal_id, None)
+
+    def _finish(self, task: TaskRecord, step: StepRecord, goal: ActionGoal, result: ActionResult) -> Failure | None:
+        if result.status != "succeeded":
+            return self._fail_step(
+                task, step, Failure(result.reason or result.status, result.message, step.to_step(), goal, self._clock())
+            )
+        self._apply_effect(step)
+
+        def done(t: TaskRecord) -> str:
+            s = _find(t, step)
+            s.status, s.progress, s.finished_ns = "succeeded", 1.0, self._clock()
+            s.reason, s.message = "", result.message
+            return f"step {step.index + 1} {step.skill} {step.target} succeeded"
+
+        self.book.update(task.id, done, kind="step")
+        return None
+
+    def _apply_effect(self, step: StepRecord) -> None:
+        if step.skill == "PICK":
+            self._holding, self._holding_known = step.target, True
+        elif step.skill in ("PLACE", "HANDOVER"):
+            self._holding, self._holding_known = None, True
+
+    def _fail_step(
+        self, task: TaskRecord, step: StepRecord, failure: Failure, goal: ActionGoal | None = None
+    ) -> Failure:
+        status = "cancelled" if failure.reason == "cancelled" else "failed"
+
+        def failed(t: TaskRecord) -> str:
+            s = _find(t, step)
+            s.status, s.reason, s.message, s.finished_ns = status, failure.reason, failure.message, self._clock()  # type: ignore[assignment]
+            if goal is not None and s.goal is None:
+                s.goal = goal
+            return f"step {step.index + 1} {step.skill} {step.target} {status}: {failure.reason} {failure.message}"
+
+        self.book.update(task.id, failed, kind="step")
+        return failure
+
+    def _record_progress(self, task: TaskRecord, step: StepRecord, feedback: ActionFeedback) -> None:
+        def progress(t: TaskRecord) -> str:
+            _find(t, step).progress = feedback.progress
+            return f"step {step.index + 1} {feedback.phase or 'progress'} {feedback.progress:.0%}"
+
+        self.book.update(task.id, progress, kind="feedback")
+
+    # --------------------------------------------------------------- controller
+    def _check_watch(self, event: MapEvent) -> None:
+        """Called with the lock held: does this event invalidate the running step's target?"""
+        watch = self._watch
+        if watch is None or watch.alert is not None or not isinstance(event.payload, MapObject):
+            return
+        obj = event.payload
+        if obj.id != watch.object_id:
+            return
+        if event.kind == "object_removed":
+            watch.alert = Failure("target_vanished", f"{obj.label} {obj.id} left the map", None, None, event.stamp_ns)
+        elif event.kind in ("object_moved", "object_updated") and obj.state != "held":
+            shift = math.dist(obj.position, watch.position)
+            if shift > self.config.moved_tolerance_m:
+                watch.alert = Failure(
+                    "target_moved", f"{obj.label} {obj.id} moved {shift:.2f} m", None, None, event.stamp_ns
+                )
+
+    def _moved_since_approach(self, step: StepRecord, view: MapView) -> Failure | None:
+        """A PICK or LOOK_AT whose object moved after the robot drove up to it would miss."""
+        before = self._approached.get(step.target)
+        obj = view.objects.get(step.target)
+        if step.skill not in ("PICK", "LOOK_AT") or before is None:
+            return None
+        if obj is None:
+            return Failure("target_vanished", f"{step.target} left the map", step.to_step(), None, self._clock())
+        shift = math.dist(obj.position, before)
+        if obj.state != "held" and shift > self.config.moved_tolerance_m:
+            return Failure("target_moved", f"{obj.label} {obj.id} moved {shift:.2f} m", step.to_step(), None,
+                           self._clock())  # fmt: skip
+        return None
+
+    def _replan(self, task_id: str, failure: Failure) -> bool:
+        """Explain the failure and plan again from the current state; False when the task ended."""
+        task = self.book.get(task_id)
+        if task is None:
+            return False
+        step = failure.step or next((s.to_step() for s in reversed(task.steps) if s.status == "failed"), None)
+        failure = Failure(failure.reason, failure.message, step, failure.goal, failure.stamp_ns)
+        try:
+            view = self._view()
+        except MapUnavailable as e:
+            self._end(task, f"{failure.reason}; and the map is unavailable: {e}")
+            return False
+        explanation = self.explainer.explain(failure, view, self.history(), self.robot_state())
+        self.book.add_explanation(task_id, explanation)
+        if explanation.hint == "give_up":
+            self._end(task, explanation.text)
+            return False
+        if task.plans > self.config.max_replans:
+            self._end(task, f"gave up after {self.config.max_replans} replans: {explanation.text}")
+            return False
+        if task.state != "replanning":
+            task = self.book.transition(task_id, "replanning", f"replanning after {failure.reason}")
+        state = self.robot_state()
+        self._sync_holding(view, state)
+        feedback = tuple(f"{e.text} {e.suggestion}" for e in task.explanations)
+        look = frozenset(explanation.objects) if explanation.hint == "look_again" else frozenset()
+        last = next((s.target for s in reversed(task.steps) if s.target in view.objects), None)
+        request = PlanRequest(
+            instruction=task.instruction,
+            view=view,
+            holding=self._holding,
+            robot_xy=None if state is None else (state.T_map_base[3], state.T_map_base[7]),
+            last_object=last,
+            feedback=feedback,
+            look_again=look,
+            map_prompt=self._prompt(),
+        )
+        outcome = self.planner.plan(request)
+        if outcome.status == "ok" and outcome.plan is not None:
+            self.book.add_plan(task_id, outcome.plan.steps)
+            self.book.transition(task_id, "running", f"plan {task.plans + 1} after {failure.reason}")
+            return True
+        if outcome.status == "clarify":
+            self.book.transition(task_id, "needs_clarification", outcome.question or "", question=outcome.question)
+            return False
+        self.book.transition(task_id, "failed", outcome.error or "replanning failed", error=outcome.error)
+        return False
+
+    def _end(self, task: TaskRecord, error: str) -> None:
+        task = self.book.get(task.id) or task
+        if task.state not in TERMINAL:
+            self.book.transition(task.id, "failed", error, error=error)
+
+    # -------------------------------------------------------------- after restart
+    def _resume_step(self, task: TaskRecord, step: StepRecord) -> Failure | None:
+        """A step that was active when the planner stopped: never re-send it; find out how it ended."""
+        goal = step.goal
+        if goal is None:
+            return self._run_step(task, step)
+        self.book.log(task.id, "log", f"resuming: goal {goal.goal_id} may have run while the planner was down")
+        deadline = time.monotonic() + self.config.reconcile_s
+        with self._cond:
+            while goal.goal_id not in self._results and self._state is None and time.monotonic() < deadline:
+                self._cond.wait(0.1)
+            state = self._state
+            result = self._results.pop(goal.goal_id, None)
+        if result is not None:
+            return self._finish(task, step, goal, result)
+        if state is not None and state.busy:
+            return self._await(task, step, goal)
+        if state is not None and _effect_holds(goal, state):
+            self.book.log(task.id, "log", f"goal {goal.goal_id} finished while the planner was down (robot state)")
+            return self._finish(
+                task, step, goal, ActionResult(goal_id=goal.goal_id, status="succeeded", message="confirmed from state")
+            )
+        why = "the robot reports no state" if state is None else "the robot's state does not show its effect"
+        return self._fail_step(task, step, Failure("interrupted", why, step.to_step(), goal, self._clock()))
+
+    # ----------------------------------------------------------------------- helpers
+    def _view(self) -> MapView:
+        return MapView(self.map_source.snapshot(), self.user_xy)
+
+    def _prompt(self) -> str | None:
+        try:
+            return self.map_source.prompt()
+        except MapUnavailable:
+            return None
+
+    def _sync_holding(self, view: MapView, state: RobotState | None) -> None:
+        """What the gripper holds: the executor's own record, else the map's held object, else the label."""
+        if self._holding_known:
+            return
+        held = [o.id for o in view.objects.values() if o.state == "held"]
+        if state is not None and state.holding:
+            same = [h for h in held if view.objects[h].label == state.holding]
+            self._holding = same[0] if same else None
+        else:
+            self._holding = held[0] if held else None
+
+
+def _find(task: TaskRecord, step: StepRecord) -> StepRecord:
+    return next(s for s in task.steps if s.plan == step.plan and s.index == step.index)
+
+
+def _effect_holds(goal: ActionGoal, state: RobotState) -> bool:
+    """Whether the robot's state shows that ``goal`` completed (used only after a restart)."""
+    if goal.action == "pick":
+        return state.holding is not None and state.holding == goal.label
+    if goal.action in ("place", "handover"):
+        return state.holding is None
+    if goal.action == "navigate" and goal.target is not None:
+        return math.hypot(state.T_map_base[3] - goal.target.x, state.T_map_base[7] - goal.target.y) < ARRIVED_M
+    return goal.action == "look_at"

@@ -1,0 +1,60 @@
+"""The planner's settings Struct (TOML section + ``TIMESIGHT_PLANNER__*`` environment)."""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Annotated
+
+import msgspec
+from msgspec import Meta
+
+from shared.config import CommonSettings
+
+PositiveFloat = Annotated[float, Meta(gt=0.0)]
+
+
+class BackendKind(StrEnum):
+    """Which task-planner backend turns instructions into plans."""
+
+    RULES = "rules"
+    OPENAI = "openai"
+
+
+class LLMSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """An OpenAI-compatible chat-completions endpoint (vLLM, Ollama /v1, llama.cpp server, OpenAI)."""
+
+    url: str = "http://127.0.0.1:8080/v1"  # base URL; /chat/completions is appended
+    model: str = "default"
+    api_key: str = ""  # sent as a bearer token when set (env TIMESIGHT_PLANNER__LLM__API_KEY)
+    timeout_s: PositiveFloat = 30.0  # per HTTP request
+    retries: Annotated[int, Meta(ge=0, le=10)] = 2  # extra tries after a timeout or a 5xx/429
+    temperature: Annotated[float, Meta(ge=0.0, le=2.0)] = 0.0
+    max_tokens: Annotated[int, Meta(gt=0)] = 512
+    # "auto" tries json_schema, then llama.cpp's json_object+schema, then plain prompting.
+    response_format: str = "auto"
+    explain: bool = False  # also ask the LLM to phrase failure explanations
+
+
+class PlannerSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """Everything ``timesight planner`` needs; units are in the names."""
+
+    backend: BackendKind = BackendKind.RULES
+    llm: LLMSettings = LLMSettings()
+    map_url: str = "http://127.0.0.1:8081"  # the mapstore's HTTP API
+    host: str = "127.0.0.1"
+    port: Annotated[int, Meta(ge=0, le=65535)] = 8082
+    token: str = ""  # bearer token required by POST /tasks and cancel when set
+    db_path: str = "var/planner.sqlite3"
+    user_position: list[float] = msgspec.field(default_factory=list)  # map-frame x, y of "me" (the user)
+    max_plan_attempts: Annotated[int, Meta(ge=1, le=10)] = 3  # backend tries per plan, errors fed back
+    max_replans: Annotated[int, Meta(ge=0, le=20)] = 3  # per task, after a failure or a moved target
+    look_std_m: PositiveFloat = 0.12  # a PICK target with a larger position std is looked at first
+    look_age_s: PositiveFloat = 120.0  # ... or one last seen longer ago than this
+    moved_tolerance_m: PositiveFloat = 0.10  # a target displaced more than this aborts the step
+    approach_distance_m: PositiveFloat = 0.6  # base-to-object distance of an approach pose
+    reach_m: PositiveFloat = 0.85  # the farthest approach pose accepted for pick and place
+    robot_radius_m: PositiveFloat = 0.25  # clearance from walls and furniture
+    goal_timeout_s: PositiveFloat = 120.0  # per ActionGoal
+    result_grace_s: PositiveFloat = 10.0  # how long past a goal's timeout to wait for its result
+    map_timeout_s: PositiveFloat = 5.0  # HTTP calls to the mapstore
+    history_s: PositiveFloat = 600.0  # how far back the explainer looks in the map's events

@@ -1,0 +1,71 @@
+"""The explainer on each failure reason the robot can produce, and on the map's history."""
+
+from __future__ import annotations
+
+import msgspec
+import pytest
+
+from services.planner.explainer import Failure, RulesExplainer
+from services.planner.skills import Step
+from shared.messages import ActionGoal, MapEvent, RobotState, Target
+from tests.planner.golden import view
+
+IDENTITY = [1.0, 0, 0, 3.0, 0, 1.0, 0, 1.0, 0, 0, 1.0, 0, 0, 0, 0, 1.0]
+
+
+def failure(reason: str, skill: str = "PICK", target: str = "bottle-1", message: str = "") -> Failure:
+    goal = ActionGoal(goal_id="g", action="pick", target=Target(x=1.7, y=2.1, z=0.9), label="bottle")
+    return Failure(reason, message, Step(skill=skill, target=target), goal, view("apartment").now_ns)
+
+
+@pytest.mark.parametrize(
+    ("reason", "skill", "target", "needle", "hint"),
+    [
+        ("no_object_at_target", "PICK", "bottle-1", "within grasp tolerance", "look_again"),
+        ("out_of_reach", "PICK", "bottle-1", "too far", "replan"),
+        ("no_support", "PLACE", "table-1", "no support surface", "other_support"),
+        ("user_not_reachable", "HANDOVER", "user", "not within reach", "replan"),
+        ("no_path", "GOTO", "bottle-1", "no path", "replan"),
+        ("cancelled", "GOTO", "bottle-1", "cancelled", "give_up"),
+        ("invalid_goal", "PICK", "bottle-1", "refused the goal", "give_up"),
+        ("timeout", "GOTO", "kitchen", "no result in time", "replan"),
+        ("something_new", "GOTO", "kitchen", "something_new", "replan"),
+    ],
+)
+def test_each_robot_failure_reason_has_an_explanation_and_a_hint(
+    reason: str, skill: str, target: str, needle: str, hint: str
+) -> None:
+    e = RulesExplainer().explain(failure(reason, skill, target), view("apartment"), [], None)
+    assert needle in e.text and e.hint == hint and e.suggestion and e.reason == reason
+
+
+def test_a_move_in_the_history_explains_a_failed_pick_with_from_and_to_places() -> None:
+    v = view("apartment")
+    bottle = v.objects["bottle-1"]
+    moved = msgspec.structs.replace(bottle, position=[8.7, 2.3, 1.125], room="living")
+    event = MapEvent(
+        revision=101,
+        kind="object_moved",
+        payload=moved,
+        stamp_ns=v.now_ns - 20_000_000_000,
+        from_position=bottle.position,
+        from_room="kitchen",
+    )
+    state = RobotState(robot="r1", stamp_ns=1, T_map_base=IDENTITY, holding=None)
+    e = RulesExplainer().explain(failure("no_object_at_target"), v, [event], state)
+    assert e.text == "The blue bottle was moved from the kitchen table to the living room shelf 20 s ago."
+    assert e.hint == "replan" and e.objects == ["bottle-1"]
+
+
+def test_a_removed_object_suggests_looking_for_another() -> None:
+    v = view("apartment")
+    event = MapEvent(revision=101, kind="object_removed", payload=v.objects["bottle-1"], stamp_ns=v.now_ns)
+    e = RulesExplainer().explain(failure("target_vanished"), v, [event], None)
+    assert "has not been seen at the kitchen table" in e.text and "another bottle" in e.suggestion
+
+
+def test_uncertain_belief_is_quoted_and_the_robot_state_mentioned() -> None:
+    v = view("apartment")
+    state = RobotState(robot="r1", stamp_ns=1, T_map_base=IDENTITY, holding="cup")
+    e = RulesExplainer().explain(failure("no_object_at_target", target="phone-1"), v, [], state)
+    assert "±0.25 m" in e.text and "holding a cup" in e.text

@@ -1,0 +1,60 @@
+"""Task records: the state machine, the event log, and SQLite persistence across a reopen."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from services.planner.explainer import Explanation
+from services.planner.skills import Step
+from services.planner.store import TaskStore
+from services.planner.tasks import TaskBook, TransitionError
+
+STEPS = [Step(skill="GOTO", target="cup-1"), Step(skill="PICK", target="cup-1")]
+
+
+def test_state_machine_allows_the_documented_moves_only(tmp_path: Path) -> None:
+    book = TaskBook(TaskStore(tmp_path / "t.sqlite3"))
+    task = book.create("pick up the cup", "rules", STEPS)
+    assert task.state == "queued" and [s.skill for s in task.current_steps()] == ["GOTO", "PICK"]
+    with pytest.raises(TransitionError):
+        book.transition(task.id, "succeeded")
+    book.transition(task.id, "running")
+    book.transition(task.id, "replanning")
+    book.add_plan(task.id, [Step(skill="GOTO", target="cup-2")])
+    book.transition(task.id, "running")
+    done = book.transition(task.id, "succeeded")
+    assert done.plans == 2 and [s.status for s in done.steps] == ["skipped", "skipped", "pending"]
+    with pytest.raises(TransitionError):
+        book.transition(task.id, "running")
+
+
+def test_tasks_and_events_survive_a_reopen(tmp_path: Path) -> None:
+    path = tmp_path / "t.sqlite3"
+    store = TaskStore(path)
+    book = TaskBook(store)
+    task = book.create("pick up the cup", "rules", STEPS)
+    book.transition(task.id, "running")
+    book.add_explanation(
+        task.id,
+        Explanation(reason="no_path", text="blocked", suggestion="retry", hint="replan", objects=[], stamp_ns=5),
+    )
+    kinds = [e.kind for e in book.events(task.id)]
+    store.close()
+    again = TaskBook(TaskStore(path))
+    loaded = again.get(task.id)
+    assert loaded is not None and loaded.state == "running" and loaded.explanations[0].text == "blocked"
+    assert [e.kind for e in again.events(task.id)] == kinds == ["created", "plan", "state", "explanation"]
+    assert [t.id for t in again.unfinished()] == [task.id]
+    again.log(task.id, "log", "after reopen")
+    assert again.events(task.id)[-1].seq == len(kinds) + 1
+
+
+def test_wait_events_returns_new_events_and_times_out(tmp_path: Path) -> None:
+    book = TaskBook(TaskStore(":memory:"))
+    task = book.create("go to the kitchen", "rules", [Step(skill="GOTO", target="kitchen")])
+    assert [e.seq for e in book.wait_events(task.id, 0, 0.1)] == [1, 2]
+    assert book.wait_events(task.id, 2, 0.05) == []
+    cancelled = book.request_cancel(task.id)
+    assert cancelled.cancel_requested and book.wait_events(task.id, 2, 0.1)[0].message == "cancel requested"
