@@ -12,9 +12,9 @@ NO_ROOM = "(no room)"
 
 def _age(now_ns: int, then_ns: int) -> str:
     s = max(0.0, (now_ns - then_ns) / 1e9)
-    if s < 60:
+    if s < 90:
         return f"{s:.0f}s ago"
-    if s < 3600:
+    if s < 5400:
         return f"{s / 60:.0f}min ago"
     return f"{s / 3600:.1f}h ago"
 

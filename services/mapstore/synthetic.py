@@ -57,12 +57,12 @@ class BleedNoise:
             inlier_std=(float(si[0]), float(si[1]), float(si[2])),
             p_bleed=p_bleed,
             bleed_mean=(float(m[0]), float(m[1]), float(m[2])),
-            bleed_std=tuple(float(v) for v in np.sqrt(var)),  # type: ignore[arg-type]
+            bleed_std=(float(np.sqrt(var[0])), float(np.sqrt(var[1])), float(np.sqrt(var[2]))),
         )
 
     def sample(self, rng: np.random.Generator, n: int) -> F64:
         """(n, 3) errors in metres."""
-        e = rng.standard_normal((n, 3)) * np.asarray(self.inlier_std)
+        e: F64 = rng.standard_normal((n, 3)) * np.asarray(self.inlier_std)
         bleed = rng.random(n) < self.p_bleed
         k = int(bleed.sum())
         e[bleed] += np.asarray(self.bleed_mean) + rng.standard_normal((k, 3)) * np.asarray(self.bleed_std)
