@@ -42,6 +42,10 @@ class ExecutorConfig:
     history_len: int = 2000  # map events kept for the explainer
 
 
+class _Stopped(Exception):
+    """The planner is shutting down mid-goal: leave the task as it is, a restart resumes it."""
+
+
 @dataclass
 class _Watch:
     """The object the running step acts on, and the belief its goal was computed from."""
@@ -86,6 +90,7 @@ class Executor:
         self._holding: str | None = None
         self._holding_known = False
         self.goals_sent = 0
+        self._stop = threading.Event()
 
     # ------------------------------------------------------------------ from outside
     def post(self, item: ActionResult | ActionFeedback | RobotState | MapEvent) -> None:
@@ -140,6 +145,7 @@ class Executor:
     # ------------------------------------------------------------------ worker loop
     def run(self, stop: threading.Event) -> None:
         """Resume unfinished tasks, then execute submitted ones until ``stop`` is set (blocks)."""
+        self._stop = stop
         resumed = self.book.unfinished()
         with self._cond:
             self._queue.extendleft(reversed([t.id for t in resumed if t.id not in self._queue]))
@@ -154,6 +160,9 @@ class Executor:
                 continue
             try:
                 self._run_task(task, stop)
+            except _Stopped:
+                log.info("stopped during task %s; it resumes when the planner restarts", task_id)
+                return
             except Exception as e:
                 log.exception("task %s crashed", task_id)
                 current = self.book.get(task_id)
@@ -245,6 +254,8 @@ class Executor:
                     feedback = self._feedback
                     if result is None and alert is None:
                         self._cond.wait(0.1)
+                if self._stop.is_set():
+                    raise _Stopped
                 if result is not None:
                     return self._finish(task, step, goal, result)
                 if alert is not None:
@@ -281,7 +292,7 @@ class Executor:
         """After a cancel, wait briefly for the robot's last word on the goal so it does not linger."""
         deadline = time.monotonic() + self.config.result_grace_s
         with self._cond:
-            while goal_id not in self._results and time.monotonic() < deadline:
+            while goal_id not in self._results and time.monotonic() < deadline and not self._stop.is_set():
                 self._cond.wait(0.1)
             self._results.pop(goal_id, None)
 
@@ -424,6 +435,8 @@ class Executor:
         deadline = time.monotonic() + self.config.reconcile_s
         with self._cond:
             while goal.goal_id not in self._results and self._state is None and time.monotonic() < deadline:
+                if self._stop.is_set():
+                    raise _Stopped
                 self._cond.wait(0.1)
             state = self._state
             result = self._results.pop(goal.goal_id, None)

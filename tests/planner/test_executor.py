@@ -1,0 +1,210 @@
+"""Executor + controller over a real Zenoh router, a scripted robot peer and the golden-map HTTP stand-in."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from services.planner.clients import HttpMapClient, ZenohRobotLink
+from services.planner.executor import Executor, ExecutorConfig
+from services.planner.explainer import RulesExplainer
+from services.planner.mapview import MapView
+from services.planner.planning import TaskPlanner
+from services.planner.request import PlanRequest
+from services.planner.rules import RulesBackend
+from services.planner.skill_planner import Geometry, SkillPlanner
+from services.planner.store import TaskStore
+from services.planner.tasks import TERMINAL, TaskBook, TaskRecord
+from shared.bus import Bus
+from shared.config import CommonSettings, ZenohSettings
+from shared.messages import MapEvent
+from shared.topics import ACTION_FEEDBACK, ACTION_RESULT, MAP_EVENTS, STATE
+from tests.planner.golden import scene, snapshot
+from tests.planner.map_server import GoldenMapServer
+from tests.planner.robot_peer import ScriptedRobot
+
+pytestmark = pytest.mark.integration
+USER = scene("apartment")["user_xy"]
+
+
+def bus(router: str) -> Bus:
+    return Bus.open(CommonSettings(zenoh=ZenohSettings(mode="client", connect=[router])))
+
+
+class Planner:
+    """The executor wired exactly as service.py does, minus HTTP, on its own Zenoh session."""
+
+    def __init__(self, router: str, map_url: str, db: Path) -> None:
+        self.stack = ExitStack()
+        self.bus = self.stack.enter_context(bus(router))
+        self.map = HttpMapClient(map_url)
+        self.book = TaskBook(TaskStore(db))
+        self.planner = TaskPlanner(RulesBackend())
+        self.executor = Executor(
+            self.book,
+            self.planner,
+            SkillPlanner(Geometry()),
+            RulesExplainer(),
+            self.map,
+            ZenohRobotLink(self.bus),
+            USER,
+            ExecutorConfig(result_grace_s=2.0, reconcile_s=3.0),
+        )
+        for topic in (ACTION_RESULT, ACTION_FEEDBACK, STATE, MAP_EVENTS):
+            self.bus.subscribe(topic, self.executor.post)  # type: ignore[arg-type]
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.executor.run, args=(self.stop,), daemon=True)
+        self.thread.start()
+
+    def submit(self, instruction: str) -> str:
+        view = MapView(self.map.snapshot(), USER)
+        outcome = self.planner.plan(PlanRequest(instruction, view, robot_xy=(3.0, 1.0)))
+        assert outcome.plan is not None, outcome
+        task = self.book.create(instruction, "rules", outcome.plan.steps)
+        self.executor.submit(task.id)
+        return task.id
+
+    def wait(self, task_id: str, until: Callable[[TaskRecord], bool], timeout_s: float = 20.0) -> TaskRecord:
+        deadline = time.monotonic() + timeout_s
+        seq = 0
+        while time.monotonic() < deadline:
+            task = self.book.get(task_id)
+            assert task is not None
+            if until(task):
+                return task
+            events = self.book.wait_events(task_id, seq, 0.2)
+            seq = events[-1].seq if events else seq
+        raise AssertionError(f"task never reached the condition: {self.book.get(task_id)}")
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(10)
+        self.map.close()
+        self.stack.close()
+
+
+@pytest.fixture
+def world(router: str, tmp_path: Path) -> Iterator[dict]:  # type: ignore[type-arg]
+    with GoldenMapServer(snapshot("apartment")) as maps, bus(router) as robot_bus:
+        yield {"router": router, "maps": maps, "robot_bus": robot_bus, "db": tmp_path / "planner.sqlite3"}
+
+
+def ended(task: TaskRecord) -> bool:
+    return task.state in TERMINAL
+
+
+def test_a_delivery_runs_every_goal_with_map_geometry(world: dict) -> None:  # type: ignore[type-arg]
+    robot = ScriptedRobot(world["robot_bus"])
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    try:
+        task = planner.wait(planner.submit("bring me the blue bottle"), ended)
+        assert task.state == "succeeded", task
+        goals = robot.wait_goals(4)
+        assert [g.action for g in goals] == ["navigate", "pick", "navigate", "handover"]
+        bottle = next(o for o in snapshot("apartment").objects if o.id == "bottle-1")
+        assert goals[1].label == "bottle" and goals[1].target is not None
+        assert [goals[1].target.x, goals[1].target.y, goals[1].target.z] == bottle.position
+        assert all(s.status == "succeeded" and s.goal is not None for s in task.steps)
+        assert [e.kind for e in planner.book.events(task.id)].count("step") == 8  # sent + succeeded per step
+    finally:
+        planner.close()
+        robot.close()
+
+
+def test_a_failed_pick_is_explained_and_replanned_with_a_look(world: dict) -> None:  # type: ignore[type-arg]
+    robot = ScriptedRobot(world["robot_bus"], fail={"pick": ["no_object_at_target"]})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    try:
+        task = planner.wait(planner.submit("bring me the blue bottle"), ended)
+        assert task.state == "succeeded" and task.plans == 2, task
+        assert task.explanations[0].reason == "no_object_at_target" and task.explanations[0].hint == "look_again"
+        assert [s.skill for s in task.current_steps()] == ["GOTO", "LOOK_AT", "PICK", "GOTO", "HANDOVER"]
+        assert [g.action for g in robot.goals][2:4] == ["navigate", "look_at"]
+    finally:
+        planner.close()
+        robot.close()
+
+
+def test_a_target_moved_by_someone_aborts_the_goal_and_replans_to_its_new_place(world: dict) -> None:  # type: ignore[type-arg]
+    robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    events = world["robot_bus"].publisher(MAP_EVENTS)
+    try:
+        task_id = planner.submit("bring me the blue bottle")
+        first = robot.wait_goals(1)[0]
+        old = world["maps"].get()
+        bottle = next(o for o in old.objects if o.id == "bottle-1")
+        moved = msgspec.structs.replace(bottle, position=[8.7, 2.3, 1.125], room="living")
+        objects = [moved if o.id == "bottle-1" else o for o in old.objects]
+        world["maps"].set(msgspec.structs.replace(old, revision=old.revision + 1, objects=objects))
+        events.put(
+            MapEvent(
+                revision=old.revision + 1,
+                kind="object_moved",
+                payload=moved,
+                stamp_ns=old.stamp_ns,
+                from_position=bottle.position,
+                from_room="kitchen",
+            )
+        )
+        task = planner.wait(task_id, ended)
+        assert task.state == "succeeded", task
+        assert first.goal_id in robot.cancels
+        assert task.steps[0].status == "cancelled" or task.steps[0].reason == "target_moved"
+        text = task.explanations[0].text
+        assert text.startswith("The blue bottle was moved from the kitchen table to the living room shelf")
+        regoal = next(g for g in robot.goals[1:] if g.action == "navigate")
+        assert regoal.target is not None and abs(regoal.target.x - 8.7) < 0.9 and abs(regoal.target.y - 2.3) < 0.9
+        pick = next(g for g in robot.goals if g.action == "pick")
+        assert pick.target is not None and pick.target.x == 8.7
+    finally:
+        planner.close()
+        robot.close()
+
+
+def test_cancel_stops_the_running_goal(world: dict) -> None:  # type: ignore[type-arg]
+    robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    try:
+        task_id = planner.submit("go to the bedroom")
+        goal = robot.wait_goals(1)[0]
+        planner.executor.cancel(task_id)
+        task = planner.wait(task_id, ended)
+        assert task.state == "cancelled" and goal.goal_id in robot.cancels
+        assert task.steps[0].status == "cancelled"
+        queued = planner.book.create("go to the kitchen", "rules", [])
+        assert planner.executor.cancel(queued.id).state == "cancelled"
+    finally:
+        planner.close()
+        robot.close()
+
+
+def test_a_restarted_planner_does_not_resend_a_goal_the_robot_finished(world: dict, tmp_path: Path) -> None:  # type: ignore[type-arg]
+    robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
+    first = Planner(world["router"], world["maps"].url, world["db"])
+    try:
+        task_id = first.submit("bring me the blue bottle")
+        held = robot.wait_goals(1)[0]
+    finally:
+        first.close()  # the planner goes away while its goal runs
+    robot.release()  # ... and the robot finishes it unobserved
+    deadline = time.monotonic() + 10
+    while robot.busy and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert not robot.busy
+    second = Planner(world["router"], world["maps"].url, world["db"])
+    try:
+        task = second.wait(task_id, ended)
+        assert task.state == "succeeded", task
+        ids = [g.goal_id for g in robot.goals]
+        assert ids.count(held.goal_id) == 1 and len(ids) == len(set(ids)) == 4
+        assert any("finished while the planner was down" in e.message for e in second.book.events(task_id))
+    finally:
+        second.close()
+        robot.close()
