@@ -1,0 +1,156 @@
+"""``timesight planner`` as a process: HTTP API, auth, SSE, 422s, and a SIGKILL restart mid-goal.
+
+The robot is the scripted peer on a real Zenoh router; the map is the golden-map HTTP stand-in
+(tests/planner/map_server.py), to be replaced by the real mapstore in the e2e issue.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from shared.bus import Bus
+from shared.config import CommonSettings, ZenohSettings
+from tests.conftest import free_port, wait_for_port
+from tests.planner.golden import scene, snapshot
+from tests.planner.map_server import GoldenMapServer
+from tests.planner.robot_peer import ScriptedRobot
+
+pytestmark = pytest.mark.integration
+TOKEN = "s3cret"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+class Stack:
+    def __init__(self, spawn: Any, router: str, maps: GoldenMapServer, db: Path) -> None:
+        self.spawn, self.router, self.maps, self.db = spawn, router, maps, db
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.proc = self.start()
+
+    def start(self) -> Any:
+        user = scene("apartment")["user_xy"]
+        args = ["planner", "--connect", self.router, "--map-url", self.maps.url, "--port", str(self.port)]
+        args += ["--db", str(self.db), "--user-position", str(user[0]), str(user[1])]
+        proc = self.spawn(args, env={"TIMESIGHT_PLANNER__TOKEN": TOKEN, "TIMESIGHT_PLANNER__RESULT_GRACE_S": "2"})
+        try:
+            wait_for_port(self.port, 30)
+        except TimeoutError:
+            raise RuntimeError(f"planner did not start:\n{proc.log()}") from None
+        return proc
+
+    def wait_state(self, task_id: str, states: set[str], timeout_s: float = 30.0) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout_s
+        with httpx.Client(base_url=self.url, timeout=5) as http:
+            while time.monotonic() < deadline:
+                task = http.get(f"/tasks/{task_id}").json()
+                if task["state"] in states:
+                    return task  # type: ignore[no-any-return]
+                # follow the SSE stream until something happens (no fixed sleeps)
+                with http.stream("GET", f"/tasks/{task_id}/events", params={"after": 10_000}, timeout=2) as r:
+                    try:
+                        for _ in r.iter_lines():
+                            break
+                    except httpx.ReadTimeout:
+                        pass
+        raise AssertionError(f"task {task_id} never reached {states}:\n{self.proc.log()}")
+
+
+@pytest.fixture
+def stack(spawn: Any, router: str, tmp_path: Path) -> Iterator[tuple[Stack, ScriptedRobot]]:
+    with (
+        GoldenMapServer(snapshot("apartment")) as maps,
+        Bus.open(CommonSettings(zenoh=ZenohSettings(mode="client", connect=[router]))) as robot_bus,
+    ):
+        robot = ScriptedRobot(robot_bus, hold={"navigate"})
+        try:
+            yield Stack(spawn, router, maps, tmp_path / "planner.sqlite3"), robot
+        finally:
+            robot.close()
+
+
+def sse(url: str, task_id: str, headers: dict[str, str] | None = None) -> list[dict[str, str]]:
+    """Every event of a finished task's stream (the stream ends with the task)."""
+    events: list[dict[str, str]] = []
+    current: dict[str, str] = {}
+    with httpx.stream("GET", f"{url}/tasks/{task_id}/events", headers=headers or {}, timeout=10) as r:
+        assert r.headers["content-type"].startswith("text/event-stream")
+        for line in r.iter_lines():
+            if not line:
+                if current:
+                    events.append(current)
+                current = {}
+                continue
+            key, _, value = line.partition(":")
+            current[key] = value.strip()
+    return events
+
+
+def test_http_api_auth_grounding_sse_and_restart(stack: tuple[Stack, ScriptedRobot]) -> None:
+    s, robot = stack
+    http = httpx.Client(base_url=s.url, timeout=10)
+    body = {"instruction": "bring me the blue bottle"}
+    assert http.post("/tasks", json=body).status_code == 401
+    assert http.post("/tasks", json=body, headers={"Authorization": "Bearer nope"}).status_code == 403
+    bad = http.post("/tasks", json={"instruction": "bring me the green bottle"}, headers=AUTH)
+    assert bad.status_code == 422 and "no object matching 'green bottle'" in bad.json()["detail"]["reason"]
+    ask = http.post("/tasks", json={"instruction": "bring me the bottle"}, headers=AUTH)
+    assert ask.status_code == 202 and ask.json()["state"] == "needs_clarification"
+    assert ask.json()["question"].startswith("Which bottle")
+
+    created = http.post("/tasks", json=body, headers=AUTH)
+    assert created.status_code == 202, created.text
+    task_id = created.json()["id"]
+    assert [s["skill"] for s in created.json()["steps"]] == ["GOTO", "PICK", "GOTO", "HANDOVER"]
+    held = robot.wait_goals(1)[0]
+    assert held.action == "navigate" and held.goal_id.startswith(task_id)
+
+    s.proc.kill()  # SIGKILL mid-goal; the robot then finishes the goal unobserved
+    robot.release()
+    deadline = time.monotonic() + 10
+    while robot.busy and time.monotonic() < deadline:
+        time.sleep(0.02)
+    s.proc = s.start()
+    task = s.wait_state(task_id, {"succeeded", "failed"})
+    assert task["state"] == "succeeded", task
+    ids = [g.goal_id for g in robot.goals]
+    assert ids.count(held.goal_id) == 1 and len(ids) == len(set(ids)) == 4
+
+    events = sse(s.url, task_id)
+    kinds = [e["event"] for e in events]
+    assert (
+        kinds[0] == "created"
+        and "state" in kinds
+        and [int(e["id"]) for e in events] == sorted(int(e["id"]) for e in events)
+    )
+    assert json.loads(events[-1]["data"])["message"] == "all steps succeeded"
+    resumed = sse(s.url, task_id, {"Last-Event-ID": events[-3]["id"]})
+    assert [e["id"] for e in resumed] == [e["id"] for e in events[-2:]]
+
+    listed = http.get("/tasks").json()["tasks"]
+    assert {t["id"] for t in listed} >= {task_id, ask.json()["id"]}
+    assert http.post(f"/tasks/{task_id}/cancel", headers=AUTH).status_code == 409
+    assert http.post(f"/tasks/{task_id}/cancel").status_code == 401
+    assert http.get("/tasks/nope").status_code == 404
+    skills = http.get("/skills").json()
+    assert [k["name"] for k in skills["skills"]] == ["GOTO", "LOOK_AT", "PICK", "PLACE", "HANDOVER"]
+    assert http.get("/healthz").json()["backend"] == "rules"
+    metrics = http.get("/metrics").text
+    assert 'planner_tasks{state="succeeded"} 1.0' in metrics
+    http.close()
+
+
+def test_cancel_over_http(stack: tuple[Stack, ScriptedRobot]) -> None:
+    s, robot = stack
+    with httpx.Client(base_url=s.url, timeout=10) as http:
+        task_id = http.post("/tasks", json={"instruction": "go to the bedroom"}, headers=AUTH).json()["id"]
+        goal = robot.wait_goals(1)[0]
+        assert http.post(f"/tasks/{task_id}/cancel", headers=AUTH).status_code == 202
+        task = s.wait_state(task_id, {"cancelled", "failed", "succeeded"})
+    assert task["state"] == "cancelled" and goal.goal_id in robot.cancels
