@@ -278,8 +278,19 @@ class Renderer:
         return t.astype(np.float32), normal, tex
 
     @staticmethod
-    def _texture(scene: Scene, i: int, kind: int, ox: np.float32, oy: np.float32, oz: np.float32, lx: F32, ly: F32,
-                 lz: F32, t: F32, nlz: F32) -> F32:  # fmt: skip
+    def _texture(
+        scene: Scene,
+        i: int,
+        kind: int,
+        ox: np.float32,
+        oy: np.float32,
+        oz: np.float32,
+        lx: F32,
+        ly: F32,
+        lz: F32,
+        t: F32,
+        nlz: F32,
+    ) -> F32:
         """Brightness factor from the primitive's pattern at the hit points (local frame)."""
         amp = float(scene.tex_amplitude[i])
         tex_kind = int(scene.texture[i])

@@ -254,8 +254,15 @@ class _Prims:
         for name in ("kind", "centre", "half", "yaw", "albedo", "segment", "look", "hollow", "occluder"):
             getattr(self, name).extend(getattr(other, name))
 
-    def add_parts(self, parts: Sequence[Part], base: Sequence[float], yaw: float, body: tuple[float, float, float],
-                  segment: int, look: Look) -> tuple[F64, F64]:  # fmt: skip
+    def add_parts(
+        self,
+        parts: Sequence[Part],
+        base: Sequence[float],
+        yaw: float,
+        body: tuple[float, float, float],
+        segment: int,
+        look: Look,
+    ) -> tuple[F64, F64]:
         """Place parts at ``base`` turned by ``yaw``; returns the map-frame AABB (min, max)."""
         c, s = math.cos(yaw), math.sin(yaw)
         lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
@@ -304,40 +311,21 @@ class SceneBuilder:
     def _add_walls(self) -> None:
         a = self.appearance
         height = self.world.wall_height_m
-        for room in self.world.room_specs:
-            rgb = a.wall_rgb.get(room.id, (0.86, 0.85, 0.81))
-            look = Look(Texture.GRAIN, 6.0, 0.03) if not a.random_looks else a.look(f"wall:{room.id}", "wall")
-            poly = _ccw(room.polygon)
-            doors = [d for d in self.world.doors if room.id in d.rooms]
-            for i in range(len(poly)):
-                p0, p1 = poly[i], poly[(i + 1) % len(poly)]
-                edge = p1 - p0
-                length = float(np.linalg.norm(edge))
-                if length < 1e-6:
+        for w in wall_pieces(self.world):
+            rgb = a.wall_rgb.get(w.room, (0.86, 0.85, 0.81))
+            look = Look(Texture.GRAIN, 6.0, 0.03) if not a.random_looks else a.look(f"wall:{w.room}", "wall")
+            if w.door:
+                if height <= DOOR_HEIGHT_M:
                     continue
-                u = edge / length
-                inward = np.array([-u[1], u[0]])
-                cuts: list[tuple[float, float]] = []
-                for d in doors:
-                    q = np.asarray(d.position) - p0
-                    along = float(q @ u)
-                    off = abs(float(q @ inward))
-                    if off < 0.3 and -d.width_m / 2 < along < length + d.width_m / 2:
-                        cuts.append((along - d.width_m / 2, along + d.width_m / 2))
-                pieces = _subtract(0.0, length, cuts)
-                yaw = math.atan2(u[1], u[0])
-                for s0, s1 in pieces:
-                    mid = p0 + u * (s0 + s1) / 2 + inward * WALL_INSET_M
-                    self._static.add(Kind.QUAD, [mid[0], mid[1], height / 2], [(s1 - s0) / 2, 0.0, height / 2], yaw,
-                                     rgb, WALL_ID, look, occluder=True)  # fmt: skip
-                for s0, s1 in cuts:
-                    s0, s1 = max(s0, 0.0), min(s1, length)
-                    if s1 <= s0 or height <= DOOR_HEIGHT_M:
-                        continue
-                    mid = p0 + u * (s0 + s1) / 2 + inward * WALL_INSET_M
-                    zc, hz = (height + DOOR_HEIGHT_M) / 2, (height - DOOR_HEIGHT_M) / 2
-                    self._static.add(Kind.QUAD, [mid[0], mid[1], zc], [(s1 - s0) / 2, 0.0, hz], yaw, rgb, WALL_ID,
-                                     look, occluder=True)  # fmt: skip
+                zc, hz = (height + DOOR_HEIGHT_M) / 2, (height - DOOR_HEIGHT_M) / 2  # the lintel over a door
+            else:
+                zc, hz = height / 2, height / 2
+            mid = (w.start + w.end) / 2 + w.inward * WALL_INSET_M
+            yaw = math.atan2(w.end[1] - w.start[1], w.end[0] - w.start[0])
+            half_width = float(np.linalg.norm(w.end - w.start)) / 2
+            self._static.add(
+                Kind.QUAD, [mid[0], mid[1], zc], [half_width, 0.0, hz], yaw, rgb, WALL_ID, look, occluder=True
+            )
 
     def _add_furniture(self) -> None:
         next_id = WALL_ID + 1
@@ -424,6 +412,44 @@ class SceneBuilder:
 
 def _t(v: F64) -> tuple[float, float, float]:
     return (float(v[0]), float(v[1]), float(v[2]))
+
+
+@dataclass(frozen=True)
+class WallPiece:
+    """A straight piece of a room's wall on its polygon edge (map frame x, y); ``door`` marks an opening."""
+
+    room: str
+    start: F64  # (2,)
+    end: F64  # (2,)
+    inward: F64  # (2,) unit normal into the room
+    door: bool
+
+
+def wall_pieces(world: World) -> list[WallPiece]:
+    """Every room's walls, split where a door cuts them; door openings are pieces with ``door=True``."""
+    out: list[WallPiece] = []
+    for room in world.room_specs:
+        poly = _ccw(room.polygon)
+        doors = [d for d in world.doors if room.id in d.rooms]
+        for i in range(len(poly)):
+            p0, p1 = poly[i], poly[(i + 1) % len(poly)]
+            length = float(np.linalg.norm(p1 - p0))
+            if length < 1e-6:
+                continue
+            u = (p1 - p0) / length
+            inward = np.array([-u[1], u[0]])
+            cuts: list[tuple[float, float]] = []
+            for d in doors:
+                q = np.asarray(d.position) - p0
+                along = float(q @ u)
+                if abs(float(q @ inward)) < 0.3 and -d.width_m / 2 < along < length + d.width_m / 2:
+                    cuts.append((max(along - d.width_m / 2, 0.0), min(along + d.width_m / 2, length)))
+            for s0, s1 in _subtract(0.0, length, cuts):
+                out.append(WallPiece(room.id, p0 + u * s0, p0 + u * s1, inward, False))
+            for s0, s1 in cuts:
+                if s1 > s0:
+                    out.append(WallPiece(room.id, p0 + u * s0, p0 + u * s1, inward, True))
+    return out
 
 
 def _subtract(start: float, end: float, cuts: list[tuple[float, float]]) -> list[tuple[float, float]]:

@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 from pathlib import Path
+from typing import Any
 
+from services.robotsim.bridge import Bridge
 from services.robotsim.export import ExportOptions, Progress, export
-from services.runtime import add_common_arguments, idle, run_service, settings_from_args
-from shared.config import CommonSettings
+from services.robotsim.settings import SimSettings
+from services.runtime import add_common_arguments, run_service, settings_from_args
+from shared.bus import Bus
 from shared.lifecycle import setup_logging
-from shared.world import shipped_worlds
+from shared.world import WorldError, load_world, shipped_worlds
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -25,7 +29,10 @@ def _size(text: str) -> tuple[int, int]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_common_arguments(parser)
-    parser.add_argument("--world", help=f"world name ({', '.join(shipped_worlds())}) or file")
+    parser.add_argument("--world", help=f"world name ({', '.join(shipped_worlds())}) or file (setting: world)")
+    parser.add_argument("--seed", type=int, help="random seed of the people and the sensor (setting: seed)")
+    parser.add_argument("--time-scale", type=float, help="simulated seconds per wall second (setting: time_scale)")
+    parser.add_argument("--frame-rate", type=float, help="RGB-D frames per wall second (setting: frame_rate_hz)")
     sub = parser.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
     ex = sub.add_parser("export", help="write a panoptic scene-graph dataset (docs/DATASET.md)")
     ex.add_argument(
@@ -38,15 +45,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ex.add_argument("--frames", type=int, required=True, help="number of frames")
     ex.add_argument("--out", type=Path, required=True, help="output directory")
     ex.add_argument("--size", type=_size, default=(480, 640), help="image size HxW (default 480x640)")
-    ex.add_argument("--seed", type=int, default=0)
+    ex.add_argument("--seed", dest="export_seed", type=int, default=0)
     ex.add_argument("--clean", action="store_true", help="no sensor noise (exact depth, no RGB noise)")
     ex.add_argument("--no-randomise", action="store_true", help="the worlds as written, no domain randomisation")
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.sim_command == "export":
-        return _export(args)
-    return run_service("sim", settings_from_args(CommonSettings, "sim", args), idle)
+    try:
+        if args.sim_command == "export":
+            return _export(args)
+        return _run(args)
+    except WorldError as e:
+        print(f"timesight sim: {e}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    extra: dict[str, Any] = {}
+    for flag, key in (
+        ("world", "world"),
+        ("seed", "seed"),
+        ("time_scale", "time_scale"),
+        ("frame_rate", "frame_rate_hz"),
+    ):
+        if getattr(args, flag) is not None:
+            extra[key] = getattr(args, flag)
+    settings = settings_from_args(SimSettings, "sim", args, extra)
+    world = load_world(settings.world)
+
+    def body(bus: Bus, stop: Any) -> None:
+        Bridge(bus, settings, world).run(stop)
+
+    return run_service("sim", settings, body)
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -59,7 +89,7 @@ def _export(args: argparse.Namespace) -> int:
         frames=args.frames,
         height=args.size[0],
         width=args.size[1],
-        seed=args.seed,
+        seed=args.export_seed,
         noise=not args.clean,
         randomise=not args.no_randomise,
     )

@@ -16,8 +16,22 @@ from shared.vocabulary import CLASSES, COLOURS, PREDICATES, STUFF_CLASSES, THING
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("ds")
-    code = cli_main(["sim", "export", "--world", "apartment,hospital", "--frames", "6", "--out", str(out),
-                     "--size", "120x160", "--seed", "5"])  # fmt: skip
+    code = cli_main(
+        [
+            "sim",
+            "export",
+            "--world",
+            "apartment,hospital",
+            "--frames",
+            "6",
+            "--out",
+            str(out),
+            "--size",
+            "120x160",
+            "--seed",
+            "5",
+        ]
+    )
     assert code == 0
     return out
 
@@ -70,7 +84,24 @@ def test_frames_round_trip(dataset: Path) -> None:
 
 
 def test_same_seed_same_dataset(dataset: Path, tmp_path: Path) -> None:
-    assert cli_main(["sim", "export", "--world", "apartment,hospital", "--frames", "2", "--out", str(tmp_path),
-                     "--size", "120x160", "--seed", "5"]) == 0  # fmt: skip
+    assert (
+        cli_main(
+            [
+                "sim",
+                "export",
+                "--world",
+                "apartment,hospital",
+                "--frames",
+                "2",
+                "--out",
+                str(tmp_path),
+                "--size",
+                "120x160",
+                "--seed",
+                "5",
+            ]
+        )
+        == 0
+    )
     for name in ("000000.rgb.png", "000001.panoptic.png", "000001.json"):
         assert (tmp_path / "frames" / name).read_bytes() == (dataset / "frames" / name).read_bytes()

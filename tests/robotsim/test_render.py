@@ -19,13 +19,19 @@ FORWARD = look_at(EYE, EYE + np.array([1.0, 0.0, 0.0]))  # optical axis along ma
 
 
 def empty_world() -> World:
-    return room_world(furniture=[], objects=[], rooms=[
-        {"id": "hall", "name": "hall", "polygon": [[-2, -10], [10, -10], [10, 10], [-2, 10]]}
-    ])  # fmt: skip
+    return room_world(
+        furniture=[],
+        objects=[],
+        rooms=[{"id": "hall", "name": "hall", "polygon": [[-2, -10], [10, -10], [10, 10], [-2, 10]]}],
+    )
 
 
-def shape(kind: Kind, centre: tuple[float, float, float], half: tuple[float, float, float],
-          rgb: tuple[float, float, float] = (0.9, 0.9, 0.9)) -> Distractor:  # fmt: skip
+def shape(
+    kind: Kind,
+    centre: tuple[float, float, float],
+    half: tuple[float, float, float],
+    rgb: tuple[float, float, float] = (0.9, 0.9, 0.9),
+) -> Distractor:
     """A primitive centred at ``centre`` (map frame)."""
     return Distractor((Part(kind, (0.0, 0.0, 0.0), half),), rgb, centre)
 
