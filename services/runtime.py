@@ -59,13 +59,20 @@ def settings_from_args(cls: type[S], service: str, args: argparse.Namespace, ext
     return load_settings(cls, service, path, overrides=overrides)
 
 
-def run_service(name: str, settings: CommonSettings, body: Callable[[Bus, Any], None]) -> int:
-    """Open the bus, declare ``{prefix}/{robot}/alive/{name}``, run ``body(bus, stop)`` until stopped."""
+def run_service(
+    name: str, settings: CommonSettings, body: Callable[[Bus, Any], None], declare_alive: bool = True
+) -> int:
+    """Open the bus, declare ``{prefix}/{robot}/alive/{name}``, run ``body(bus, stop)`` until stopped.
+
+    The token means "ready": a service whose set-up takes time (loading a model, declaring its
+    subscriptions) passes ``declare_alive=False`` and calls ``bus.declare_alive(name)`` itself once ready.
+    """
     setup_logging(settings.log_level)
     log = logging.getLogger(f"timesight.{name}")
     stop = stop_on_signals()
     with Bus.open(settings) as bus:
-        bus.declare_alive(name)
+        if declare_alive:
+            bus.declare_alive(name)
         log.info(
             "%s up for robot %s (zenoh %s, connect=%s)",
             name,

@@ -15,7 +15,6 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 import msgspec
@@ -150,19 +149,13 @@ def codec_for(cls: type[M]) -> Codec[M]:
 # --------------------------------------------------------------------------------- inbox
 
 
-@dataclass(frozen=True)
-class _Raw:
-    key: str
-    payload: bytes
-    encoding: str
-
-
 class Inbox(Generic[M]):
     """Queue between Zenoh's callback threads and one consumer.
 
     ``capacity=None`` never drops (commands, results, detections); a capacity keeps only the
     newest samples (frames: the latest frame wins, a slow consumer never builds a backlog).
-    Samples are decoded on :meth:`get`, so frames that are overwritten cost no decoding.
+    Samples are decoded on arrival (large byte fields are zero-copy views, so a frame costs a few
+    microseconds), so every malformed sample is counted as such, even one a newer frame would replace.
     """
 
     def __init__(self, name: str, codec: Codec[M], capacity: int | None, metrics: BusMetrics) -> None:
@@ -170,38 +163,35 @@ class Inbox(Generic[M]):
         self._codec = codec
         self._capacity = capacity
         self._metrics = metrics
-        self._items: deque[_Raw] = deque()
+        self._items: deque[M] = deque()
         self._cond = threading.Condition()
         self._closed = False
 
     def push(self, sample: zenoh.Sample) -> None:
-        """Zenoh callback: copy the sample and return at once."""
-        raw = _Raw(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding))
+        """Zenoh callback: decode the sample, queue it and return at once."""
         self._metrics.count_received(self.name)
+        try:
+            msg = self._codec.decode(sample.payload.to_bytes(), str(sample.encoding))
+        except DecodeFailure as e:
+            self._metrics.count_dropped(self.name, e.cause, e.detail)
+            return
         with self._cond:
             if self._capacity is not None and len(self._items) >= self._capacity:
                 self._items.popleft()
                 self._metrics.count_dropped(self.name, "overwritten", "a newer sample replaced it")
-            self._items.append(raw)
+            self._items.append(msg)
             self._cond.notify()
 
     def get(self, timeout: float | None = None) -> M | None:
         """Block up to ``timeout`` s for the next valid message; None on timeout or close."""
         deadline = None if timeout is None else time.monotonic() + timeout
-        while True:
-            with self._cond:
-                while not self._items and not self._closed:
-                    remaining = None if deadline is None else deadline - time.monotonic()
-                    if remaining is not None and remaining <= 0:
-                        return None
-                    self._cond.wait(remaining)
-                if not self._items:
+        with self._cond:
+            while not self._items and not self._closed:
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if remaining is not None and remaining <= 0:
                     return None
-                raw = self._items.popleft()
-            try:
-                return self._codec.decode(raw.payload, raw.encoding)
-            except DecodeFailure as e:
-                self._metrics.count_dropped(self.name, e.cause, e.detail)
+                self._cond.wait(remaining)
+            return self._items.popleft() if self._items else None
 
     def pending(self) -> int:
         with self._cond:

@@ -205,6 +205,8 @@ def maskformer(raw: RawOutputs, vocab: Vocabulary, thresholds: Thresholds) -> Sc
         if not isthing:
             stuff_entity[c] = len(entities)
         entities.append(SGEntity(vocab.class_names[c], c, float(scores[q]), own[k], isthing))
+    if not entities:  # confident queries whose masks are all empty: an empty view
+        return SceneGraph()
 
     subj = entity_of_query[raw.rel_pairs[:, 0]]
     obj = entity_of_query[raw.rel_pairs[:, 1]]
