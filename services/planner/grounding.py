@@ -241,6 +241,10 @@ def matches(ref: Referent, view: MapView) -> list[MapObject]:
     return sorted(found, key=lambda o: o.id)
 
 
+def plural(noun: str) -> str:
+    return noun + "es" if noun.endswith(("s", "x", "ch", "sh")) else noun + "s"
+
+
 def _on_or_in(view: MapView, obj: MapObject, supports: set[str]) -> bool:
     if any(r.predicate in ("on", "inside") and r.object in supports for r in view.relations_of(obj.id)):
         return True
@@ -272,7 +276,7 @@ def ground(ref: Referent, view: MapView, robot_xy: Point2 | None = None) -> MapO
     listed = ", ".join(options[:-1]) + f" or {options[-1]}"
     noun = ref.label or "object"
     raise AmbiguityError(
-        f"{ref.phrase()!r} is ambiguous: {len(found)} {noun}s match",
+        f"{ref.phrase()!r} is ambiguous: {len(found)} {plural(noun)} match",
         f"Which {noun} do you mean: {listed}?",
         [o.id for o in found],
     )

@@ -29,14 +29,15 @@ _CLAUSE_SPLIT = re.compile(r"\s*(?:,\s*and then|,\s*then|\band then\b|\bthen\b|\
 DEST_PREPS = ("to", "onto", "into", "on", "in", "inside", "at")
 _PICK = r"(?:pick up|pick|grab|grasp|lift|collect|take|get)"
 _DELIVER = r"(?:bring|fetch|get|give|hand|pass|take|carry)"
-_PLACE = r"(?:put|place|set|move|take|bring|carry|drop|leave|return|stack|fetch)"
+_PLACE = r"(?P<verb>put|place|set|move|take|bring|carry|drop|leave|return|stack|fetch)"
 _GO = r"(?:go|move|navigate|drive|head|walk|come|return|travel)"
 _LOOK = r"(?:look at|look for|find|locate|check on|check|inspect|search for|where is|where's|show me)"
 
 
 @dataclass(frozen=True)
 class Clause:
-    """One imperative: what to do, with which object phrase and which destination phrase."""
+    """One imperative: what to do, with which object phrase and which destination phrase
+    (for ``place``, ``obj`` holds the unsplit rest and ``dest`` the verb)."""
 
     kind: ClauseKind
     obj: str | None = None
@@ -88,7 +89,7 @@ def _parse_clause(c: str) -> Clause:
             continue
         groups = m.groupdict()
         if kind == "place":
-            return Clause("place", obj=groups["rest"])  # split later, against the map
+            return Clause("place", obj=groups["rest"], dest=groups["verb"])  # split later, against the map
         if fixed == "me":
             return Clause("goto", dest="me")
         return Clause(kind, obj=groups.get("obj"), dest=groups.get("dest"))
@@ -163,7 +164,7 @@ class RulesBackend:
             support = self._nearest_support(obj, request, view)
             self._place(obj, support, state)
         else:
-            self._place_clause(clause.obj or "", state, request, view)
+            self._place_clause(clause.obj or "", clause.dest or "put", state, request, view)
 
     # ------------------------------------------------------------------------- pieces
     def _goto(self, dest: str, state: _State, request: PlanRequest, view: MapView) -> None:
@@ -215,8 +216,10 @@ class RulesBackend:
         state.holding = None
         state.last = obj
 
-    def _place_clause(self, rest: str, state: _State, request: PlanRequest, view: MapView) -> None:
+    def _place_clause(self, rest: str, verb: str, state: _State, request: PlanRequest, view: MapView) -> None:
+        """ "put X on Y": try each split of the rest, "to" first; "bring X on the table" may mean X alone."""
         first_error: GroundingError | None = None
+        ambiguous: AmbiguityError | None = None
         for obj_phrase, dest_phrase in _place_splits(rest):
             try:
                 dest_ref = parse_referent(dest_phrase, view)
@@ -229,15 +232,28 @@ class RulesBackend:
                     return
                 obj = self._object(obj_phrase, state, request, view)
                 support = ground_support(dest_ref, view, request.robot_xy).id
-            except AmbiguityError:
-                raise
+            except AmbiguityError as e:
+                ambiguous = ambiguous or e
+                continue
             except GroundingError as e:
                 first_error = first_error or e
                 continue
             self._pick(obj, state, view)
             self._place(obj, support, state)
             return
-        raise first_error or GroundingError(f"cannot tell what to put where in {rest!r}")
+        if verb in ("bring", "fetch", "take", "carry"):
+            try:
+                whole = self._object(rest, state, request, view)
+            except GroundingError as e:
+                first_error = first_error or e
+            else:
+                self._pick(whole, state, view)
+                if verb != "take":
+                    state.goto(USER)
+                    state.add(Step(skill="HANDOVER", target=USER, object=whole))
+                    state.holding = None
+                return
+        raise ambiguous or first_error or GroundingError(f"cannot tell what to put where in {rest!r}")
 
     def _nearest_support(self, obj: str, request: PlanRequest, view: MapView) -> str:
         xy = request.robot_xy or (view.objects[obj].position[0], view.objects[obj].position[1])
@@ -253,22 +269,29 @@ def _fits(ref: Referent, obj_id: str, view: MapView) -> bool:
     return obj.label == ref.label and (ref.colour is None or obj.attributes.get("colour") == ref.colour)
 
 
-def referents(instruction: str, view: MapView) -> list[Referent]:
-    """The object referents of an instruction the rules grammar can parse (empty when it cannot)."""
+def referents(instruction: str, view: MapView) -> list[list[Referent]]:
+    """The object phrases of an instruction the rules grammar can parse, each as its alternative
+    readings ("put the cup on the table on the desk" splits two ways); empty when it cannot parse."""
     try:
         clauses = parse_command(instruction)
     except GroundingError:
         return []
-    out: list[Referent] = []
+    out: list[list[Referent]] = []
     for clause in clauses:
-        phrases = [clause.obj] if clause.kind != "place" else [s[0] for s in _place_splits(clause.obj or "")[:1]]
+        if clause.kind == "place":
+            phrases = [s[0] for s in _place_splits(clause.obj or "")]
+            if clause.dest in ("bring", "fetch", "take", "carry"):
+                phrases.append(clause.obj or "")
+        else:
+            phrases = [clause.obj or ""]
+        readings: list[Referent] = []
         for phrase in phrases:
-            if not phrase:
-                continue
             try:
-                ref = parse_referent(phrase, view)
+                ref = parse_referent(phrase, view) if phrase else None
             except GroundingError:
                 continue
-            if ref.kind == "object":
-                out.append(ref)
+            if ref is not None and ref.kind == "object":
+                readings.append(ref)
+        if readings:
+            out.append(readings)
     return out

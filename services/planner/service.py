@@ -21,9 +21,13 @@ from services.planner.settings import BackendKind, PlannerSettings
 from services.planner.skill_planner import Geometry, SkillPlanner
 from services.planner.store import TaskStore
 from services.planner.tasks import TaskBook
+from services.planner.worldmap import furniture_boxes
+from services.planner.worldmap import user_xy as world_user_xy
 from services.runtime import add_common_arguments, run_service, settings_from_args
 from shared.bus import Bus
+from shared.config import ConfigError
 from shared.topics import ACTION_FEEDBACK, ACTION_RESULT, MAP_EVENTS, STATE
+from shared.world import WorldError, load_world
 
 log = logging.getLogger("timesight.planner")
 
@@ -37,13 +41,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--db", help="SQLite file for tasks")
     parser.add_argument("--llm-url", help="OpenAI-compatible base URL, e.g. http://127.0.0.1:8080/v1")
     parser.add_argument("--llm-model", help="model name sent to the LLM endpoint")
+    parser.add_argument("--world", help="world file or shipped world name (user position, furniture)")
     parser.add_argument("--user-position", type=float, nargs=2, metavar=("X", "Y"), help="map-frame x y of the user")
 
 
 def overrides(args: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for flag, key in (("backend", "backend"), ("map_url", "map_url"), ("host", "host"), ("port", "port"),
-                      ("db", "db_path")):  # fmt: skip
+                      ("db", "db_path"), ("world", "world")):  # fmt: skip
         if getattr(args, flag, None) is not None:
             out[key] = getattr(args, flag)
     llm = {k: v for k, v in (("url", args.llm_url), ("model", args.llm_model)) if v is not None}
@@ -85,15 +90,17 @@ def build_core(settings: PlannerSettings, map_source: Any, robot: Any) -> Planne
     planner = TaskPlanner(
         backend, settings.max_plan_attempts, Uncertainty(std_m=settings.look_std_m, age_s=settings.look_age_s)
     )
-    skills = SkillPlanner(
-        Geometry(
-            approach_distance_m=settings.approach_distance_m,
-            reach_m=settings.reach_m,
-            robot_radius_m=settings.robot_radius_m,
-            goal_timeout_s=settings.goal_timeout_s,
-        )
+    world = load_world(settings.world) if settings.world else None
+    geometry = Geometry(
+        approach_distance_m=settings.approach_distance_m,
+        reach_m=settings.reach_m,
+        robot_radius_m=settings.robot_radius_m,
+        goal_timeout_s=settings.goal_timeout_s,
     )
-    user_xy = (settings.user_position[0], settings.user_position[1]) if len(settings.user_position) >= 2 else None
+    skills = SkillPlanner(geometry, furniture_boxes(world) if world is not None else None)
+    user_xy = world_user_xy(world) if world is not None else None
+    if len(settings.user_position) >= 2:
+        user_xy = (settings.user_position[0], settings.user_position[1])
     book = TaskBook(TaskStore(settings.db_path))
     config = ExecutorConfig(
         max_replans=settings.max_replans,
@@ -132,4 +139,9 @@ def serve(settings: PlannerSettings, bus: Bus, stop: threading.Event) -> None:
 
 def main(args: argparse.Namespace) -> int:
     settings = settings_from_args(PlannerSettings, "planner", args, overrides(args))
+    if settings.world:
+        try:
+            load_world(settings.world)
+        except WorldError as e:
+            raise ConfigError(f"planner world: {e}") from e
     return run_service("planner", settings, lambda bus, stop: serve(settings, bus, stop))

@@ -45,7 +45,8 @@ class PlannerSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, k
     port: Annotated[int, Meta(ge=0, le=65535)] = 8082
     token: str = ""  # bearer token required by POST /tasks and cancel when set
     db_path: str = "var/planner.sqlite3"
-    user_position: list[float] = msgspec.field(default_factory=list)  # map-frame x, y of "me" (the user)
+    world: str = ""  # a world file or shipped world name: the user's position and furniture obstacles
+    user_position: list[float] = msgspec.field(default_factory=list)  # map-frame x, y of "me"; overrides world
     max_plan_attempts: Annotated[int, Meta(ge=1, le=10)] = 3  # backend tries per plan, errors fed back
     max_replans: Annotated[int, Meta(ge=0, le=20)] = 3  # per task, after a failure or a moved target
     look_std_m: PositiveFloat = 0.12  # a PICK target with a larger position std is looked at first

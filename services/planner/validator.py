@@ -110,9 +110,12 @@ def _ambiguities(plan: Plan, request: PlanRequest) -> list[Issue]:
     """A plan that acts on one of several objects a definite phrase fits ("the bottle") guessed."""
     used = {s.target for s in plan.steps} | {s.object for s in plan.steps if s.object}
     out: list[Issue] = []
-    for ref in referents(request.instruction, request.view):
-        found = matches(ref, request.view)
-        if ref.definite and len(found) > 1 and used & {o.id for o in found}:
+    for readings in referents(request.instruction, request.view):
+        found_per_reading = [matches(ref, request.view) for ref in readings]
+        if any(len(found) <= 1 or not ref.definite for ref, found in zip(readings, found_per_reading, strict=True)):
+            continue  # one reading names a single object: not ambiguous
+        ref, found = readings[0], found_per_reading[0]
+        if used & {o.id for o in found}:
             if request.holding in {o.id for o in found}:
                 continue  # the held one is the obvious referent
             options = [request.view.describe(o.id) for o in found]

@@ -1,0 +1,278 @@
+"""Planner benchmark: valid, correctly grounded plans and planning latency on the shipped worlds.
+
+Maps are built from the world files (``shared.world``) as a perfect map store would hold them.
+Instructions come from templates over every graspable object, each object named by the
+shortest phrase that picks it out in the world (label, colour, room, support) — computed from
+the world file, not by the planner. A plan counts when the validator passes it and its targets
+are the intended ids. The baseline in the same run is label-only grounding (the same templates
+with the phrase reduced to "a <label>": the nearest object of the class), which shows what the
+qualifiers are worth. Ambiguous probes ("the bottle" among several) must ask a question and
+probes naming an absent colour must be refused with the phrase quoted.
+
+    .venv/bin/python bench/planner.py                       # rules backend
+    .venv/bin/python bench/planner.py --llm-url http://127.0.0.1:8080/v1 --llm-model gemma --limit 20
+
+Writes bench/results/planner.json (valid_grounded_rate, ...) and bench/results/planner.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import statistics
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from services.planner.llm import ChatClient, OpenAIBackend
+from services.planner.mapview import MapView
+from services.planner.planning import Backend, PlanOutcome, TaskPlanner
+from services.planner.request import PlanRequest
+from services.planner.rules import RulesBackend
+from services.planner.worldmap import map_from_world, user_xy
+from shared.vocabulary import COLOURS, OBJECT_CLASSES
+from shared.world import ObjectSpec, World, load_world
+
+RESULTS = Path(__file__).parent / "results"
+WORLDS = ("apartment", "office", "hospital")
+STAMP_NS = 1_765_000_000_000_000_000
+
+
+@dataclass(frozen=True)
+class Case:
+    world: str
+    instruction: str
+    baseline: str  # the same command with label-only grounding
+    expect: tuple[tuple[str, str], ...]  # (skill, target) pairs the plan must contain, in order; "@room" = any in room
+    kind: str  # act | clarify | refuse
+
+
+def _supports(world: World) -> dict[str, tuple[str, str | None]]:
+    return {f.id: (f.label, world.room_of(f.position)) for f in world.furniture}
+
+
+def object_phrase(world: World, obj: ObjectSpec) -> str | None:
+    """The shortest phrase naming ``obj`` alone, from the world's own facts."""
+    sup = _supports(world)
+    room_names = {r.id: r.name for r in world.room_specs}
+
+    def facts(o: ObjectSpec) -> dict[str, Any]:
+        return {
+            "label": o.label,
+            "colour": o.colour,
+            "room": world.room_of(world.object_base(o)[:2]),
+            "support": sup[o.on][0] if o.on else None,
+        }
+
+    mine = facts(obj)
+    others = [facts(o) for o in world.objects if o.id != obj.id and o.label == obj.label]
+    for keys in (("label",), ("label", "colour"), ("label", "room"), ("label", "support"), ("label", "colour", "room")):
+        if all(any(f[k] != mine[k] for k in keys) for f in others):
+            words = ["the"]
+            if "colour" in keys:
+                words.append(mine["colour"])
+            words.append(obj.label)
+            if "room" in keys and mine["room"]:
+                words.append(f"in the {room_names[mine['room']]}")
+            if "support" in keys and mine["support"]:
+                words.append(f"on the {mine['support']}")
+            return " ".join(words)
+    return None
+
+
+def furniture_phrase(world: World, fid: str) -> str | None:
+    sup = _supports(world)
+    label, room = sup[fid]
+    room_names = {r.id: r.name for r in world.room_specs}
+    same = [k for k, (lab, _) in sup.items() if lab == label]
+    if len(same) == 1:
+        return f"the {label}"
+    if room and [k for k in same if sup[k][1] == room] == [fid]:
+        return f"the {label} in the {room_names[room]}"
+    return None
+
+
+def cases(name: str) -> Iterator[Case]:
+    world = load_world(name)
+    rooms = {r.id: r.name for r in world.room_specs}
+    furniture = [f.id for f in world.furniture if f.label in ("table", "counter", "desk", "shelf", "cabinet")]
+    for i, obj in enumerate(world.objects):
+        np_ = object_phrase(world, obj)
+        if np_ is None or obj.label not in OBJECT_CLASSES:
+            continue
+        base = f"a {obj.label}"
+        deliver = (("PICK", obj.id), ("HANDOVER", "user"))
+        templates = [
+            ("bring me {np}", deliver),
+            ("could you fetch {np}, please", deliver),
+            ("hand me {np}", deliver),
+            ("grab {np} and bring it to me", deliver),
+            ("pick up {np}", (("PICK", obj.id),)),
+            ("look at {np}", (("LOOK_AT", obj.id),)),
+        ]
+        for tpl, expect in templates:
+            yield Case(name, tpl.format(np=np_), tpl.format(np=base), expect, "act")
+        dest = [f for f in furniture if f != obj.on and furniture_phrase(world, f)]
+        if dest:
+            fid = dest[i % len(dest)]
+            fnp = furniture_phrase(world, fid)
+            yield Case(name, f"put {np_} on {fnp}", f"put {base} on {fnp}", (("PICK", obj.id), ("PLACE", fid)), "act")
+        here = world.room_of(world.object_base(obj)[:2])
+        furnished = {world.room_of(world.furniture_by_id()[f].position) for f in furniture}
+        other_rooms = [r for r in rooms if r != here and r in furnished]  # a room without surfaces is refused
+        if other_rooms:
+            room = other_rooms[i % len(other_rooms)]
+            yield Case(
+                name,
+                f"take {np_} to the {rooms[room]}",
+                f"take {base} to the {rooms[room]}",
+                (("PICK", obj.id), ("PLACE", f"@{room}")),
+                "act",
+            )
+    for room_id, room_name in rooms.items():
+        yield Case(name, f"go to the {room_name}", f"go to the {room_name}", (("GOTO", room_id),), "act")
+    labels = sorted({o.label for o in world.objects})
+    for label in labels:
+        same = [o for o in world.objects if o.label == label]
+        if len(same) > 1:
+            yield Case(name, f"bring me the {label}", "", (), "clarify")
+        absent = next(c for c in COLOURS if c not in {o.colour for o in same})
+        yield Case(name, f"bring me the {absent} {label}", "", (), "refuse")
+
+
+def grounded(outcome: PlanOutcome, case: Case, view: MapView) -> bool:
+    if case.kind == "clarify":
+        return outcome.status == "clarify" and bool(outcome.question)
+    if case.kind == "refuse":
+        phrase = case.instruction.removeprefix("bring me the ")
+        return outcome.status == "failed" and f"'{phrase}'" in (outcome.error or "")
+    if outcome.status != "ok" or outcome.plan is None:
+        return False
+    steps = [(s.skill, s.target) for s in outcome.plan.steps]
+    i = 0
+    for skill, target in steps:
+        if i == len(case.expect):
+            break
+        want_skill, want = case.expect[i]
+        if skill != want_skill:
+            continue
+        if want.startswith("@"):
+            obj = view.objects.get(target)
+            ok = obj is not None and view.room_of(obj) == want[1:]
+        else:
+            ok = target == want
+        if ok:
+            i += 1
+    return i == len(case.expect)
+
+
+def run(backend: Backend, limit: int | None) -> dict[str, Any]:
+    planner = TaskPlanner(backend)
+    per_world: dict[str, dict[str, Any]] = {}
+    latencies: list[float] = []
+    base_latencies: list[float] = []
+    totals = {"act": [0, 0], "clarify": [0, 0], "refuse": [0, 0], "baseline": [0, 0]}
+    failures: list[dict[str, str]] = []
+    for name in WORLDS:
+        world = load_world(name)
+        view = MapView(map_from_world(world, STAMP_NS), user_xy(world))
+        robot = (world.robot.pose[0], world.robot.pose[1])
+        counts = {"act": [0, 0], "clarify": [0, 0], "refuse": [0, 0], "baseline": [0, 0]}
+        for case in list(cases(name))[:limit]:
+            t0 = time.perf_counter()
+            outcome = planner.plan(PlanRequest(case.instruction, view, robot_xy=robot))
+            latencies.append(time.perf_counter() - t0)
+            ok = grounded(outcome, case, view)
+            counts[case.kind][0] += ok
+            counts[case.kind][1] += 1
+            if not ok:
+                failures.append({"world": name, "instruction": case.instruction, "status": outcome.status,
+                                 "error": outcome.error or outcome.question or ""})  # fmt: skip
+            if case.kind == "act":
+                t0 = time.perf_counter()
+                base = planner.plan(PlanRequest(case.baseline, view, robot_xy=robot))
+                base_latencies.append(time.perf_counter() - t0)
+                counts["baseline"][0] += grounded(base, case, view)
+                counts["baseline"][1] += 1
+        per_world[name] = {k: (v[0] / v[1] if v[1] else None) for k, v in counts.items()} | {
+            "instructions": counts["act"][1]
+        }
+        for k in totals:
+            totals[k][0] += counts[k][0]
+            totals[k][1] += counts[k][1]
+
+    def rate(k: str) -> float:
+        return totals[k][0] / totals[k][1] if totals[k][1] else 0.0
+
+    ms = sorted(x * 1e3 for x in latencies)
+    return {
+        "backend": backend.name,
+        "valid_grounded_rate": rate("act"),
+        "baseline_label_only_rate": rate("baseline"),
+        "clarification_rate": rate("clarify"),
+        "refusal_rate": rate("refuse"),
+        "instructions": totals["act"][1],
+        "probes": totals["clarify"][1] + totals["refuse"][1],
+        "latency_ms_p50": statistics.median(ms),
+        "latency_ms_p95": ms[int(0.95 * (len(ms) - 1))],
+        "latency_ms_max": ms[-1],
+        "baseline_latency_ms_p50": statistics.median(x * 1e3 for x in base_latencies) if base_latencies else None,
+        "per_world": per_world,
+        "failures": failures[:50],
+    }
+
+
+def plot(result: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    worlds = list(result["per_world"])
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    x = range(len(worlds))
+    ax.bar([i - 0.2 for i in x], [result["per_world"][w]["act"] for w in worlds], 0.4, label=result["backend"])
+    ax.bar([i + 0.2 for i in x], [result["per_world"][w]["baseline"] for w in worlds], 0.4, label="label-only")
+    ax.axhline(0.95, color="grey", linestyle="--", linewidth=1, label="target 95 %")
+    ax.set_xticks(list(x), worlds)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("valid grounded plans")
+    ax.set_title(f"planner ({result['instructions']} instructions, p50 {result['latency_ms_p50']:.1f} ms)")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--llm-url", help="benchmark an OpenAI-compatible endpoint instead of the rules backend")
+    ap.add_argument("--llm-model", default="default")
+    ap.add_argument("--llm-key", default="")
+    ap.add_argument("--limit", type=int, help="at most this many cases per world")
+    ap.add_argument("--out", type=Path, default=RESULTS / "planner.json")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    backend: Backend = RulesBackend()
+    if args.llm_url:
+        backend = OpenAIBackend(ChatClient(args.llm_url, args.llm_model, args.llm_key, timeout_s=60.0))
+    result = run(backend, args.limit)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    plot(result, args.out.with_suffix(".png"))
+    print(f"backend {result['backend']}: {result['instructions']} instructions over {', '.join(WORLDS)}")
+    print(f"  valid grounded plans   {result['valid_grounded_rate']:.1%}  (label-only baseline "
+          f"{result['baseline_label_only_rate']:.1%})")  # fmt: skip
+    print(f"  clarification probes   {result['clarification_rate']:.1%}, refusal probes {result['refusal_rate']:.1%}")
+    print(f"  latency ms p50/p95/max {result['latency_ms_p50']:.2f} / {result['latency_ms_p95']:.2f} / "
+          f"{result['latency_ms_max']:.2f}")  # fmt: skip
+    for f in result["failures"][:10]:
+        print(f"  FAIL {f['world']}: {f['instruction']!r} -> {f['status']}: {f['error']}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
