@@ -143,6 +143,20 @@ class RulesExplainer:
                 f"Choose another approach pose for {name}, or ask the user to clear the way.",
                 "replan",
             )
+        if reason == "hands_full":
+            return (
+                "The gripper was already holding something when the robot tried to pick.",
+                "Put the held object down or hand it over, then pick again.",
+                "replan",
+            )
+        if reason == "not_holding":
+            return (
+                "The robot had nothing in its gripper to put down or hand over; the grasp may have slipped.",
+                f"Pick {name} again.",
+                "replan",
+            )
+        if reason == "busy":
+            return ("The robot was still running another goal.", "Wait for it to finish and retry.", "replan")
         if reason == "target_moved":
             return (
                 f"{name.capitalize()} moved while the robot was acting on it.",

@@ -14,6 +14,7 @@ IDENTITY = [1.0, 0, 0, 3.0, 0, 1.0, 0, 1.0, 0, 0, 1.0, 0, 0, 0, 0, 1.0]
 
 
 def failure(reason: str, skill: str = "PICK", target: str = "bottle-1", message: str = "") -> Failure:
+    message = message or ("no free approach pose within 0.85 m" if reason == "no_approach" else "")
     goal = ActionGoal(goal_id="g", action="pick", target=Target(x=1.7, y=2.1, z=0.9), label="bottle")
     return Failure(reason, message, Step(skill=skill, target=target), goal, view("apartment").now_ns)
 
@@ -29,6 +30,10 @@ def failure(reason: str, skill: str = "PICK", target: str = "bottle-1", message:
         ("cancelled", "GOTO", "bottle-1", "cancelled", "give_up"),
         ("invalid_goal", "PICK", "bottle-1", "refused the goal", "give_up"),
         ("timeout", "GOTO", "kitchen", "no result in time", "replan"),
+        ("hands_full", "PICK", "bottle-1", "already holding", "replan"),
+        ("not_holding", "HANDOVER", "user", "nothing in its gripper", "replan"),
+        ("busy", "GOTO", "kitchen", "another goal", "replan"),
+        ("no_approach", "GOTO", "bottle-1", "No free approach", "give_up"),
         ("something_new", "GOTO", "kitchen", "something_new", "replan"),
     ],
 )
