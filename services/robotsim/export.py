@@ -21,11 +21,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from services.robotsim.navigation import OccupancyGrid
 from services.robotsim.relations import relations
 from services.robotsim.render import Renderer, SensorModel
 from services.robotsim.scene import (
     Appearance,
     Distractor,
+    FloorCells,
     ObjectState,
     Scene,
     SceneBuilder,
@@ -90,12 +92,13 @@ class FrameSampler:
         labels = {f.id: f.label for f in world.furniture}
         self.support_weights = np.array([SUPPORT_WEIGHT.get(labels[s.furniture], 1.0) for s in self.supports])
         self.support_weights /= self.support_weights.sum()
-        self.footprints = [f.footprint() for f in world.furniture]
-        self.builder = SceneBuilder(world)
+        self.grid = OccupancyGrid(world, radius_m=0.2, resolution_m=0.05)
+        self.floor_cells = FloorCells(world)
+        self.builder = SceneBuilder(world, floor_cells=self.floor_cells)
 
     def new_appearance(self) -> None:
         appearance = Appearance.random(self.world, self.rng) if self.randomise else Appearance()
-        self.builder = SceneBuilder(self.world, appearance)
+        self.builder = SceneBuilder(self.world, appearance, self.floor_cells)
 
     def _random_support(self) -> Support:
         return self.supports[int(self.rng.choice(len(self.supports), p=self.support_weights))]
@@ -161,16 +164,8 @@ class FrameSampler:
         return out, distractors
 
     def _free(self, xy: NDArray[np.float64], room: str | None) -> bool:
-        if self.world.room_of(xy) != room or room is None:
-            return False
-        from shared.geometry import points_in_polygon
-
-        for fp in self.footprints:
-            centre = fp.mean(0)
-            grown = centre + (fp - centre) * 1.0 + np.sign(fp - centre) * 0.2
-            if points_in_polygon(xy[None, :], grown)[0]:
-                return False
-        return True
+        """Whether a camera may stand at ``xy``: in ``room``, 0.2 m clear of walls and furniture."""
+        return room is not None and self.grid.is_free(xy) and self.world.room_of(xy) == room
 
     def viewpoint(self) -> NDArray[np.float64]:
         """T_map_camera looking at a support surface from in front of it (or a random room view)."""

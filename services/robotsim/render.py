@@ -9,6 +9,7 @@ skipped, so a frame costs roughly the visible pixels, not pixels times primitive
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -58,20 +59,42 @@ class Render:
     depth_m: F32  # (H, W) metres, camera z
     instance: U16  # (H, W) segment id, 0 = nothing (background)
     depth_true_m: F32  # (H, W) exact camera z, NaN where no surface
-    normal: F32  # (H, W, 3) map-frame surface normal (0 where no surface)
 
 
 class Renderer:
-    """Draws scenes through one camera; reusable across frames and scenes (not thread-safe)."""
+    """Draws scenes through one camera; reusable across frames and scenes (not thread-safe).
 
-    def __init__(self, camera: CameraInfo, sensor: SensorModel | None = None, near_m: float = 0.05) -> None:
+    Sensor noise is drawn as random windows of noise fields made once from ``noise_seed``, so a
+    noisy frame costs little more than a clean one; the window offsets come from the ``rng`` given
+    to :meth:`render`.
+    """
+
+    def __init__(
+        self,
+        camera: CameraInfo,
+        sensor: SensorModel | None = None,
+        near_m: float = 0.05,
+        cull: bool = True,
+        noise_seed: int = 0,
+    ) -> None:
+        """``cull=False`` intersects every primitive with every ray (the naive baseline of bench/render.py)."""
         self.camera = camera
         self.sensor = sensor or SensorModel()
         self.near_m = near_m
-        u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
-        self._rays = np.stack(
-            [(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones_like(u)], axis=-1
-        )  # (H, W, 3) camera frame, z = 1
+        self.cull = cull
+        H, W = camera.height, camera.width
+        u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+        self._rx = ((u - camera.cx) / camera.fx).astype(np.float32)  # camera-frame ray, z = 1
+        self._ry = ((v - camera.cy) / camera.fy).astype(np.float32)
+        bank = np.random.default_rng(noise_seed)
+        self._normal_field = bank.standard_normal((2 * H, 2 * W), dtype=np.float32)
+        self._uniform_field = bank.random((2 * H, 2 * W), dtype=np.float32)
+        self._rgb_field = bank.standard_normal((2 * H, 2 * W, 3), dtype=np.float32)
+
+    def _window(self, field: NDArray[np.float32], rng: np.random.Generator) -> NDArray[np.float32]:
+        H, W = self.camera.height, self.camera.width
+        oy, ox = int(rng.integers(0, H + 1)), int(rng.integers(0, W + 1))
+        return field[oy : oy + H, ox : ox + W]
 
     def render(
         self,
@@ -88,19 +111,23 @@ class Renderer:
         """
         T = check_transform(T_map_camera, "T_map_camera")
         R, origin = T[:3, :3], T[:3, 3]
-        cam = self.camera
-        H, W = cam.height, cam.width
-        D = (self._rays @ R.T).astype(np.float32)
-        Dx, Dy, Dz = (np.ascontiguousarray(D[..., i]) for i in range(3))
+        H, W = self.camera.height, self.camera.width
+        Rf = R.astype(np.float32)
+        Dx = Rf[0, 0] * self._rx + Rf[0, 1] * self._ry + Rf[0, 2]  # map-frame ray directions, camera z = 1
+        Dy = Rf[1, 0] * self._rx + Rf[1, 1] * self._ry + Rf[1, 2]
+        Dz = Rf[2, 0] * self._rx + Rf[2, 1] * self._ry + Rf[2, 2]
 
         zbuf = np.full((H, W), np.inf, dtype=np.float32)
         segbuf = np.zeros((H, W), dtype=np.uint16)
         primbuf = np.full((H, W), -1, dtype=np.int32)
-        nbuf = np.zeros((H, W, 3), dtype=np.float32)
+        nx, ny, nz = (np.zeros((H, W), dtype=np.float32) for _ in range(3))
         texbuf = np.ones((H, W), dtype=np.float32)
-        floor_rgb = self._floor(scene, origin, Dx, Dy, Dz, zbuf, segbuf, nbuf)
+        floor_cell = self._floor(scene, origin, Dx, Dy, Dz, zbuf, segbuf, nz)
 
         rects, zmin = self._rectangles(scene, R, origin)
+        if not self.cull:
+            rects[:] = (0, 0, W, H)
+            zmin[:] = 0.0
         order = np.lexsort((zmin, ~scene.occluder))
         for i in order:
             x0, y0, x1, y1 = rects[i]
@@ -109,62 +136,81 @@ class Renderer:
             zs = zbuf[y0:y1, x0:x1]
             if zmin[i] > zs.max():
                 continue
-            t, n, tex = self._intersect(scene, int(i), origin, Dx[y0:y1, x0:x1], Dy[y0:y1, x0:x1], Dz[y0:y1, x0:x1])
+            win = np.s_[y0:y1, x0:x1]
+            t, (wx, wy, wz), tex = self._intersect(scene, int(i), origin, Dx[win], Dy[win], Dz[win])
             closer = t < zs
             if not closer.any():
                 continue
             np.copyto(zs, t, where=closer)
-            np.copyto(segbuf[y0:y1, x0:x1], scene.segment[i], where=closer)
-            np.copyto(primbuf[y0:y1, x0:x1], np.int32(i), where=closer)
-            np.copyto(nbuf[y0:y1, x0:x1], n, where=closer[..., None])
-            np.copyto(texbuf[y0:y1, x0:x1], tex, where=closer)
+            np.copyto(segbuf[win], scene.segment[i], where=closer)
+            np.copyto(primbuf[win], np.int32(i), where=closer)
+            np.copyto(nx[win], wx, where=closer)
+            np.copyto(ny[win], wy, where=closer)
+            np.copyto(nz[win], wz, where=closer)
+            np.copyto(texbuf[win], tex, where=closer)
 
-        hit = np.isfinite(zbuf)
-        albedo = np.where((primbuf >= 0)[..., None], scene.albedo[np.maximum(primbuf, 0)], floor_rgb)
-        albedo *= texbuf[..., None]
         light = scene.lighting
-        to_light = -np.asarray(light.direction, dtype=np.float32)
-        to_light /= np.linalg.norm(to_light)
-        lambert = light.ambient + light.diffuse * np.maximum(nbuf @ to_light, 0.0)
-        shaded = albedo * lambert[..., None] * np.asarray(light.tint, dtype=np.float32)
-        rgbf = np.where(hit[..., None], shaded, np.asarray(light.background, dtype=np.float32)) * 255.0
-        depth_true = np.where(hit, zbuf, np.float32(np.nan)).astype(np.float32)
+        to_light = -np.asarray(light.direction, dtype=np.float64)
+        lx, ly, lz = (np.float32(v) for v in to_light / np.linalg.norm(to_light))
+        intensity = nx * lx
+        intensity += ny * ly
+        intensity += nz * lz
+        np.maximum(intensity, 0.0, out=intensity)
+        intensity *= np.float32(light.diffuse)
+        intensity += np.float32(light.ambient)
+        intensity *= texbuf
+        palette = np.vstack([scene.albedo, np.asarray(light.background, dtype=np.float32)[None, :]])
+        albedo = np.take(palette, primbuf, axis=0)  # index -1: background, until the floor is filled in below
+        floor_px = np.flatnonzero((primbuf < 0) & (segbuf == FLOOR_ID))
+        floor_rgb = np.take(scene.floor_rgb.reshape(-1, 3), np.take(floor_cell, floor_px), axis=0)
+        albedo.reshape(-1, 3)[floor_px] = floor_rgb
+        hit = np.isfinite(zbuf)
+        intensity[~hit] = 1.0
+        intensity *= np.float32(255.0)
+        rgbf = albedo * intensity[..., None]
+        rgbf *= np.asarray(light.tint, dtype=np.float32)
+        zbuf[~hit] = np.nan
+        depth_true = zbuf
 
         if not noise:
-            rgb = np.clip(rgbf + 0.5, 0, 255).astype(np.uint8)
-            return Render(rgb, depth_true.copy(), segbuf, depth_true, nbuf)
+            return Render(_to_u8(rgbf), depth_true.copy(), segbuf, depth_true)
         if rng is None:
             raise ValueError("noise=True needs an rng")
         model = sensor or self.sensor
         depth = self._noisy_depth(model, depth_true, segbuf, albedo, rng)
-        rgbf += rng.standard_normal(rgbf.shape, dtype=np.float32) * np.float32(model.rgb_sigma)
-        rgb = np.clip(rgbf + 0.5, 0, 255).astype(np.uint8)
+        rgbf += self._window(self._rgb_field, rng) * np.float32(model.rgb_sigma)
+        rgb = _to_u8(rgbf)
         if model.motion_blur_px >= 1.0:
             k = round(model.motion_blur_px)
             kernel = np.full((1, k), 1.0 / k, dtype=np.float32)
             rgb = cv2.filter2D(rgb, -1, kernel, borderType=cv2.BORDER_REPLICATE)
-        return Render(rgb, depth, segbuf, depth_true, nbuf)
+        return Render(rgb, depth, segbuf, depth_true)
 
     # -- floor
-    def _floor(self, scene: Scene, o: F64, Dx: F32, Dy: F32, Dz: F32, zbuf: F32, segbuf: U16, nbuf: F32) -> F32:
-        """Intersect every ray with the plane z = 0 inside the rooms; returns per-pixel floor albedo."""
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.float32(-o[2]) / Dz
-        ok = (Dz < 0) & (t > self.near_m) & (t < 1e3)
-        px = np.float32(o[0]) + t * Dx
-        py = np.float32(o[1]) + t * Dy
+    def _floor(
+        self, scene: Scene, o: F64, Dx: F32, Dy: F32, Dz: F32, zbuf: F32, segbuf: U16, nz: F32
+    ) -> NDArray[np.intp]:
+        """Intersect downward rays with the plane z = 0 inside the rooms; returns each pixel's floor cell (flat)."""
+        cell = np.zeros(zbuf.shape, dtype=np.intp)
+        if o[2] <= 0:
+            return cell
+        idx = np.flatnonzero(Dz < -1e-6)
+        t = np.float32(-o[2]) / np.take(Dz, idx)
+        px = np.float32(o[0]) + t * np.take(Dx, idx)
+        py = np.float32(o[1]) + t * np.take(Dy, idx)
         gy, gx = scene.floor_rgb.shape[:2]
-        ix = np.floor((px - scene.floor_origin[0]) / scene.floor_res_m)
-        iy = np.floor((py - scene.floor_origin[1]) / scene.floor_res_m)
-        ok &= (ix >= 0) & (ix < gx) & (iy >= 0) & (iy < gy)
-        ixi = np.where(ok, ix, 0).astype(np.intp)
-        iyi = np.where(ok, iy, 0).astype(np.intp)
-        rgb = scene.floor_rgb[iyi, ixi]
-        ok &= np.isfinite(rgb[..., 0])
-        zbuf[ok] = t[ok]
-        segbuf[ok] = FLOOR_ID
-        nbuf[ok, 2] = 1.0
-        return np.where(ok[..., None], rgb, np.float32(0.0)).astype(np.float32)
+        ix = np.floor((px - np.float32(scene.floor_origin[0])) / np.float32(scene.floor_res_m))
+        iy = np.floor((py - np.float32(scene.floor_origin[1])) / np.float32(scene.floor_res_m))
+        ok = (ix >= 0) & (ix < gx) & (iy >= 0) & (iy < gy) & (t > self.near_m)
+        idx, t = idx[ok], t[ok]
+        flat = iy[ok].astype(np.intp) * gx + ix[ok].astype(np.intp)
+        ok = np.isfinite(np.take(scene.floor_rgb[..., 0], flat))
+        idx, t, flat = idx[ok], t[ok], flat[ok]
+        zbuf.reshape(-1)[idx] = t
+        segbuf.reshape(-1)[idx] = FLOOR_ID
+        nz.reshape(-1)[idx] = 1.0
+        cell.reshape(-1)[idx] = flat
+        return cell
 
     # -- culling
     def _rectangles(self, scene: Scene, R: F64, o: F64) -> tuple[NDArray[np.intp], F64]:
@@ -208,17 +254,23 @@ class Renderer:
         return rects, z.min(1)
 
     # -- intersection
-    def _intersect(self, scene: Scene, i: int, o: F64, dx: F32, dy: F32, dz: F32) -> tuple[F32, F32, F32]:
-        """Depth (inf = miss), map-frame normal (h, w, 3) and texture factor of primitive i on a ray window."""
+    def _intersect(
+        self, scene: Scene, i: int, o: F64, dx: F32, dy: F32, dz: F32
+    ) -> tuple[F32, tuple[F32, F32, F32], F32]:
+        """Depth (inf = miss), map-frame normal (x, y, z components) and texture factor of primitive i on a window."""
         kind = int(scene.kind[i])
         cx, cy, cz = scene.centre[i]
         hx, hy, hz = (np.float32(v) for v in scene.half[i])
         yaw = float(scene.yaw[i]) if kind in (Kind.BOX, Kind.QUAD) else 0.0
-        c, s = np.float32(np.cos(yaw)), np.float32(np.sin(yaw))
+        quarter = round(yaw / (math.pi / 2))
+        axis_aligned = abs(yaw - quarter * math.pi / 2) < 1e-9
+        if axis_aligned:  # exact cos and sin, and the rotation of the rays is a swap or a negation
+            c, s = np.float32((1, 0, -1, 0)[quarter % 4]), np.float32((0, 1, 0, -1)[quarter % 4])
+        else:
+            c, s = np.float32(np.cos(yaw)), np.float32(np.sin(yaw))
         rx, ry = o[0] - cx, o[1] - cy
         ox, oy, oz = np.float32(c * rx + s * ry), np.float32(-s * rx + c * ry), np.float32(o[2] - cz)
-        lx = c * dx + s * dy
-        ly = -s * dx + c * dy
+        lx, ly = _rotate_rays(dx, dy, quarter % 4 if axis_aligned else None, c, s)
         lz = dz
         near = np.float32(self.near_m)
         inf = np.float32(np.inf)
@@ -236,18 +288,18 @@ class Renderer:
                 on_x = tmin == nx_
                 on_y = (tmin == ny_) & ~on_x
                 on_z = ~on_x & ~on_y
-                nlx = np.where(on_x, -np.sign(lx), 0.0)
-                nly = np.where(on_y, -np.sign(ly), 0.0)
-                nlz = np.where(on_z, -np.sign(lz), 0.0)
+                nlx = np.where(on_x, -np.sign(lx), np.float32(0.0))
+                nly = np.where(on_y, -np.sign(ly), np.float32(0.0))
+                nlz = np.where(on_z, -np.sign(lz), np.float32(0.0))
             elif kind == Kind.QUAD:
                 t = -oy / ly
                 hx_ = ox + t * lx
                 hz_ = oz + t * lz
                 ok = (t > near) & (np.abs(hx_) <= hx) & (np.abs(hz_) <= hz)
                 t = np.where(ok, t, inf)
-                nlx = np.zeros_like(t)
-                nly = -np.sign(ly)
-                nlz = nlx
+                side = np.sign(ly)  # the normal faces the camera: local (0, -side, 0)
+                tex = self._texture(scene, i, kind, ox, oy, oz, lx, ly, lz, t, np.float32(0.0))
+                return t, (s * side, -c * side, np.float32(0.0)), tex
             elif kind == Kind.CYLINDER:
                 a = lx * lx + ly * ly
                 b = 2.0 * (ox * lx + oy * ly)
@@ -273,9 +325,9 @@ class Renderer:
                 ok = (disc >= 0) & (t > near)
                 t = np.where(ok, t, inf)
                 nlx, nly, nlz = (ox + t * lx) / hx, (oy + t * ly) / hx, (oz + t * lz) / hx
-            normal = np.stack([c * nlx - s * nly, s * nlx + c * nly, nlz], -1).astype(np.float32)
+            normal = (*_unrotate_normal(nlx, nly, quarter % 4 if axis_aligned else None, c, s), nlz)
             tex = self._texture(scene, i, kind, ox, oy, oz, lx, ly, lz, t, nlz)
-        return t.astype(np.float32), normal, tex
+        return t, normal, tex
 
     @staticmethod
     def _texture(
@@ -296,7 +348,7 @@ class Renderer:
         tex_kind = int(scene.texture[i])
         hollow = bool(scene.hollow[i])
         if (amp <= 0 or tex_kind == Texture.PLAIN) and not hollow:
-            return np.ones(t.shape, dtype=np.float32)
+            return np.float32(1.0)  # type: ignore[return-value]  # broadcasts like a full window
         tt = np.where(np.isfinite(t), t, 0.0)
         coords = (ox + tt * lx, oy + tt * ly, oz + tt * lz)
         f = float(scene.tex_frequency[i])
@@ -323,7 +375,7 @@ class Renderer:
     def _noisy_depth(self, m: SensorModel, depth: F32, seg: U16, albedo: F32, rng: np.random.Generator) -> F32:
         z = depth
         sigma = np.float32(m.depth_sigma_a_m) + np.float32(m.depth_sigma_b_per_m) * np.square(z - np.float32(0.4))
-        noisy = z + sigma * rng.standard_normal(z.shape, dtype=np.float32)
+        noisy = z + sigma * self._window(self._normal_field, rng)
         finite = np.isfinite(z)
         zf = np.where(finite, z, np.float32(1e4))
         edge = np.zeros(z.shape, dtype=bool)
@@ -338,9 +390,41 @@ class Renderer:
         edge[1:, :] |= ey
         edge[:-1, :] |= ey
         lum = albedo @ np.asarray([0.299, 0.587, 0.114], dtype=np.float32)
-        u = rng.random(z.shape, dtype=np.float32)
+        u = self._window(self._uniform_field, rng)
         drop = (edge & (u < m.edge_dropout)) | ((lum < m.dark_luminance) & (u < m.dark_dropout))
         drop |= u > 1.0 - m.speckle_dropout
         drop |= ~finite | (z < m.min_range_m) | (z > m.max_range_m)
         out = np.where(drop, np.float32(np.nan), np.round(noisy * 1000.0) / 1000.0).astype(np.float32)
         return out
+
+
+def _to_u8(rgbf: F32) -> U8:
+    np.clip(rgbf, 0.0, 255.0, out=rgbf)
+    rgbf += np.float32(0.5)
+    return rgbf.astype(np.uint8)
+
+
+def _rotate_rays(dx: F32, dy: F32, quarter: int | None, c: np.float32, s: np.float32) -> tuple[F32, F32]:
+    """Map-frame ray x, y into a frame turned by yaw (cos c, sin s); ``quarter`` = yaw / 90° when exact."""
+    if quarter == 0:
+        return dx, dy
+    if quarter == 1:
+        return dy, -dx
+    if quarter == 2:
+        return -dx, -dy
+    if quarter == 3:
+        return -dy, dx
+    return c * dx + s * dy, -s * dx + c * dy
+
+
+def _unrotate_normal(nlx: F32, nly: F32, quarter: int | None, c: np.float32, s: np.float32) -> tuple[F32, F32]:
+    """Local normal x, y back to the map frame (inverse of :func:`_rotate_rays`)."""
+    if quarter == 0:
+        return nlx, nly
+    if quarter == 1:
+        return -nly, nlx
+    if quarter == 2:
+        return -nlx, -nly
+    if quarter == 3:
+        return nly, -nlx
+    return c * nlx - s * nly, s * nlx + c * nly

@@ -291,13 +291,36 @@ def _ccw(polygon: list[list[float]]) -> F64:
     return p if signed > 0 else p[::-1].copy()
 
 
-class SceneBuilder:
-    """Builds scenes of one world: walls, floor and furniture once, objects per call."""
+class FloorCells:
+    """Which room each floor cell (FLOOR_RES_M square, map frame) lies in; -1 outside every room."""
 
-    def __init__(self, world: World, appearance: Appearance | None = None) -> None:
+    def __init__(self, world: World) -> None:
+        x0, y0, x1, y1 = world.bounds()
+        x0, y0 = x0 - 0.2, y0 - 0.2
+        gx, gy = math.ceil((x1 + 0.2 - x0) / FLOOR_RES_M), math.ceil((y1 + 0.2 - y0) / FLOOR_RES_M)
+        self.origin = (x0, y0)
+        self.x, self.y = np.meshgrid(x0 + (np.arange(gx) + 0.5) * FLOOR_RES_M, y0 + (np.arange(gy) + 0.5) * FLOOR_RES_M)
+        pts = np.stack([self.x.ravel(), self.y.ravel()], 1)
+        room = np.full(len(pts), -1, dtype=np.int16)
+        for k in reversed(range(len(world.room_specs))):
+            room[points_in_polygon(pts, world.room_specs[k].polygon)] = k
+        self.room = room.reshape(gy, gx)  # (Gy, Gx) index into world.room_specs
+
+
+class SceneBuilder:
+    """Builds scenes of one world: walls, floor and furniture once, objects per call.
+
+    ``floor_cells`` may be shared between builders of the same world (it only depends on the rooms).
+    """
+
+    def __init__(
+        self, world: World, appearance: Appearance | None = None, floor_cells: FloorCells | None = None
+    ) -> None:
         self.world = world
         self.appearance = appearance or Appearance()
+        self.floor_cells = floor_cells or FloorCells(world)
         self._static = _Prims()
+        self._looks: dict[tuple[str, str], Look] = {}
         self._segments: dict[int, Segment] = {
             FLOOR_ID: Segment(FLOOR_ID, "floor", False),
             WALL_ID: Segment(WALL_ID, "wall", False),
@@ -307,13 +330,19 @@ class SceneBuilder:
         self._floor_rgb, self._floor_origin = self._floor_grid()
         self.first_object_id = max(self._segments) + 1
 
+    def _look(self, owner: str, label: str) -> Look:
+        key = (owner, label)
+        if key not in self._looks:
+            self._looks[key] = self.appearance.look(owner, label)
+        return self._looks[key]
+
     # -- static parts
     def _add_walls(self) -> None:
         a = self.appearance
         height = self.world.wall_height_m
         for w in wall_pieces(self.world):
             rgb = a.wall_rgb.get(w.room, (0.86, 0.85, 0.81))
-            look = Look(Texture.GRAIN, 6.0, 0.03) if not a.random_looks else a.look(f"wall:{w.room}", "wall")
+            look = Look() if not a.random_looks else self._look(f"wall:{w.room}", "wall")
             if w.door:
                 if height <= DOOR_HEIGHT_M:
                     continue
@@ -331,7 +360,7 @@ class SceneBuilder:
         next_id = WALL_ID + 1
         for f in self.world.furniture:
             colour = self.appearance.colour_of_furniture(f.id, f.colour)
-            look = self.appearance.look(f.id, f.label)
+            look = self._look(f.id, f.label)
             lo, hi = self._static.add_parts(
                 furniture_parts(f), [f.position[0], f.position[1], 0.0], f.yaw, COLOUR_RGB[colour], next_id, look
             )
@@ -341,20 +370,15 @@ class SceneBuilder:
             next_id += 1
 
     def _floor_grid(self) -> tuple[F32, tuple[float, float]]:
-        x0, y0, x1, y1 = self.world.bounds()
-        x0, y0 = x0 - 0.2, y0 - 0.2
-        gx, gy = math.ceil((x1 + 0.2 - x0) / FLOOR_RES_M), math.ceil((y1 + 0.2 - y0) / FLOOR_RES_M)
-        xs = x0 + (np.arange(gx) + 0.5) * FLOOR_RES_M
-        ys = y0 + (np.arange(gy) + 0.5) * FLOOR_RES_M
-        X, Y = np.meshgrid(xs, ys)
-        pts = np.stack([X.ravel(), Y.ravel()], 1)
-        grid = np.full((gy * gx, 3), np.nan, dtype=np.float32)
+        cells = self.floor_cells
+        grid = np.full((cells.room.size, 3), np.nan, dtype=np.float32)
         a = self.appearance
-        for room in reversed(self.world.room_specs):
-            inside = points_in_polygon(pts, room.polygon)
+        room_of_cell = cells.room.reshape(-1)
+        for k_room, room in enumerate(self.world.room_specs):
+            inside = room_of_cell == k_room
             rgb = np.asarray(a.floor_rgb.get(room.id, (0.55, 0.45, 0.35)), dtype=np.float32)
             kind = a.floor_texture.get(room.id, Texture.STRIPES)
-            px, py = pts[inside, 0], pts[inside, 1]
+            px, py = cells.x.reshape(-1)[inside], cells.y.reshape(-1)[inside]
             h = zlib.crc32(f"{a.seed}:floor:{room.id}".encode())
             if kind == Texture.STRIPES:  # planks with a brightness per plank
                 plank = np.floor(py / 0.2).astype(np.int64)
@@ -367,7 +391,7 @@ class SceneBuilder:
             else:
                 k = np.ones_like(px)
             grid[inside] = np.clip(rgb[None, :] * np.asarray(k, dtype=np.float32)[:, None], 0.0, 1.0)
-        return grid.reshape(gy, gx, 3), (x0, y0)
+        return grid.reshape(*cells.room.shape, 3), cells.origin
 
     # -- per scene
     def build(self, objects: Sequence[ObjectState], distractors: Sequence[Distractor] = ()) -> Scene:
@@ -379,12 +403,12 @@ class SceneBuilder:
         for o in objects:
             if o.held:
                 continue
-            look = self.appearance.look(o.id, o.label)
+            look = self._look(o.id, o.label)
             lo, hi = prims.add_parts(object_parts(o.label), o.base, o.yaw, COLOUR_RGB[o.colour], next_id, look)
             segments[next_id] = Segment(next_id, o.label, True, o.id, o.colour, _t(lo), _t(hi), o.base[2])
             next_id += 1
         for d in distractors:
-            look = self.appearance.look(f"distractor:{next_id}", "distractor")
+            look = self._look(f"distractor:{next_id}", "distractor")
             lo, hi = prims.add_parts(d.parts, d.base, d.yaw, d.rgb, next_id, look)
             segments[next_id] = Segment(next_id, None, True, None, None, _t(lo), _t(hi), d.base[2])
             next_id += 1
