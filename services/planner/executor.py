@@ -52,6 +52,7 @@ class _Watch:
 
     object_id: str
     position: list[float]
+    skill: str
     alert: Failure | None = None
 
 
@@ -226,7 +227,7 @@ class Executor:
             return self._fail_step(task, step, Failure(e.reason, str(e), step.to_step(), None, now))
         watch = None
         if step.skill in WATCHED_SKILLS and step.target in view.objects:
-            watch = _Watch(step.target, list(view.objects[step.target].position))
+            watch = _Watch(step.target, list(view.objects[step.target].position), step.skill)
             if step.skill == "GOTO":
                 self._approached[step.target] = list(view.objects[step.target].position)
 
@@ -349,6 +350,8 @@ class Executor:
         obj = event.payload
         if obj.id != watch.object_id:
             return
+        if watch.skill == "PICK" and self._state is not None and self._state.holding == obj.label:
+            return  # our own grasp lifting it, before the map marks it held
         if event.kind == "object_removed":
             watch.alert = Failure("target_vanished", f"{obj.label} {obj.id} left the map", None, None, event.stamp_ns)
         elif event.kind in ("object_moved", "object_updated") and obj.state != "held":

@@ -169,7 +169,11 @@ class OpenAIBackend:
         schema = plan_schema(sorted(request.view.ids()))
         system = SYSTEM_PROMPT.format(skills=json.dumps(skills_json()), schema=json.dumps(inline_refs(schema)))
         view = request.view
+        user = (
+            "at an unknown position" if view.user_xy is None else f"at ({view.user_xy[0]:.2f}, {view.user_xy[1]:.2f})"
+        )
         situation = [
+            f"The user (id 'user') is {user}.",
             f"The robot is in {view.room_name(request.start_room)}.",
             f"It holds {request.holding}." if request.holding else "Its gripper is empty.",
         ]
@@ -177,12 +181,12 @@ class OpenAIBackend:
             situation.append("LOOK_AT these before acting on them: " + ", ".join(sorted(request.look_again)))
         if request.feedback:
             situation.append("Earlier attempts of this task failed: " + " ".join(request.feedback))
-        user = (
+        text = (
             f"Map:\n{request.map_prompt or view.prompt()}\n\n"
             + " ".join(situation)
             + f"\n\nInstruction: {request.instruction}"
         )
-        chat = [{"role": "system", "content": system}, {"role": "user", "content": user}]
+        chat = [{"role": "system", "content": system}, {"role": "user", "content": text}]
         for r in rejections:
             chat.append({"role": "assistant", "content": r.raw})
             chat.append(

@@ -1,4 +1,4 @@
-"""Task records: the state machine, the event log, and SQLite persistence across a reopen."""
+"""Task records: the state machine, the event log, SQLite persistence across a reopen; settings."""
 
 from __future__ import annotations
 
@@ -7,9 +7,13 @@ from pathlib import Path
 import pytest
 
 from services.planner.explainer import Explanation
+from services.planner.llm import OpenAIBackend
+from services.planner.service import make_backend
+from services.planner.settings import BackendKind, PlannerSettings
 from services.planner.skills import Step
 from services.planner.store import TaskStore
 from services.planner.tasks import TaskBook, TransitionError
+from shared.config import load_settings
 
 STEPS = [Step(skill="GOTO", target="cup-1"), Step(skill="PICK", target="cup-1")]
 
@@ -58,3 +62,18 @@ def test_wait_events_returns_new_events_and_times_out(tmp_path: Path) -> None:
     assert book.wait_events(task.id, 2, 0.05) == []
     cancelled = book.request_cancel(task.id)
     assert cancelled.cancel_requested and book.wait_events(task.id, 2, 0.1)[0].message == "cancel requested"
+
+
+def test_settings_from_environment_select_the_openai_backend() -> None:
+    env = {
+        "TIMESIGHT_PLANNER__BACKEND": "openai",
+        "TIMESIGHT_PLANNER__LLM__URL": "http://127.0.0.1:9/v1",
+        "TIMESIGHT_PLANNER__LLM__API_KEY": "k",
+        "TIMESIGHT_PLANNER__USER_POSITION": "[1.5, 2.0]",
+        "TIMESIGHT_PLANNER__TOKEN": "t",
+    }
+    settings = load_settings(PlannerSettings, "planner", env=env)
+    assert settings.backend == BackendKind.OPENAI and settings.llm.api_key == "k"
+    assert settings.user_position == [1.5, 2.0] and settings.token == "t"
+    backend, _ = make_backend(settings)
+    assert isinstance(backend, OpenAIBackend) and backend.client.url == "http://127.0.0.1:9/v1"
