@@ -88,28 +88,38 @@ def predicted_masks(
     uu, vv, zz = u[t_idx, k_idx], v[t_idx, k_idx], z[t_idx, k_idx]
     col = np.floor(uu / grid.factor).astype(np.int64)
     row = np.floor(vv / grid.factor).astype(np.int64)
-    half = np.clip(np.ceil(camera.fx * splat_radius_m / zz / grid.factor - 0.5), 0, MAX_SPLAT_HALF_CELLS)
-    span = np.arange(-MAX_SPLAT_HALF_CELLS, MAX_SPLAT_HALF_CELLS + 1)
-    grid_r, grid_c = np.meshgrid(span, span, indexing="ij")
-    dr, dc = grid_r.ravel(), grid_c.ravel()
-    cheb = np.maximum(np.abs(dr), np.abs(dc))
-    use = cheb[None, :] <= half[:, None]
-    rr = row[:, None] + dr[None, :]
-    cc = col[:, None] + dc[None, :]
-    use &= (rr >= 0) & (rr < grid.rows) & (cc >= 0) & (cc < grid.cols)
-    flat = t_idx[:, None] * grid.cells + rr * grid.cols + cc
-    out.ravel()[flat[use]] = True
+    half = np.clip(np.ceil(camera.fx * splat_radius_m / zz / grid.factor - 0.5), 0, MAX_SPLAT_HALF_CELLS).astype(
+        np.int64
+    )
+    flat_out = out.ravel()
+    for h in range(MAX_SPLAT_HALF_CELLS + 1):  # group points by splat size: most far points need one cell
+        sel = half == h
+        if not sel.any():
+            continue
+        span = np.arange(-h, h + 1)
+        dr = np.repeat(span, span.size)
+        dc = np.tile(span, span.size)
+        rr = row[sel][:, None] + dr[None, :]
+        cc = col[sel][:, None] + dc[None, :]
+        use = (rr >= 0) & (rr < grid.rows) & (cc >= 0) & (cc < grid.cols)
+        flat = t_idx[sel][:, None] * grid.cells + rr * grid.cols + cc
+        flat_out[flat[use]] = True
     return out
 
 
 def iou_matrix(pred: B, det: B) -> F64:
     """IoU of every predicted mask (T, cells) with every detection mask (M, cells); (T, M)."""
-    a = pred.astype(np.float32)
-    b = det.astype(np.float32)
-    inter = (a @ b.T).astype(np.float64)
-    union = a.sum(axis=1)[:, None] + b.sum(axis=1)[None, :] - inter
+    out: F64 = np.zeros((pred.shape[0], det.shape[0]))
+    rows = np.flatnonzero(pred.any(axis=1))  # tracks out of view predict nothing: skip them
+    if rows.size == 0 or det.shape[0] == 0:
+        return out
+    a = pred[rows]
+    # Gather each detection's cells instead of a float matmul: masks are sparse, and BLAS threads
+    # contend badly on a loaded 2-core machine.
+    inter = np.stack([np.count_nonzero(a[:, np.flatnonzero(d)], axis=1) for d in det], axis=1).astype(np.float64)
+    union = np.count_nonzero(a, axis=1)[:, None] + np.count_nonzero(det, axis=1)[None, :] - inter
     with np.errstate(divide="ignore", invalid="ignore"):
-        out: F64 = np.where(union > 0, inter / union, 0.0)
+        out[rows] = np.where(union > 0, inter / union, 0.0)
     return out
 
 

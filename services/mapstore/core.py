@@ -15,7 +15,15 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from services.mapstore.association import AssociationParams, Grid, associate, iou_matrix, predicted_masks, rle_to_grid
+from services.mapstore.association import (
+    AssociationParams,
+    Grid,
+    associate,
+    iou_matrix,
+    predicted_masks,
+    project_points,
+    rle_to_grid,
+)
 from services.mapstore.dynamics import VisibilityParams, coarse_depth, expected_visibility, probability, update_logodds
 from services.mapstore.graph import (
     IN_ROOM,
@@ -149,6 +157,9 @@ class MapCore:
             EvidenceParams(alpha=settings.relation_alpha, add=settings.relation_add, remove=settings.relation_remove)
         )
         self._relations: dict[RelKey, MapRelation] = {}
+        self._relations_dirty = False  # an object event since the last relation refresh
+        self._geometry_dirty = False  # an object moved, changed size or state: geometric relations are stale
+        self._geometry: set[RelKey] = set()
         self._graveyard: list[_Grave] = []
         self._assoc = AssociationParams(
             iou_min=settings.iou_min,
@@ -199,19 +210,24 @@ class MapCore:
         depth = coarse_depth(dc)
 
         ents = self._usable_entities(det, T_cam_map)
-        labels = {e.label for e, _ in ents}
         tracks = list(self._tracks.values())
-        cand = [t for t in tracks if t.label in labels]
-        det_masks = (
-            np.stack([rle_to_grid(e.mask, grid) for e, _ in ents]) if ents else np.zeros((0, grid.cells), dtype=bool)
-        )
+        centroids = np.asarray([e.centroid for e, _ in ents], dtype=np.float64).reshape(-1, 3)
+        near = self._near_view(tracks, det, T_cam_map)
+        if ents and tracks:
+            labels = {e.label for e, _ in ents}
+            all_slots = np.asarray([t.slot for t in tracks], dtype=np.int64)
+            d_all = np.linalg.norm(self._bank.mean[all_slots][:, None, :] - centroids[None, :, :], axis=2)
+            close = (d_all <= s.associate_max_m).any(axis=1)
+            cand = [t for k, t in enumerate(tracks) if t.label in labels and (near[k] or close[k])]
+        else:
+            cand = []
         pairs: list[tuple[int, int]] = []
         if cand and ents:
+            det_masks = np.stack([rle_to_grid(e.mask, grid) for e, _ in ents])
             slots = np.asarray([t.slot for t in cand], dtype=np.int64)
             pts, valid = self._points_of(slots)
             pred = predicted_masks(det.camera, T_cam_map, pts, valid, grid, s.splat_radius_m)
             iou = iou_matrix(pred, det_masks)
-            centroids = np.asarray([e.centroid for e, _ in ents], dtype=np.float64)
             dist = np.linalg.norm(self._bank.mean[slots][:, None, :] - centroids[None, :, :], axis=2)
             same = np.asarray([[t.label == e.label for e, _ in ents] for t in cand], dtype=bool)
             pairs = associate(
@@ -266,7 +282,12 @@ class MapCore:
             entity_track[e.index] = t
 
         # -- existence: hits up, visible misses down, occluded untouched
-        live = [t for t in tracks if t.state != "held" and t.key in self._tracks]
+        live = [
+            t
+            for k, t in enumerate(tracks)
+            if t.state != "held" and t.key in self._tracks and (near[k] or t.key in matched_track)
+        ]
+        touched = {t.key for t in live} | {t.key for t in entity_track.values()}
         if live:
             slots = np.asarray([t.slot for t in live], dtype=np.int64)
             pts, valid = self._points_of(slots)
@@ -292,14 +313,18 @@ class MapCore:
                     if t.state == TENTATIVE:
                         t.tentative_misses += 1
 
-        # -- lifecycle: drop, confirm, go missing, remove, come back
+        # -- lifecycle: drop, confirm, go missing, remove, come back (only tracks this frame touched change)
         for t in list(self._tracks.values()):
             if t.state == TENTATIVE:
                 if t.tentative_misses >= s.tentative_max_misses or now - t.first_seen_ns > s.tentative_timeout_s * 1e9:
                     self._drop(t)
                 elif t.hits >= s.confirm_observations:
                     events += self._confirm(t, now)
-        for t in list(self._tracks.values()):
+                    touched.add(t.key)
+        for tk in sorted(touched):
+            if tk not in self._tracks:
+                continue
+            t = self._tracks[tk]
             if t.id is None or t.state == "held":
                 continue
             p = float(probability(t.logodds))
@@ -312,8 +337,9 @@ class MapCore:
             elif t.state == "missing" and t.key in matched_track and p >= s.missing_below:
                 t.state = "present"
                 events += self._publish(t, now)
-        for t in list(self._tracks.values()):
-            if t.id is not None and t.key in self._tracks:
+        confirmed = [self._tracks[tk] for tk in sorted(touched) if tk in self._tracks and self._tracks[tk].id]
+        for t, changed in zip(confirmed, self._changed_many(confirmed), strict=True):
+            if changed:
                 events += self._publish(t, now)
 
         # -- relations
@@ -328,9 +354,31 @@ class MapCore:
             reported[key] = max(reported.get(key, 0.0), r.score)
         seen_ids = sorted({t.id for t in entity_track.values() if t.id is not None and t.key in self._tracks})
         seen_pairs = {(a, b) for a in seen_ids for b in seen_ids if a != b}
+        active_before = set(self._evidence.active)
         self._evidence.observe(seen_pairs, reported)
+        if self._evidence.active != active_before:
+            self._relations_dirty = True
         events += self._refresh_relations(now)
         return events
+
+    def _near_view(self, tracks: list[_Track], det: Detections, T_cam_map: F64) -> NDArray[np.bool_]:
+        """Tracks whose centroid projects within 1.5 image sizes of the image, in front and within range."""
+        if not tracks:
+            return np.zeros(0, dtype=bool)
+        cam = det.camera
+        slots = np.asarray([t.slot for t in tracks], dtype=np.int64)
+        u, v, z = project_points(cam, T_cam_map, self._bank.mean[slots])
+        with np.errstate(invalid="ignore"):
+            out: NDArray[np.bool_] = (
+                np.isfinite(u)
+                & (z > 0)
+                & (z <= self.settings.max_range_m + 1.0)
+                & (u >= -0.5 * cam.width)
+                & (u <= 1.5 * cam.width)
+                & (v >= -0.5 * cam.height)
+                & (v <= 1.5 * cam.height)
+            )
+        return out
 
     def _usable_entities(self, det: Detections, T_cam_map: F64) -> list[tuple[Entity, float]]:
         """Thing-class entities above the score, within range, with their camera depth (m)."""
@@ -510,6 +558,7 @@ class MapCore:
         core._evidence.active = {(s, p, o) for s, p, o in state.active}
         core._relations = {(r.subject, r.predicate, r.object): r for r in state.relations}
         core._graveyard = list(state.graveyard)
+        core._geometry_dirty = True
         return core
 
     # ------------------------------------------------------------------------- internals: tracks
@@ -699,8 +748,10 @@ class MapCore:
     ) -> list[MapEvent]:
         """Emit an object event when ``t``'s public record changed enough (always when ``kind`` is given)."""
         s = self.settings
-        obj = self._object_of(t)
         pub = t.published
+        if kind is None and pub is not None and t.state == pub.state and not self._changed(t, pub):
+            return []
+        obj = self._object_of(t)
         if kind is None:
             if pub is None:
                 kind = "object_added"
@@ -721,8 +772,62 @@ class MapCore:
                     kind = "object_updated"
                 else:
                     return []
+        if (
+            pub is not None
+            and kind == "object_updated"
+            and (
+                obj.state != pub.state
+                or obj.room != pub.room
+                or max(abs(a - b) for a, b in zip(obj.position + obj.extent, pub.position + pub.extent, strict=True))
+                >= 0.01
+            )
+        ):
+            self._geometry_dirty = True
         t.published = obj
         return self._emit(kind, obj, now, from_position, from_room)
+
+    def _changed_many(self, tracks: list[_Track]) -> NDArray[np.bool_]:
+        """Vectorised :meth:`_changed` over tracks (True where never published or the state differs)."""
+        s = self.settings
+        if not tracks:
+            return np.zeros(0, dtype=bool)
+        pubs = [t.published for t in tracks]
+        fresh = np.asarray([p is None or p.state != t.state for p, t in zip(pubs, tracks, strict=True)])
+        slots = np.asarray([t.slot for t in tracks], dtype=np.int64)
+        zero = [0.0, 0.0, 0.0]
+        pos = np.asarray([zero if p is None else p.position for p in pubs], dtype=np.float64)
+        std = np.asarray([zero if p is None else p.std for p in pubs], dtype=np.float64)
+        conf = np.asarray([0.0 if p is None else p.confidence for p in pubs])
+        seen = np.asarray([0 if p is None else p.last_seen_ns for p in pubs], dtype=np.int64)
+        moved = np.sqrt(np.sum((self._bank.mean[slots] - pos) ** 2, axis=1)) >= s.publish_min_move_m
+        ratio = np.maximum(self._bank.std[slots], 1e-4) / np.maximum(std, 1e-4)
+        spread = np.any((ratio > s.publish_std_ratio) | (ratio < 1.0 / s.publish_std_ratio), axis=1)
+        lo = np.asarray([t.logodds for t in tracks])
+        confident = np.abs(probability(lo) - conf) >= s.publish_confidence_step
+        last = np.asarray([t.last_seen_ns for t in tracks], dtype=np.int64)
+        stale = (last - seen) >= s.publish_max_age_s * 1e9
+        out: NDArray[np.bool_] = fresh | moved | spread | confident | stale
+        for k in np.flatnonzero(~out):
+            t, p = tracks[int(k)], pubs[int(k)]
+            colour = max(sorted(t.colours), key=lambda c: t.colours[c]) if t.colours else None
+            out[k] = p is not None and colour != p.attributes.get("colour")
+        return out
+
+    def _changed(self, t: _Track, pub: MapObject) -> bool:
+        """Cheap test (no MapObject built) of whether ``t`` differs enough from its published record."""
+        s = self.settings
+        mean, std = self._bank.mean[t.slot], self._bank.std[t.slot]
+        if float(np.linalg.norm(mean - np.asarray(pub.position))) >= s.publish_min_move_m:
+            return True
+        ratio = np.maximum(std, 1e-4) / np.maximum(np.asarray(pub.std), 1e-4)
+        if bool(np.any((ratio > s.publish_std_ratio) | (ratio < 1.0 / s.publish_std_ratio))):
+            return True
+        if abs(float(probability(t.logodds)) - pub.confidence) >= s.publish_confidence_step:
+            return True
+        if t.last_seen_ns - pub.last_seen_ns >= s.publish_max_age_s * 1e9:
+            return True
+        colour = max(sorted(t.colours), key=lambda c: t.colours[c]) if t.colours else None
+        return colour != pub.attributes.get("colour")
 
     def _emit(
         self,
@@ -733,6 +838,10 @@ class MapCore:
         from_room: str | None = None,
     ) -> list[MapEvent]:
         self.revision += 1
+        if isinstance(payload, MapObject):
+            self._relations_dirty = True
+            if kind != "object_updated":
+                self._geometry_dirty = True
         return [
             MapEvent(
                 revision=self.revision,
@@ -746,6 +855,9 @@ class MapCore:
 
     def _refresh_relations(self, now: int) -> list[MapEvent]:
         """Recompute the relation set (model ∪ geometry ∪ rooms) from published objects; emit the difference."""
+        if not self._relations_dirty:
+            return []
+        self._relations_dirty = False
         s = self.settings
         objs = [t.published for t in self._tracks.values() if t.published is not None and t.id is not None]
         ids = {o.id for o in objs}
@@ -753,17 +865,24 @@ class MapCore:
         for key in self._evidence.active:
             if key[0] in ids and key[2] in ids:
                 want[key] = round(self._evidence.evidence.get(key, s.relation_add), 3)
-        placed = [o for o in objs if o.state != "held"]
-        if len(placed) >= 2:
-            geo = geometric_relations(
-                [o.id for o in placed],
-                np.asarray([o.position for o in placed], dtype=np.float64),
-                np.asarray([o.extent for o in placed], dtype=np.float64),
-                [o.room for o in placed],
-                self._geom,
+        if self._geometry_dirty:
+            self._geometry_dirty = False
+            placed = [o for o in objs if o.state != "held"]
+            self._geometry = (
+                geometric_relations(
+                    [o.id for o in placed],
+                    np.asarray([o.position for o in placed], dtype=np.float64),
+                    np.asarray([o.extent for o in placed], dtype=np.float64),
+                    [o.room for o in placed],
+                    self._geom,
+                )
+                if len(placed) >= 2
+                else set()
             )
-            for key in without_pairs(geo, self._evidence.pairs()):
-                want.setdefault(key, s.geometric_confidence)
+        if self._geometry:
+            for key in without_pairs(self._geometry, self._evidence.pairs()):
+                if key[0] in ids and key[2] in ids:
+                    want.setdefault(key, s.geometric_confidence)
         for o in objs:
             if o.room is not None:
                 want[(o.id, IN_ROOM, o.room)] = 1.0

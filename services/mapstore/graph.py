@@ -54,9 +54,11 @@ class RoomGraph:
         if not self.rooms:
             return [None] * pts.shape[0]
         inside = np.stack([points_in_polygon(pts, r.polygon) for r in self.rooms], axis=1)
-        dist = np.stack([_distance_to_polygon(pts, r.polygon) for r in self.rooms], axis=1)
-        dist = np.where(inside, -1.0, dist)
-        best = np.argmin(dist, axis=1)
+        best = np.argmax(inside, axis=1)
+        outside = np.flatnonzero(~inside.any(axis=1))
+        if outside.size:
+            dist = np.stack([_distance_to_polygon(pts[outside], r.polygon) for r in self.rooms], axis=1)
+            best[outside] = np.argmin(dist, axis=1)
         return [self.rooms[int(i)].id for i in best]
 
     def room_of(self, xy: Sequence[float] | F64) -> str | None:

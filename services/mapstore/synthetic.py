@@ -111,6 +111,27 @@ class Renderer:
     min_area_px: int = 12
     robot: str = "r1"
 
+    def _in_frustum(self, boxes: Sequence[Box], T_map_camera: F64) -> NDArray[np.int64]:
+        """Indices of boxes whose corners' image bounding box meets the image (cheap culling before ray casting)."""
+        if not boxes:
+            return np.zeros(0, dtype=np.int64)
+        cam = self.camera
+        signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
+        c = np.asarray([b.centre for b in boxes], dtype=np.float64)
+        h = 0.5 * np.asarray([b.size for b in boxes], dtype=np.float64)
+        corners = c[:, None, :] + signs[None] * h[:, None, :]  # (B, 8, 3)
+        R, t = T_map_camera[:3, :3], T_map_camera[:3, 3]
+        p = (corners - t) @ R  # camera frame
+        z = p[..., 2]
+        zc = np.maximum(z, 1e-3)
+        u = cam.fx * p[..., 0] / zc + cam.cx
+        v = cam.fy * p[..., 1] / zc + cam.cy
+        behind = z <= 0.05
+        # a box straddling the image plane is kept (its projection is unbounded)
+        meets = (u.max(axis=1) >= 0) & (u.min(axis=1) < cam.width) & (v.max(axis=1) >= 0) & (v.min(axis=1) < cam.height)
+        keep = (z.max(axis=1) > 0.05) & (z.min(axis=1) < self.background_depth_m) & (meets | behind.any(axis=1))
+        return np.flatnonzero(keep).astype(np.int64)
+
     def render(
         self,
         boxes: Sequence[Box],
@@ -135,9 +156,10 @@ class Renderer:
         eye = T_map_camera[:3, 3]
         depth_flat = np.full(H * W, self.background_depth_m)
         owner_flat = np.full(H * W, -1, dtype=np.int64)
-        if boxes:
-            lo = np.asarray([np.asarray(b.centre) - 0.5 * np.asarray(b.size) for b in boxes])
-            hi = np.asarray([np.asarray(b.centre) + 0.5 * np.asarray(b.size) for b in boxes])
+        order = self._in_frustum(boxes, T_map_camera)
+        if order.size:
+            lo = np.asarray([np.asarray(boxes[i].centre) - 0.5 * np.asarray(boxes[i].size) for i in order])
+            hi = np.asarray([np.asarray(boxes[i].centre) + 0.5 * np.asarray(boxes[i].size) for i in order])
             with np.errstate(divide="ignore", invalid="ignore"):
                 inv = 1.0 / rays  # (P, 3)
                 t0 = (lo[:, None, :] - eye) * inv[None]  # (B, P, 3) slab entry/exit per axis
@@ -150,7 +172,7 @@ class Renderer:
             best = t_hit[nearest, np.arange(H * W)]
             front = best < depth_flat
             depth_flat = np.where(front, best, depth_flat)
-            owner_flat = np.where(front, nearest, -1)
+            owner_flat = np.where(front, order[nearest], -1)
         depth = depth_flat.reshape(H, W).astype(np.float32)
         owner = owner_flat.reshape(H, W)
         entities: list[Entity] = []

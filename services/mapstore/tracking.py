@@ -62,8 +62,8 @@ def paper_weights(P: F64, z: F64) -> F64:
 
 def weighted_mean_std(P: F64, W: F64) -> tuple[F64, F64]:
     """Weighted mean (m, 3) and per-axis weighted std (m, 3) of the particles."""
-    mean = np.einsum("mn,mnk->mk", W, P)
-    var = np.einsum("mn,mnk->mk", W, (P - mean[:, None, :]) ** 2)
+    mean = np.matmul(W[:, None, :], P)[:, 0, :]
+    var = np.matmul(W[:, None, :], (P - mean[:, None, :]) ** 2)[:, 0, :]
     return mean, np.sqrt(np.maximum(var, 0.0))
 
 
@@ -246,7 +246,8 @@ class ParticleBank:
             fire = n_agree >= s.reinit_after
             if fire.any():
                 f = o[fire]
-                centre = (np.einsum("mb,mbk->mk", agree[fire], self.cand[f]) + zo[fire]) / n_agree[fire][:, None]
+                agreeing = np.matmul(agree[fire][:, None, :].astype(np.float64), self.cand[f])[:, 0, :]
+                centre = (agreeing + zo[fire]) / n_agree[fire][:, None]
                 spread = (s.init_sigma_scale * so[fire] / np.sqrt(n_agree[fire]))[:, None] * np.ones(3)
                 self.P[f] = init_particles(self._rng, centre, spread, self.n)
                 self.W[f] = 1.0 / self.n

@@ -87,7 +87,7 @@ def test_robust_rejects_a_single_outlier(seed: int) -> None:
     for _ in range(5):
         bank.update(np.array([slot]), TRUE[None], np.array([1.0]))
     before = bank.mean[slot].copy()
-    out = bank.update(np.array([slot]), (TRUE + [0.0, -0.5, 0.0])[None], np.array([1.0]))
+    out = bank.update(np.array([slot]), (TRUE + np.array([0.0, -0.5, 0.0]))[None], np.array([1.0]))
     assert not out.in_gate[0] and not out.reinit[0]
     assert np.linalg.norm(bank.mean[slot] - before) < 1e-9
 
@@ -97,7 +97,7 @@ def test_robust_reinitialises_on_agreeing_out_of_gate_measurements(seed: int) ->
     slot = bank.add_measured(TRUE, 1.0)
     for _ in range(5):
         bank.update(np.array([slot]), TRUE[None], np.array([1.0]))
-    moved = TRUE + [0.4, 0.0, 0.0]
+    moved = TRUE + np.array([0.4, 0.0, 0.0])
     first = bank.update(np.array([slot]), moved[None], np.array([1.0]))
     second = bank.update(np.array([slot]), (moved + 0.005)[None], np.array([1.0]))
     assert not first.reinit[0] and second.reinit[0]
