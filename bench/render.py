@@ -6,7 +6,9 @@ naive_fps_640x480, speedup_vs_naive, export_fps_240x320, export_5000_frames_min,
 
 Views are the export's viewpoints (a robot looking at tables and shelves) in the three shipped worlds,
 with the worlds' own appearance. The naive baseline is the same ray caster without culling: every
-primitive is intersected with every ray of the image. Threads are pinned to one (one core).
+primitive is intersected with every ray of the image. Threads are pinned to one; rates are frames per
+second of this process's CPU time (what one core delivers, robust to other jobs on a shared machine),
+with the wall-clock rates beside them (``*_wall``).
 """
 
 from __future__ import annotations
@@ -50,15 +52,18 @@ def views(n: int, seed: int) -> list[tuple[object, np.ndarray]]:
     return out
 
 
-def fps(renderer: Renderer, pairs: list[tuple[object, np.ndarray]], noise: bool) -> tuple[float, list[float]]:
+def fps(renderer: Renderer, pairs: list[tuple[object, np.ndarray]], noise: bool) -> tuple[float, float, list[float]]:
+    """Frames per CPU second of this (single-threaded) process, frames per wall second, CPU s per frame."""
     rng = np.random.default_rng(0)
     renderer.render(pairs[0][0], pairs[0][1], noise=noise, rng=rng)  # type: ignore[arg-type]  # warm-up
     times = []
+    wall = time.perf_counter()
     for scene, T in pairs:
-        t = time.perf_counter()
+        t = time.process_time()
         renderer.render(scene, T, noise=noise, rng=rng)  # type: ignore[arg-type]
-        times.append(time.perf_counter() - t)
-    return len(times) / sum(times), times
+        times.append(time.process_time() - t)
+    wall = time.perf_counter() - wall
+    return len(times) / sum(times), len(times) / wall, times
 
 
 def main() -> int:
@@ -75,11 +80,14 @@ def main() -> int:
         renderer = Renderer(camera_for(h, w))
         for noise in (False, True):
             key = f"fps_{w}x{h}" + ("_noisy" if noise else "")
-            results[key], timings[key] = fps(renderer, pairs, noise)
-            print(f"{key:24s} {results[key]:7.1f} frames/s  (median {1000 * np.median(timings[key]):.0f} ms)")
+            results[key], results[key + "_wall"], timings[key] = fps(renderer, pairs, noise)
+            print(
+                f"{key:24s} {results[key]:7.1f} frames/s of CPU time (median {1000 * np.median(timings[key]):.0f} ms),"
+                f" {results[key + '_wall']:.1f} by the wall clock"
+            )
     naive_pairs = pairs[:: max(1, len(pairs) // args.naive_views)][: args.naive_views]
-    fast_same, _ = fps(Renderer(camera_for(480, 640)), naive_pairs, False)
-    naive, timings["naive_fps_640x480"] = fps(Renderer(camera_for(480, 640), cull=False), naive_pairs, False)
+    fast_same, _, _ = fps(Renderer(camera_for(480, 640)), naive_pairs, False)
+    naive, _, timings["naive_fps_640x480"] = fps(Renderer(camera_for(480, 640), cull=False), naive_pairs, False)
     results["naive_fps_640x480"] = naive
     results["speedup_vs_naive"] = fast_same / naive
     print(
@@ -87,13 +95,13 @@ def main() -> int:
     )
 
     with tempfile.TemporaryDirectory() as tmp:
-        t = time.perf_counter()
+        t = time.process_time()
         export(Path(tmp), ExportOptions(frames=args.export_frames, height=240, width=320, seed=0))
-        elapsed = time.perf_counter() - t
+        elapsed = time.process_time() - t
     results["export_fps_240x320"] = args.export_frames / elapsed
     results["export_5000_frames_min"] = 5000 / results["export_fps_240x320"] / 60  # type: ignore[operator]
     print(
-        f"{'export_fps_240x320':24s} {results['export_fps_240x320']:7.1f} frames/s (with PNG writing), "
+        f"{'export_fps_240x320':24s} {results['export_fps_240x320']:7.1f} frames/s of CPU time (PNG writing included), "
         f"5000 frames in {results['export_5000_frames_min']:.1f} min"
     )
 
@@ -109,7 +117,7 @@ def main() -> int:
     ax.bar(range(len(keys)), [results[k] for k in keys], color=["tab:blue"] * (len(keys) - 1) + ["tab:grey"])
     ax.axhline(10, color="tab:red", linestyle="--", label="target 10 frames/s at 640x480")
     ax.set_xticks(range(len(keys)), [k.replace("fps_", "").replace("_", "\n") for k in keys])
-    ax.set_ylabel("frames / s (one core)")
+    ax.set_ylabel("frames per CPU second (one thread)")
     ax.set_title("robotsim renderer")
     ax.legend()
     fig.tight_layout()

@@ -21,7 +21,7 @@ import zenoh
 
 from services.robotsim.render import Renderer
 from services.robotsim.scene import Scene
-from services.robotsim.settings import SimSettings
+from services.robotsim.settings import DisturberSettings, SimSettings
 from services.robotsim.sim import Simulation
 from shared.bus import Bus, DecodeFailure, codec_for
 from shared.geometry import F64, encode_depth_16uc1, pose_to_list
@@ -37,7 +37,7 @@ from shared.topics import (
     STATE,
     Service,
 )
-from shared.world import World
+from shared.world import World, load_world
 
 log = logging.getLogger("timesight.sim")
 
@@ -45,7 +45,8 @@ log = logging.getLogger("timesight.sim")
 SIM_CONTROL = Service(
     "sim/control",
     GroundTruth,
-    "robotsim only: op=truth | move (id, [x, y, z]) | remove (id) | add (label, colour, [x, y, z], [id])",
+    "robotsim only: op=truth | move (id, [x, y, z]) | remove (id) | add (label, colour, [x, y, z], [id])"
+    " | reset ([world], [seed], [start=x,y,yaw_deg], [any disturber setting, e.g. move_per_min])",
 )
 MAX_CATCH_UP_STEPS = 200  # steps run at once after a stall; beyond this the sim clock slips
 
@@ -119,8 +120,9 @@ class Bridge:
         self.truth = bus.publisher(SIM_TRUTH)
         self.goals = GoalQueue(bus)
         self.cancels = bus.inbox(ACTION_CANCEL)
-        bus.serve(SIM_CONTROL, self._control)
         self.seq = 0
+        self.published_revision = -1  # truth revision last published
+        bus.serve(SIM_CONTROL, self._control)
 
     # ------------------------------------------------------------------ control queryable
     def _control(self, params: Mapping[str, str]) -> GroundTruth:
@@ -132,11 +134,38 @@ class Bridge:
                 self.sim.remove_object(params["id"])
             elif op == "add":
                 self.sim.add_object(params["label"], params.get("colour", "white"), _xyz(params), params.get("id"))
+            elif op == "reset":
+                self._reset(params)
             elif op != "truth":
-                raise ValueError(f"unknown op {op!r} (truth, move, remove, add)")
+                raise ValueError(f"unknown op {op!r} (truth, move, remove, add, reset)")
             if op != "truth":
                 log.info("control: %s", dict(params))
             return self.sim.truth(self.bus.robot)
+
+    def _reset(self, params: Mapping[str, str]) -> None:
+        """A fresh episode: the world as written (or another one), a new seed, new disturber rates."""
+        known = {f.name for f in msgspec.structs.fields(DisturberSettings)}
+        unknown = set(params) - known - {"op", "world", "seed", "start"}
+        if unknown:
+            raise ValueError(
+                f"reset: unknown parameters {sorted(unknown)} (world, seed, start, {', '.join(sorted(known))})"
+            )
+        rates = {k: float(v) if k != "min_objects" else int(v) for k, v in params.items() if k in known}
+        body = self.settings.body
+        if "start" in params:
+            body = msgspec.structs.replace(body, start=[float(v) for v in params["start"].split(",")])
+        settings = msgspec.structs.replace(
+            self.settings,
+            world=params.get("world", self.settings.world),
+            seed=int(params.get("seed", self.settings.seed)),
+            disturber=msgspec.convert({**msgspec.to_builtins(self.settings.disturber), **rates}, DisturberSettings),
+            body=body,
+        )
+        world = self.sim.world if settings.world == self.settings.world else load_world(settings.world)
+        self.sim = Simulation(world, settings, start_ns=self.sim.stamp_ns)
+        self.noise_rng = np.random.default_rng([settings.seed, 1])
+        self.settings = settings
+        self.published_revision = -1
 
     # ------------------------------------------------------------------ loop
     def run(self, stop: threading.Event) -> None:
@@ -144,7 +173,7 @@ class Bridge:
         t0 = time.monotonic()
         steps = 0
         next_frame = next_state = next_truth = next_feedback = t0
-        published_revision = -1
+        self.published_revision = -1
         log.info("world %s, time scale %.2f, frames at %.1f Hz", self.sim.world.name, s.time_scale, s.frame_rate_hz)
         try:
             while not stop.is_set():
@@ -161,9 +190,9 @@ class Bridge:
                             self._publish_result(r)
                         steps += 1
                     revision = self.sim.revision
-                    if revision != published_revision or now >= next_truth:
+                    if revision != self.published_revision or now >= next_truth:
                         self.truth.put(self.sim.truth(self.bus.robot))
-                        published_revision = revision
+                        self.published_revision = revision
                         next_truth = now + 1.0 / s.truth_rate_hz
                     if now >= next_state:
                         self.state.put(self.sim.state(self.bus.robot))

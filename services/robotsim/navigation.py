@@ -11,6 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.robotsim.scene import wall_pieces
+from services.robotsim.shapes import PERSON_RADIUS_M
 from shared.geometry import points_in_polygon
 from shared.world import World
 
@@ -20,7 +21,7 @@ _MOVES = [(dx, dy, math.hypot(dx, dy)) for dx in (-1, 0, 1) for dy in (-1, 0, 1)
 
 
 class OccupancyGrid:
-    """Cells the robot's centre may occupy: inside a room, at least ``radius_m`` from walls and furniture."""
+    """Cells the robot's centre may occupy: inside a room, ``radius_m`` clear of walls, furniture and the user."""
 
     def __init__(self, world: World, radius_m: float = 0.25, resolution_m: float = 0.05) -> None:
         self.resolution_m = resolution_m
@@ -44,6 +45,8 @@ class OccupancyGrid:
         for f in world.furniture:
             corners = np.array([self.cell(c) for c in f.footprint()], dtype=np.int32)
             cv2.fillConvexPoly(obstacle, corners, 1)
+        user = self.cell(world.user.position)
+        cv2.circle(obstacle, user, round(PERSON_RADIUS_M / resolution_m), 1, -1)
         free_space = (obstacle == 0).astype(np.uint8)
         self.clearance_m = cv2.distanceTransform(free_space, cv2.DIST_L2, 5).astype(np.float64) * resolution_m
         self.free: NDArray[np.bool_] = self.clearance_m > radius_m  # (height, width), row = y

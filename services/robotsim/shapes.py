@@ -44,6 +44,8 @@ MATERIAL_RGB: dict[str, tuple[float, float, float]] = {
     "leg": (0.20, 0.20, 0.22),
     "pillow": (0.95, 0.95, 0.93),
     "screen": (0.04, 0.05, 0.07),
+    "skin": (0.80, 0.62, 0.50),
+    "trousers": (0.15, 0.17, 0.25),
 }
 
 
@@ -94,6 +96,15 @@ OBJECT_PARTS: dict[str, tuple[Part, ...]] = {
         Part(Kind.SPHERE, (0.0, 0.0, 0.2), (0.1, 0.1, 0.1)),
     ),
 }
+
+
+# The user: a standing person, void in the panoptic output (no vocabulary class); body = shirt colour.
+PERSON_RADIUS_M = 0.25
+PERSON_PARTS: tuple[Part, ...] = (
+    Part(Kind.BOX, (0.0, 0.0, 0.43), (0.12, 0.17, 0.43), "trousers"),
+    Part(Kind.CYLINDER, (0.0, 0.0, 1.15), (0.19, 0.19, 0.3)),
+    Part(Kind.SPHERE, (0.0, 0.0, 1.58), (0.11, 0.11, 0.11), "skin"),
+)
 
 
 def object_parts(label: str) -> tuple[Part, ...]:

@@ -37,9 +37,9 @@ from services.robotsim.robot import (
     head_angles_to,
     wrap,
 )
-from services.robotsim.scene import ObjectState, Scene, SceneBuilder, objects_from_world
+from services.robotsim.scene import Distractor, ObjectState, Scene, SceneBuilder, objects_from_world
 from services.robotsim.settings import SimSettings
-from services.robotsim.shapes import object_centre_height, object_extent
+from services.robotsim.shapes import COLOUR_RGB, PERSON_PARTS, object_centre_height, object_extent
 from shared.geometry import F64, pose_to_list
 from shared.messages import ActionFeedback, ActionGoal, ActionResult, GroundTruth, RobotState, TruthObject
 from shared.vocabulary import COLOURS, OBJECT_CLASSES
@@ -93,6 +93,8 @@ class Simulation:
         self.holder: dict[str, str] = {}  # object id -> "robot" | "user"
         self.grid = OccupancyGrid(world, self.robot_settings.radius_m)
         self.builder = SceneBuilder(world)
+        ux, uy = world.user.position
+        self._user_figure = Distractor(PERSON_PARTS, COLOUR_RGB["green"], (ux, uy, 0.0))
         self.supports = world.supports()
         self.task: _Task | None = None
         self.task_target: tuple[float, float] | None = None  # latest pick/navigate target
@@ -135,7 +137,7 @@ class Simulation:
         """The scene as it is now (rebuilt only after a change)."""
         if self._scene is None or self._scene[0] != self.revision:
             objects = [o for o in self.objects.values() if o.id not in self.holder]
-            self._scene = (self.revision, self.builder.build(objects))
+            self._scene = (self.revision, self.builder.build(objects, [self._user_figure]))
         return self._scene[1]
 
     def object_position(self, o: ObjectState) -> list[float]:

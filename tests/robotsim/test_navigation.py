@@ -31,7 +31,7 @@ def test_every_object_and_the_user_can_be_reached(name: str) -> None:
         gap = np.hypot(xy[:, 0] - o.base[0], xy[:, 1] - o.base[1]).min()
         assert gap <= REACH_M, f"{name}: {o.id} is {gap:.2f} m from where the robot can stand"
     user = world.user.position
-    assert np.hypot(xy[:, 0] - user[0], xy[:, 1] - user[1]).min() < 0.5
+    assert np.hypot(xy[:, 0] - user[0], xy[:, 1] - user[1]).min() < 0.8  # handover needs 1 m
 
 
 def test_paths_go_through_doors_not_walls() -> None:

@@ -90,6 +90,14 @@ def test_sim_speaks_the_protocol(router: str, spawn: object) -> None:
 
         moved = bus.query(SIM_CONTROL, {"op": "move", "id": "red_cup", "x": "2.6", "y": "1.3", "z": "0.75"})
         assert next(o for o in moved.objects if o.id == "red_cup").position[:2] == [2.6, 1.3]
+        fresh = bus.query(SIM_CONTROL, {"op": "reset", "seed": "7", "start": "1.0,4.0,90"})
+        cup = next(o for o in fresh.objects if o.id == "red_cup")
+        assert cup.position[:2] == pytest.approx([2.4, 1.35]) and not any(o.held for o in fresh.objects)
+        assert fresh.T_map_base[3] == pytest.approx(1.0) and fresh.T_map_base[7] == pytest.approx(4.0)
+        deadline = time.monotonic() + 5
+        while (s := states.get(timeout=1)) is not None and s.holding is not None and time.monotonic() < deadline:
+            pass
+        assert s is not None and s.holding is None
         dropped = bus.metrics.snapshot()["dropped"]
         assert all(k.endswith(":overwritten") for k in dropped), dropped  # every sample decoded
     assert proc.stop() == 0  # type: ignore[attr-defined]
