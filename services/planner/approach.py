@@ -62,12 +62,15 @@ def approach_pose(
     clearance_m: float,
     prefer_xy: Sequence[float] | None = None,
     n_angles: int = 48,
+    avoid_xy: Sequence[Sequence[float]] = (),
+    avoid_radius_m: float = 0.3,
 ) -> Pose2 | None:
     """The best free base pose facing ``target_xy`` at ``standoff_m`` (up to ``max_standoff_m``)
     beyond the target's axis-aligned footprint (``half_size_xy``, zero for a small object).
 
     Cost: how far the standoff is from the preferred one, then distance from ``prefer_xy``
-    (the robot's position) so the robot does not walk around a table for nothing. None when
+    (the robot's position) so the robot does not walk around a table for nothing. Candidates within
+    ``avoid_radius_m`` of an ``avoid_xy`` point (a pose that already failed) are refused. None when
     no candidate is free.
     """
     cx, cy = float(target_xy[0]), float(target_xy[1])
@@ -86,6 +89,8 @@ def approach_pose(
     if prefer_xy is not None:
         cost = cost + 0.1 * np.hypot(pts[:, 0] - prefer_xy[0], pts[:, 1] - prefer_xy[1])
     ok = free_mask(pts, polygon, boxes, clearance_m)
+    for ax, ay in avoid_xy:
+        ok &= np.hypot(pts[:, 0] - ax, pts[:, 1] - ay) > avoid_radius_m
     if not ok.any():
         return None
     i = int(np.argmin(np.where(ok, cost, np.inf)))

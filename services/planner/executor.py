@@ -28,6 +28,7 @@ from shared.messages import ActionFeedback, ActionGoal, ActionResult, MapEvent, 
 log = logging.getLogger("timesight.planner.executor")
 
 WATCHED_SKILLS = frozenset({"GOTO", "LOOK_AT", "PICK"})
+POSE_FAILURES = frozenset({"no_path", "out_of_reach", "user_not_reachable"})  # the base pose was the problem
 ARRIVED_M = 0.3  # a navigate goal counts as reached when the base is this close (restart check)
 
 
@@ -88,6 +89,7 @@ class Executor:
         self._history: deque[MapEvent] = deque(maxlen=config.history_len)
         self._watch: _Watch | None = None
         self._approached: dict[str, list[float]] = {}
+        self._avoid: dict[str, list[Point2]] = {}  # target id -> base positions that failed for it (this task)
         self._holding: str | None = None
         self._holding_known = False
         self.goals_sent = 0
@@ -177,6 +179,7 @@ class Executor:
     # -------------------------------------------------------------------- one task
     def _run_task(self, task: TaskRecord, stop: threading.Event) -> None:
         self._approached.clear()
+        self._avoid.clear()
         self._holding_known = False
         if task.state == "queued":
             task = self.book.transition(task.id, "running", "started")
@@ -222,7 +225,8 @@ class Executor:
         if moved is not None:
             return self._fail_step(task, step, moved)
         try:
-            goal = self.skills.goal(step.to_step(), view, goal_id, robot_xy, holding_label, now)
+            avoid = self._avoid.get(step.target, []) if step.skill == "GOTO" else []
+            goal = self.skills.goal(step.to_step(), view, goal_id, robot_xy, holding_label, now, avoid)
         except SkillPlanningError as e:
             return self._fail_step(task, step, Failure(e.reason, str(e), step.to_step(), None, now))
         watch = None
@@ -389,6 +393,7 @@ class Executor:
             return False
         explanation = self.explainer.explain(failure, view, self.history(), self.robot_state())
         self.book.add_explanation(task_id, explanation)
+        self._remember_failed_pose(task, failure)
         if explanation.hint == "give_up":
             self._end(task, explanation.text)
             return False
@@ -401,6 +406,7 @@ class Executor:
         self._sync_holding(view, state)
         feedback = tuple(f"{e.text} {e.suggestion}" for e in task.explanations)
         look = frozenset(explanation.objects) if explanation.hint == "look_again" else frozenset()
+        avoid = frozenset({step.target}) if explanation.hint == "other_support" and step is not None else frozenset()
         last = next((s.target for s in reversed(task.steps) if s.target in view.objects), None)
         request = PlanRequest(
             instruction=task.instruction,
@@ -410,6 +416,7 @@ class Executor:
             last_object=last,
             feedback=feedback,
             look_again=look,
+            avoid=avoid,
             map_prompt=self._prompt(),
         )
         outcome = self.planner.plan(request)
@@ -422,6 +429,17 @@ class Executor:
             return False
         self.book.transition(task_id, "failed", outcome.error or "replanning failed", error=outcome.error)
         return False
+
+    def _remember_failed_pose(self, task: TaskRecord, failure: Failure) -> None:
+        """After no_path / out_of_reach / user_not_reachable, the next approach to that target avoids the
+        base pose that failed (the GOTO's goal, or the GOTO before the failed PICK, PLACE or HANDOVER)."""
+        if failure.reason not in POSE_FAILURES or failure.step is None:
+            return
+        target = failure.step.target
+        gotos = [s for s in task.steps if s.skill == "GOTO" and s.target == target and s.goal and s.goal.target]
+        if gotos and gotos[-1].goal is not None and gotos[-1].goal.target is not None:
+            t = gotos[-1].goal.target
+            self._avoid.setdefault(target, []).append((t.x, t.y))
 
     def _end(self, task: TaskRecord, error: str) -> None:
         task = self.book.get(task.id) or task

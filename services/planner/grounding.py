@@ -293,11 +293,14 @@ def no_match_message(ref: Referent, view: MapView) -> str:
     return f"{base} ({len(same)} {ref.label}(s) known: colours {', '.join(colours)}; rooms {', '.join(rooms)})"
 
 
-def ground_support(ref: Referent, view: MapView, robot_xy: Point2 | None) -> MapObject:
-    """Ground a destination: a furniture referent, or a room (its furniture nearest the room centre)."""
+def ground_support(
+    ref: Referent, view: MapView, robot_xy: Point2 | None, avoid: frozenset[str] = frozenset()
+) -> MapObject:
+    """Ground a destination: a furniture referent, or a room (its furniture nearest the room centre,
+    skipping ``avoid``, supports that already failed)."""
     if ref.kind == "room" and ref.room is not None:
         room = view.rooms[ref.room]
-        in_room = [f for f in view.furniture() if view.room_of(f) == room.id]
+        in_room = [f for f in view.furniture() if view.room_of(f) == room.id and f.id not in avoid]
         if not in_room:
             raise GroundingError(f"no furniture to put things on in the {room.name}")
         cx = sum(p[0] for p in room.polygon) / len(room.polygon)

@@ -179,6 +179,8 @@ class OpenAIBackend:
         ]
         if request.look_again:
             situation.append("LOOK_AT these before acting on them: " + ", ".join(sorted(request.look_again)))
+        if request.avoid:
+            situation.append("Do not put things on these, they failed: " + ", ".join(sorted(request.avoid)))
         if request.feedback:
             situation.append("Earlier attempts of this task failed: " + " ".join(request.feedback))
         text = (

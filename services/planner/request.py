@@ -19,6 +19,7 @@ class PlanRequest:
     last_object: str | None = None  # what "it" refers to from an earlier step or task
     feedback: tuple[str, ...] = ()
     look_again: frozenset[str] = field(default_factory=frozenset)  # ids to LOOK_AT before acting on them
+    avoid: frozenset[str] = field(default_factory=frozenset)  # supports not to choose again (they failed)
     map_prompt: str | None = None  # the mapstore's own prompt text (GET /map?format=prompt), when it has one
 
     @property

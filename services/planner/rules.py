@@ -231,7 +231,7 @@ class RulesBackend:
                     state.holding = None
                     return
                 obj = self._object(obj_phrase, state, request, view)
-                support = ground_support(dest_ref, view, request.robot_xy).id
+                support = ground_support(dest_ref, view, request.robot_xy, request.avoid).id
             except AmbiguityError as e:
                 ambiguous = ambiguous or e
                 continue
@@ -258,7 +258,8 @@ class RulesBackend:
     def _nearest_support(self, obj: str, request: PlanRequest, view: MapView) -> str:
         xy = request.robot_xy or (view.objects[obj].position[0], view.objects[obj].position[1])
         room = view.room_at(xy)
-        candidates = [f for f in view.furniture() if room is None or view.room_of(f) == room] or view.furniture()
+        usable = [f for f in view.furniture() if f.id not in request.avoid]
+        candidates = [f for f in usable if room is None or view.room_of(f) == room] or usable
         if not candidates:
             raise GroundingError("no furniture in the map to put it down on")
         return min(candidates, key=lambda f: (math.dist(f.position[:2], xy), f.id)).id

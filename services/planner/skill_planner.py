@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,11 @@ class Geometry:
     reach_m: float = 0.85
     robot_radius_m: float = 0.25
     goal_timeout_s: float = 120.0
+    clearance_margin_m: float = 0.05  # beyond the radius, for the robot's own occupancy-grid rounding
+
+    @property
+    def clearance_m(self) -> float:
+        return self.robot_radius_m + self.clearance_margin_m
 
 
 class SkillPlanner:
@@ -52,12 +58,14 @@ class SkillPlanner:
         robot_xy: Point2 | None = None,
         holding_label: str | None = None,
         stamp_ns: int = 0,
+        avoid_xy: Sequence[Point2] = (),
     ) -> ActionGoal:
-        """The ActionGoal for ``step``; raises SkillPlanningError when no geometry fits."""
+        """The ActionGoal for ``step``; ``avoid_xy`` are base positions that already failed for it
+        (no path, out of reach). Raises SkillPlanningError when no geometry fits."""
         spec = SKILLS_BY_NAME.get(step.skill)
         if spec is None:
             raise SkillPlanningError("invalid_goal", f"unknown skill {step.skill!r}")
-        target, label = self._target(step, view, robot_xy, holding_label)
+        target, label = self._target(step, view, robot_xy, holding_label, avoid_xy)
         return ActionGoal(
             goal_id=goal_id,
             action=spec.action,  # type: ignore[arg-type]
@@ -69,15 +77,20 @@ class SkillPlanner:
 
     # -------------------------------------------------------------------------- parts
     def _target(
-        self, step: Step, view: MapView, robot_xy: Point2 | None, holding_label: str | None
+        self,
+        step: Step,
+        view: MapView,
+        robot_xy: Point2 | None,
+        holding_label: str | None,
+        avoid_xy: Sequence[Point2],
     ) -> tuple[Target, str | None]:
         if step.skill == "GOTO":
             if step.target == USER:
-                return self._near_user(view, robot_xy), None
+                return self._near_user(view, robot_xy, avoid_xy), None
             if step.target in view.rooms:
                 return self._room_point(view, step.target), None
             obj = self._object(view, step.target)
-            return self._approach(view, obj, robot_xy), None
+            return self._approach(view, obj, robot_xy, avoid_xy), None
         if step.skill in ("LOOK_AT", "PICK"):
             obj = self._object(view, step.target)
             x, y, z = obj.position
@@ -112,7 +125,7 @@ class SkillPlanner:
     def _polygon(self, view: MapView, room: str | None) -> list[list[float]] | None:
         return view.rooms[room].polygon if room in view.rooms else None
 
-    def _approach(self, view: MapView, obj: MapObject, robot_xy: Point2 | None) -> Target:
+    def _approach(self, view: MapView, obj: MapObject, robot_xy: Point2 | None, avoid_xy: Sequence[Point2]) -> Target:
         g = self.geometry
         room = view.room_of(obj)
         if is_furniture(obj):
@@ -122,7 +135,7 @@ class SkillPlanner:
             half, standoff, limit, exclude = (0.0, 0.0), g.approach_distance_m, g.reach_m, None
         pose = approach_pose(
             obj.position[:2], half, standoff, limit, self._polygon(view, room), self._boxes(view, exclude),
-            g.robot_radius_m, robot_xy,
+            g.clearance_m, robot_xy, avoid_xy=avoid_xy,
         )  # fmt: skip
         if pose is None:
             raise SkillPlanningError(
@@ -130,13 +143,13 @@ class SkillPlanner:
             )
         return Target(x=pose.x, y=pose.y, yaw=pose.yaw)
 
-    def _near_user(self, view: MapView, robot_xy: Point2 | None) -> Target:
+    def _near_user(self, view: MapView, robot_xy: Point2 | None, avoid_xy: Sequence[Point2]) -> Target:
         g = self.geometry
         user = self._user(view)
         room = view.room_at(user)
         pose = approach_pose(
             user, (0.0, 0.0), g.approach_distance_m, 0.9, self._polygon(view, room), self._boxes(view),
-            g.robot_radius_m, robot_xy,
+            g.clearance_m, robot_xy, avoid_xy=avoid_xy,
         )  # fmt: skip
         if pose is None:
             raise SkillPlanningError("no_approach", "no free pose within 0.9 m of the user")
@@ -144,7 +157,7 @@ class SkillPlanner:
 
     def _room_point(self, view: MapView, room_id: str) -> Target:
         polygon = view.rooms[room_id].polygon
-        point = free_point_near(polygon_centroid(polygon), polygon, self._boxes(view), self.geometry.robot_radius_m)
+        point = free_point_near(polygon_centroid(polygon), polygon, self._boxes(view), self.geometry.clearance_m)
         if point is None:
             raise SkillPlanningError("no_approach", f"no free floor in the {view.room_name(room_id)}")
         return Target(x=point[0], y=point[1])

@@ -63,6 +63,7 @@ class TaskRecord(msgspec.Struct, kw_only=True):
     updated_ns: int
     backend: str
     plans: int = 1
+    plan: list[Step] = []  # the current plan's skills
     steps: list[StepRecord] = []
     explanations: list[Explanation] = []
     question: str | None = None
@@ -156,6 +157,7 @@ class TaskBook:
             created_ns=now,
             updated_ns=now,
             backend=backend,
+            plan=list(steps),
             steps=steps_from_plan(steps, 1),
             question=question,
             error=error,
@@ -206,9 +208,11 @@ class TaskBook:
             return _copy(task)
 
     def add_plan(self, task_id: str, steps: Iterable[Step]) -> TaskRecord:
+        steps = list(steps)
         with self._cond:
             task = self._tasks[task_id]
             task.plans += 1
+            task.plan = steps
             for s in task.steps:
                 if s.status == "pending":
                     s.status = "skipped"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -126,6 +127,21 @@ def test_a_failed_pick_is_explained_and_replanned_with_a_look(world: dict) -> No
         assert task.explanations[0].reason == "no_object_at_target" and task.explanations[0].hint == "look_again"
         assert [s.skill for s in task.current_steps()] == ["GOTO", "LOOK_AT", "PICK", "GOTO", "HANDOVER"]
         assert [g.action for g in robot.goals][2:4] == ["navigate", "look_at"]
+    finally:
+        planner.close()
+        robot.close()
+
+
+def test_no_path_to_an_approach_pose_replans_with_another_pose(world: dict) -> None:  # type: ignore[type-arg]
+    robot = ScriptedRobot(world["robot_bus"], fail={"navigate": ["no_path"]})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    try:
+        task = planner.wait(planner.submit("pick up the red cup"), ended)
+        assert task.state == "succeeded" and task.plans == 2, task
+        first, second = (g.target for g in robot.goals if g.action == "navigate")
+        assert first is not None and second is not None
+        assert math.hypot(first.x - second.x, first.y - second.y) > 0.3
+        assert task.explanations[0].reason == "no_path"
     finally:
         planner.close()
         robot.close()

@@ -178,3 +178,10 @@ def test_task_planner_reports_clarify_and_failed_outcomes() -> None:
 def test_clauses_split_on_and_then() -> None:
     clauses = parse_command("Pick up the cup and then bring it to me")
     assert [c.kind for c in clauses] == ["pick", "deliver"]
+
+
+def test_a_support_that_failed_is_not_chosen_again_for_a_room() -> None:
+    v = view("apartment")
+    first = RulesBackend().propose(PlanRequest("take the apple to the bedroom", v), [])
+    again = RulesBackend().propose(PlanRequest("take the apple to the bedroom", v, avoid=frozenset({"desk-1"})), [])
+    assert first.steps[-1].target == "desk-1" and again.steps[-1].target == "bed-1"

@@ -95,3 +95,13 @@ def test_segment_distances() -> None:
     square = [[0, 0], [2, 0], [2, 2], [0, 2]]
     d = segment_distances(np.array([[1.0, 1.0], [0.5, 1.0], [3.0, 1.0]]), square)
     assert d.tolist() == pytest.approx([1.0, 0.5, 1.0])
+
+
+def test_a_failed_pose_is_avoided_on_the_next_approach() -> None:
+    v = view("apartment")
+    planner = SkillPlanner(GEOMETRY)
+    first = planner.goal(Step(skill="GOTO", target="cup-1"), v, "g", robot_xy=(3.0, 1.0)).target
+    assert first is not None
+    second = planner.goal(Step(skill="GOTO", target="cup-1"), v, "g", robot_xy=(3.0, 1.0),
+                          avoid_xy=[(first.x, first.y)]).target  # fmt: skip
+    assert second is not None and math.hypot(second.x - first.x, second.y - first.y) > 0.3
