@@ -14,7 +14,7 @@ from services.perception.postprocess import SceneGraph, SGEntity, SGRelation
 from services.perception.training.checkpoint import load_checkpoint
 from services.perception.training.dataset import DatasetError, PSGExport
 from services.perception.training.evaluate import SceneGraphEvaluator
-from services.perception.training.export import calibration_images, quantize_int8
+from services.perception.training.export import ENTITY_SCORES, calibration_images, quantize_int8, tune_thresholds
 from services.perception.training.losses import LossWeights, Target, relation_targets, set_loss
 from services.perception.training.matcher import hungarian_match
 from services.perception.training.network import NetConfig, SceneGraphNet
@@ -166,3 +166,6 @@ def test_train_resume_export_and_quantise(export_dir: Path, tmp_path: Path) -> N
     qa = q.infer(ds.rgb(0)).mask_logits.ravel()
     fa = raw.mask_logits.ravel()
     assert np.dot(qa, fa) / (np.linalg.norm(qa) * np.linalg.norm(fa)) > 0.95
+
+    tuned, figures = tune_thresholds(ship_dir / "scene_graph_fp32.onnx", export_dir, frames=3)
+    assert tuned.entity_score in ENTITY_SCORES and 0.0 <= figures["pq"] <= 1.0

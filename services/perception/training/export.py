@@ -13,6 +13,7 @@ import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
+import cv2
 import msgspec
 import numpy as np
 import onnx
@@ -26,10 +27,13 @@ from onnxruntime.quantization import (
 )
 from onnxruntime.quantization.shape_inference import quant_pre_process
 
+from services.perception.model import SceneGraphModel
 from services.perception.postprocess import Thresholds
 from services.perception.training.checkpoint import load_checkpoint
 from services.perception.training.dataset import PSGExport
+from services.perception.training.evaluate import SceneGraphEvaluator
 from services.perception.training.network import SceneGraphNet
+from shared.vocabulary import CLASSES, PREDICATES
 
 log = logging.getLogger(__name__)
 
@@ -113,10 +117,6 @@ class FrameCalibration(CalibrationDataReader):  # type: ignore[misc]
 
 def calibration_images(roots: list[Path], height: int, width: int, count: int, seed: int) -> list[np.ndarray]:
     """``count`` frames drawn evenly from the exports, as (1, 3, height, width) float32 0..255."""
-    import cv2
-
-    from shared.vocabulary import CLASSES, PREDICATES
-
     exports = [PSGExport(r, list(CLASSES), list(PREDICATES)) for r in roots]
     rng = np.random.default_rng(seed)
     out = []
@@ -150,6 +150,42 @@ def quantize_int8(fp32_path: Path, out_path: Path, images: list[np.ndarray]) -> 
     return out_path
 
 
+ENTITY_SCORES = (0.3, 0.4, 0.5, 0.6, 0.7)
+OVERLAPS = (0.5, 0.8)
+
+
+def tune_thresholds(model_path: Path, root: Path, frames: int) -> tuple[Thresholds, dict[str, float]]:
+    """Grid-search entity_score x overlap for PQ + R@20 on ``frames`` frames of an export of the training
+    worlds (new seeds, never the held-out world); returns the best thresholds and their figures (blocks)."""
+    model = SceneGraphModel.load(model_path)
+    ds = PSGExport(root, model.class_names, model.predicate_names)
+    picked = np.linspace(0, len(ds) - 1, min(frames, len(ds))).astype(int)
+    sample = [ds.frame(int(i)) for i in picked]
+    raws = [model.infer(f.rgb) for f in sample]
+    best: tuple[float, Thresholds, dict[str, float]] | None = None
+    for score in ENTITY_SCORES:
+        for overlap in OVERLAPS:
+            th = msgspec.structs.replace(model.default_thresholds, entity_score=score, overlap=overlap)
+            ev = SceneGraphEvaluator(
+                model.class_names, model.predicate_names, set(model.thing_class_ids), ds.meta.camera
+            )
+            for frame, raw in zip(sample, raws, strict=True):
+                ev.add(frame, model.postprocess(raw, th))
+            summary = ev.summary()
+            objective = summary["pq"] + summary["rel_recall_at_20"]
+            log.info(
+                "entity_score %.1f overlap %.1f: pq %.3f R@20 %.3f",
+                score,
+                overlap,
+                summary["pq"],
+                summary["rel_recall_at_20"],
+            )
+            if best is None or objective > best[0]:
+                best = (objective, th, {"pq": summary["pq"], "rel_recall_at_20": summary["rel_recall_at_20"]})
+    assert best is not None
+    return best[1], best[2]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--checkpoint", type=Path, required=True)
@@ -157,16 +193,32 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--int8", type=Path, help="also write a static INT8 QDQ model here")
     parser.add_argument("--calibration", type=Path, action="append", default=[], help="export dir(s) to calibrate on")
     parser.add_argument("--calibration-frames", type=int, default=64)
-    parser.add_argument("--name", default="timesight-sg")
+    parser.add_argument("--tune", type=Path, help="export of the training worlds (new seeds) to tune thresholds on")
+    parser.add_argument("--tune-frames", type=int, default=100)
+    parser.add_argument("--name", help="model name in the metadata (default timesight-sg-HxW)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     ckpt = load_checkpoint(args.checkpoint)
     net = SceneGraphNet(ckpt.net_config)
     net.load_state_dict(ckpt.model_state)
     h, w = ckpt.input_size
-    meta = contract_metadata(net, ckpt.class_names, ckpt.thing_class_ids, ckpt.predicate_names, h, w, args.name)
+    name = args.name or f"timesight-sg-{h}x{w}"
+    meta = contract_metadata(net, ckpt.class_names, ckpt.thing_class_ids, ckpt.predicate_names, h, w, name)
+    meta["sg.training_step"] = str(ckpt.step)
+    meta["sg.training_images_seen"] = str(ckpt.images_seen)
     export_onnx(net, args.out, h, w, meta)
     log.info("wrote %s (%.1f MB)", args.out, args.out.stat().st_size / 1e6)
+    if args.tune:
+        thresholds, figures = tune_thresholds(args.out, args.tune, args.tune_frames)
+        meta["sg.thresholds"] = msgspec.json.encode(thresholds).decode()
+        set_metadata(args.out, meta)
+        log.info(
+            "tuned thresholds %s (pq %.3f, R@20 %.3f on %s)",
+            thresholds,
+            figures["pq"],
+            figures["rel_recall_at_20"],
+            args.tune,
+        )
     if args.int8:
         if not args.calibration:
             parser.error("--int8 needs --calibration DIR")

@@ -30,6 +30,7 @@ log = logging.getLogger(__name__)
 MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
 SHIPPED_CHECKPOINT = MODELS_DIR / "checkpoint.pt"
 SHIPPED_FP32 = MODELS_DIR / "scene_graph_fp32.onnx"
+DEFAULT_TOTAL_STEPS = 30000
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -48,7 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=4e-4)
     p.add_argument("--weight-decay", type=float, default=1e-4)
-    p.add_argument("--total-steps", type=int, default=30000, help="cosine learning-rate horizon (steps)")
+    p.add_argument(
+        "--total-steps",
+        type=int,
+        help=f"cosine learning-rate horizon and last step (default: the resumed run's, else {DEFAULT_TOTAL_STEPS})",
+    )
     p.add_argument("--warmup-steps", type=int, default=300)
     p.add_argument("--max-steps", type=int, help="stop after this many steps in this invocation")
     p.add_argument("--max-minutes", type=float, help="stop after this many minutes in this invocation")
@@ -140,6 +145,8 @@ def train(args: argparse.Namespace) -> Checkpoint:
         roots, h, w, 4, class_names, predicate_names, args.run / "cache", progress=not args.no_progress
     )
     ckpt = initial_checkpoint(args)
+    if args.total_steps is None:
+        args.total_steps = int((ckpt.train_args.get("total_steps") if ckpt else None) or DEFAULT_TOTAL_STEPS)
     cfg = ckpt.net_config if ckpt else NetConfig(len(class_names), len(predicate_names), num_queries=args.queries)
     net = SceneGraphNet(cfg)
     if ckpt:
