@@ -49,6 +49,8 @@ class ScriptedRobot:
         self.goals: list[ActionGoal] = []
         self.cancels: list[str] = []
         self.got_goal = threading.Condition()
+        self.idle = threading.Event()  # set while no goal runs
+        self.idle.set()
         self._released = threading.Event()
         self._cancelled: dict[str, threading.Event] = defaultdict(threading.Event)
         self._stop = threading.Event()
@@ -104,6 +106,7 @@ class ScriptedRobot:
             goal = self._inbox.get(timeout=0.1)
             if goal is None:
                 continue
+            self.idle.clear()
             with self.got_goal:
                 self.goals.append(goal)
                 self.got_goal.notify_all()
@@ -136,6 +139,7 @@ class ScriptedRobot:
 
     def _finish(self, goal: ActionGoal, status: str, reason: str, message: str) -> None:
         self.busy = False
+        self.idle.set()
         self._results.put(
             ActionResult(goal_id=goal.goal_id, status=status, reason=reason, message=message, stamp_ns=time.time_ns())  # type: ignore[arg-type]
         )

@@ -210,10 +210,7 @@ def test_a_restarted_planner_does_not_resend_a_goal_the_robot_finished(world: di
     finally:
         first.close()  # the planner goes away while its goal runs
     robot.release()  # ... and the robot finishes it unobserved
-    deadline = time.monotonic() + 10
-    while robot.busy and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert not robot.busy
+    assert robot.idle.wait(10)
     second = Planner(world["router"], world["maps"].url, world["db"])
     try:
         task = second.wait(task_id, ended)

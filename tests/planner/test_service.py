@@ -113,9 +113,7 @@ def test_http_api_auth_grounding_sse_and_restart(stack: tuple[Stack, ScriptedRob
 
     s.proc.kill()  # SIGKILL mid-goal; the robot then finishes the goal unobserved
     robot.release()
-    deadline = time.monotonic() + 10
-    while robot.busy and time.monotonic() < deadline:
-        time.sleep(0.02)
+    assert robot.idle.wait(10)
     s.proc = s.start()
     task = s.wait_state(task_id, {"succeeded", "failed"})
     assert task["state"] == "succeeded", task
