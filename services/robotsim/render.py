@@ -26,6 +26,7 @@ F64 = NDArray[np.float64]
 U8 = NDArray[np.uint8]
 U16 = NDArray[np.uint16]
 
+BAND_PIXELS = 40960  # rows are drawn in bands of about this many pixels, so the buffers stay in cache
 _SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
 _EDGES = np.array([(a, b) for a in range(8) for b in range(a + 1, 8) if np.abs(_SIGNS[a] - _SIGNS[b]).sum() == 2])
 
@@ -112,25 +113,69 @@ class Renderer:
         T = check_transform(T_map_camera, "T_map_camera")
         R, origin = T[:3, :3], T[:3, 3]
         H, W = self.camera.height, self.camera.width
-        Rf = R.astype(np.float32)
-        Dx = Rf[0, 0] * self._rx + Rf[0, 1] * self._ry + Rf[0, 2]  # map-frame ray directions, camera z = 1
-        Dy = Rf[1, 0] * self._rx + Rf[1, 1] * self._ry + Rf[1, 2]
-        Dz = Rf[2, 0] * self._rx + Rf[2, 1] * self._ry + Rf[2, 2]
-
         zbuf = np.full((H, W), np.inf, dtype=np.float32)
         segbuf = np.zeros((H, W), dtype=np.uint16)
-        primbuf = np.full((H, W), -1, dtype=np.int32)
-        nx, ny, nz = (np.zeros((H, W), dtype=np.float32) for _ in range(3))
-        texbuf = np.ones((H, W), dtype=np.float32)
-        floor_cell = self._floor(scene, origin, Dx, Dy, Dz, zbuf, segbuf, nz)
-
+        albedo = np.empty((H, W, 3), dtype=np.float32)
+        rgbf = np.empty((H, W, 3), dtype=np.float32)
         rects, zmin = self._rectangles(scene, R, origin)
         if not self.cull:
             rects[:] = (0, 0, W, H)
             zmin[:] = 0.0
         order = np.lexsort((zmin, ~scene.occluder))
+        rows = max(8, BAND_PIXELS // W)
+        for b0 in range(0, H, rows):  # bands of rows keep the working set in cache
+            b1 = min(b0 + rows, H)
+            band = np.s_[b0:b1]
+            self._draw_band(
+                scene, R, origin, rects, zmin, order, b0, b1, zbuf[band], segbuf[band], albedo[band], rgbf[band]
+            )
+        hit = np.isfinite(zbuf)
+        zbuf[~hit] = np.nan
+        depth_true = zbuf
+
+        if not noise:
+            return Render(_to_u8(rgbf), depth_true.copy(), segbuf, depth_true)
+        if rng is None:
+            raise ValueError("noise=True needs an rng")
+        model = sensor or self.sensor
+        depth = self._noisy_depth(model, depth_true, segbuf, albedo, rng)
+        rgbf += self._window(self._rgb_field, rng) * np.float32(model.rgb_sigma)
+        rgb = _to_u8(rgbf)
+        if model.motion_blur_px >= 1.0:
+            k = round(model.motion_blur_px)
+            kernel = np.full((1, k), 1.0 / k, dtype=np.float32)
+            rgb = cv2.filter2D(rgb, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+        return Render(rgb, depth, segbuf, depth_true)
+
+    def _draw_band(
+        self,
+        scene: Scene,
+        R: F64,
+        origin: F64,
+        rects: NDArray[np.intp],
+        zmin: F64,
+        order: NDArray[np.intp],
+        b0: int,
+        b1: int,
+        zbuf: F32,
+        segbuf: U16,
+        albedo: F32,
+        rgbf: F32,
+    ) -> None:
+        """Draw image rows b0..b1 into the band views ``zbuf``, ``segbuf``, ``albedo`` and ``rgbf`` (0..255)."""
+        h, W = b1 - b0, self.camera.width
+        Rf = R.astype(np.float32)
+        rx, ry = self._rx[b0:b1], self._ry[b0:b1]
+        Dx = Rf[0, 0] * rx + Rf[0, 1] * ry + Rf[0, 2]  # map-frame ray directions, camera z = 1
+        Dy = Rf[1, 0] * rx + Rf[1, 1] * ry + Rf[1, 2]
+        Dz = Rf[2, 0] * rx + Rf[2, 1] * ry + Rf[2, 2]
+        primbuf = np.full((h, W), -1, dtype=np.int32)
+        nx, ny, nz = (np.zeros((h, W), dtype=np.float32) for _ in range(3))
+        texbuf = np.ones((h, W), dtype=np.float32)
+        floor_cell = self._floor(scene, origin, Dx, Dy, Dz, zbuf, segbuf, nz)
         for i in order:
             x0, y0, x1, y1 = rects[i]
+            y0, y1 = max(y0, b0) - b0, min(y1, b1) - b0
             if x1 <= x0 or y1 <= y0:
                 continue
             zs = zbuf[y0:y1, x0:x1]
@@ -160,31 +205,14 @@ class Renderer:
         intensity += np.float32(light.ambient)
         intensity *= texbuf
         palette = np.vstack([scene.albedo, np.asarray(light.background, dtype=np.float32)[None, :]])
-        albedo = np.take(palette, primbuf, axis=0)  # index -1: background, until the floor is filled in below
+        np.take(palette, primbuf, axis=0, out=albedo)  # index -1: background, until the floor is filled in below
         floor_px = np.flatnonzero((primbuf < 0) & (segbuf == FLOOR_ID))
         floor_rgb = np.take(scene.floor_rgb.reshape(-1, 3), np.take(floor_cell, floor_px), axis=0)
         albedo.reshape(-1, 3)[floor_px] = floor_rgb
-        hit = np.isfinite(zbuf)
-        intensity[~hit] = 1.0
+        intensity[~np.isfinite(zbuf)] = 1.0
         intensity *= np.float32(255.0)
-        rgbf = albedo * intensity[..., None]
+        np.multiply(albedo, intensity[..., None], out=rgbf)
         rgbf *= np.asarray(light.tint, dtype=np.float32)
-        zbuf[~hit] = np.nan
-        depth_true = zbuf
-
-        if not noise:
-            return Render(_to_u8(rgbf), depth_true.copy(), segbuf, depth_true)
-        if rng is None:
-            raise ValueError("noise=True needs an rng")
-        model = sensor or self.sensor
-        depth = self._noisy_depth(model, depth_true, segbuf, albedo, rng)
-        rgbf += self._window(self._rgb_field, rng) * np.float32(model.rgb_sigma)
-        rgb = _to_u8(rgbf)
-        if model.motion_blur_px >= 1.0:
-            k = round(model.motion_blur_px)
-            kernel = np.full((1, k), 1.0 / k, dtype=np.float32)
-            rgb = cv2.filter2D(rgb, -1, kernel, borderType=cv2.BORDER_REPLICATE)
-        return Render(rgb, depth, segbuf, depth_true)
 
     # -- floor
     def _floor(
