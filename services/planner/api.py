@@ -18,11 +18,11 @@ from pydantic import BaseModel, Field
 
 from services.planner.executor import Executor
 from services.planner.mapview import MapView, Point2
-from services.planner.planning import TaskPlanner
+from services.planner.planning import PlanOutcome, TaskPlanner
 from services.planner.ports import MapSource, MapUnavailable
 from services.planner.request import PlanRequest
 from services.planner.skills import plan_schema, skills_json
-from services.planner.tasks import TERMINAL, TaskBook, TaskRecord
+from services.planner.tasks import FINAL, TERMINAL, TaskBook, TaskRecord
 
 
 class MsgspecResponse(JSONResponse):
@@ -34,6 +34,10 @@ class MsgspecResponse(JSONResponse):
 
 class TaskRequest(BaseModel):
     instruction: str = Field(min_length=1, max_length=1000, description="what the robot should do")
+
+
+class AnswerRequest(BaseModel):
+    answer: str = Field(min_length=1, max_length=500, description="reply to the task's question")
 
 
 @dataclass
@@ -102,9 +106,17 @@ def create_app(core: PlannerCore) -> FastAPI:
     @app.post("/tasks/{task_id}/cancel", status_code=202, dependencies=[Depends(authorise)])
     async def cancel_task(task_id: str) -> MsgspecResponse:
         task = task_or_404(task_id)
-        if task.state in TERMINAL:
+        if task.state in FINAL:
             raise HTTPException(409, f"task {task_id} already ended ({task.state})")
         return MsgspecResponse(await asyncio.to_thread(core.executor.cancel, task_id), status_code=202)
+
+    @app.post("/tasks/{task_id}/answer", status_code=202, dependencies=[Depends(authorise)])
+    async def answer_task(task_id: str, body: AnswerRequest) -> MsgspecResponse:
+        """Reply to a task's clarification question ("the red one"); the task is planned again and queued."""
+        task = task_or_404(task_id)
+        if task.state != "needs_clarification":
+            raise HTTPException(409, f"task {task_id} asks nothing (state {task.state})")
+        return await asyncio.to_thread(_answer, core, metrics, task, body.answer)
 
     @app.get("/tasks/{task_id}/events", response_class=EventSourceResponse)
     async def task_events(
@@ -150,8 +162,8 @@ def create_app(core: PlannerCore) -> FastAPI:
     return app
 
 
-def _submit(core: PlannerCore, metrics: Metrics, instruction: str) -> MsgspecResponse:
-    """Blocking: snapshot, plan, create the task, queue it."""
+def _plan(core: PlannerCore, metrics: Metrics, instruction: str, answers: tuple[str, ...] = ()) -> PlanOutcome:
+    """Blocking: snapshot the map and plan; raises 503 (map or backend down) or 422 (not groundable)."""
     try:
         view = MapView(core.map_source.snapshot(), core.user_xy)
     except MapUnavailable as e:
@@ -167,6 +179,7 @@ def _submit(core: PlannerCore, metrics: Metrics, instruction: str) -> MsgspecRes
         view=view,
         holding=core.executor.holding(view),
         robot_xy=None if state is None else (state.T_map_base[3], state.T_map_base[7]),
+        answers=answers,
         map_prompt=prompt,
     )
     t0 = time.perf_counter()
@@ -177,6 +190,37 @@ def _submit(core: PlannerCore, metrics: Metrics, instruction: str) -> MsgspecRes
         raise HTTPException(503, f"the planner backend is unavailable: {outcome.error}")
     if outcome.status == "failed":
         raise HTTPException(422, {"reason": outcome.error, "instruction": instruction, "attempts": outcome.attempts})
+    return outcome
+
+
+def _answer(core: PlannerCore, metrics: Metrics, task: TaskRecord, answer: str) -> MsgspecResponse:
+    """Blocking: plan the task's instruction again with the answer; queue it, or ask again."""
+    answers = (*task.answers, answer)
+
+    def record(t: TaskRecord) -> str:
+        t.answers.append(answer)
+        return f"answer: {answer}"
+
+    core.book.update(task.id, record)
+    outcome = _plan(core, metrics, task.instruction, answers)
+    if outcome.status == "clarify":
+        question = outcome.question
+
+        def ask(t: TaskRecord) -> str:
+            t.question = question
+            return f"still ambiguous: {question}"
+
+        return MsgspecResponse(core.book.update(task.id, ask), status_code=202)
+    steps = outcome.plan.steps if outcome.plan is not None else []
+    core.book.add_plan(task.id, steps)
+    queued = core.book.transition(task.id, "queued", "answered; queued", question=None)
+    core.executor.submit(task.id)
+    return MsgspecResponse(queued, status_code=202)
+
+
+def _submit(core: PlannerCore, metrics: Metrics, instruction: str) -> MsgspecResponse:
+    """Blocking: snapshot, plan, create the task, queue it."""
+    outcome = _plan(core, metrics, instruction)
     if outcome.status == "clarify":
         task = core.book.create(instruction, outcome.backend, state="needs_clarification", question=outcome.question)
         return MsgspecResponse(task, status_code=202)

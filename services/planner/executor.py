@@ -120,7 +120,7 @@ class Executor:
         task = self.book.get(task_id)
         if task is None:
             raise KeyError(task_id)
-        if task.state == "queued":
+        if task.state in ("queued", "needs_clarification"):
             with self._cond:
                 if task_id in self._queue:
                     self._queue.remove(task_id)

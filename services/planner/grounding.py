@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -261,11 +262,36 @@ def _is_near(view: MapView, obj: MapObject, near: list[MapObject]) -> bool:
     return any(math.dist(obj.position[:2], n.position[:2]) < 1.0 for n in near if n.id != obj.id)
 
 
-def ground(ref: Referent, view: MapView, robot_xy: Point2 | None = None) -> MapObject:
-    """The one object a referent names; raises GroundingError (no match) or AmbiguityError."""
+def narrow(label: str | None, found: list[MapObject], answers: Sequence[str], view: MapView) -> list[MapObject]:
+    """Candidates kept by the user's answers to a "which one?" question, newest answer first:
+    an id ("bottle-2"), or a phrase ("the red one", "the one in the kitchen", "blue") read with the
+    ambiguous noun. Answers that fit none of the candidates are ignored."""
+    ids = {o.id: o for o in found}
+    for answer in reversed(answers):
+        named = [ids[w] for w in re.findall(r"[\w-]+", answer) if w in ids]
+        if named:
+            return named
+        words = [(label or "object") if w in ("one", "ones") else w for w in tokenize(answer)]
+        if label is not None and not any(_match_label(words, i + 1) for i in range(len(words))):
+            words.append(label)
+        try:
+            kept = {o.id for o in matches(parse_referent(" ".join(["the", *words]), view), view)}
+        except GroundingError:
+            continue
+        narrowed = [o for o in found if o.id in kept]
+        if narrowed:
+            return narrowed
+    return found
+
+
+def ground(ref: Referent, view: MapView, robot_xy: Point2 | None = None, answers: Sequence[str] = ()) -> MapObject:
+    """The one object a referent names (``answers``: the user's replies to earlier questions);
+    raises GroundingError (no match) or AmbiguityError."""
     found = matches(ref, view)
     if not found:
         raise GroundingError(no_match_message(ref, view))
+    if len(found) > 1 and answers:
+        found = narrow(ref.label, found, answers, view)
     if len(found) == 1:
         return found[0]
     if not ref.definite:
@@ -294,7 +320,11 @@ def no_match_message(ref: Referent, view: MapView) -> str:
 
 
 def ground_support(
-    ref: Referent, view: MapView, robot_xy: Point2 | None, avoid: frozenset[str] = frozenset()
+    ref: Referent,
+    view: MapView,
+    robot_xy: Point2 | None,
+    avoid: frozenset[str] = frozenset(),
+    answers: Sequence[str] = (),
 ) -> MapObject:
     """Ground a destination: a furniture referent, or a room (its furniture nearest the room centre,
     skipping ``avoid``, supports that already failed)."""
@@ -307,7 +337,7 @@ def ground_support(
         cy = sum(p[1] for p in room.polygon) / len(room.polygon)
         surfaces = [f for f in in_room if f.label in ("table", "counter", "desk", "shelf", "cabinet")] or in_room
         return min(surfaces, key=lambda f: (math.dist(f.position[:2], (cx, cy)), f.id))
-    obj = ground(ref, view, robot_xy)
+    obj = ground(ref, view, robot_xy, answers)
     if not is_furniture(obj):
         raise GroundingError(f"{view.describe(obj.id)} is not a surface to put things on")
     return obj

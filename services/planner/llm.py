@@ -179,6 +179,10 @@ class OpenAIBackend:
         ]
         if request.look_again:
             situation.append("LOOK_AT these before acting on them: " + ", ".join(sorted(request.look_again)))
+        if request.answers:
+            situation.append(
+                "The user answered earlier questions about this instruction: " + " / ".join(request.answers)
+            )
         if request.avoid:
             situation.append("Do not put things on these, they failed: " + ", ".join(sorted(request.avoid)))
         if request.feedback:

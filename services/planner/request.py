@@ -20,6 +20,7 @@ class PlanRequest:
     feedback: tuple[str, ...] = ()
     look_again: frozenset[str] = field(default_factory=frozenset)  # ids to LOOK_AT before acting on them
     avoid: frozenset[str] = field(default_factory=frozenset)  # supports not to choose again (they failed)
+    answers: tuple[str, ...] = ()  # the user's replies to the task's clarification questions, oldest first
     map_prompt: str | None = None  # the mapstore's own prompt text (GET /map?format=prompt), when it has one
 
     @property

@@ -192,7 +192,7 @@ class RulesBackend:
         held = state.holding
         if held is not None and held in view.objects and _fits(ref, held, view):
             return held  # "bring me the cup" while holding a cup means that cup
-        obj = ground(ref, view, request.robot_xy)
+        obj = ground(ref, view, request.robot_xy, request.answers)
         if is_furniture(obj) and not allow_furniture:
             raise GroundingError(f"{view.describe(obj.id)} is furniture; the robot cannot carry it")
         state.last = obj.id
@@ -231,7 +231,7 @@ class RulesBackend:
                     state.holding = None
                     return
                 obj = self._object(obj_phrase, state, request, view)
-                support = ground_support(dest_ref, view, request.robot_xy, request.avoid).id
+                support = ground_support(dest_ref, view, request.robot_xy, request.avoid, request.answers).id
             except AmbiguityError as e:
                 ambiguous = ambiguous or e
                 continue

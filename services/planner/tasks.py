@@ -17,7 +17,10 @@ from shared.messages import ActionGoal
 
 TaskState = Literal["queued", "running", "replanning", "succeeded", "failed", "cancelled", "needs_clarification"]
 StepStatus = Literal["pending", "active", "succeeded", "failed", "cancelled", "skipped"]
+# Ended, or waiting for the user: the executor does not run these and a task's event stream ends.
+# A task that needs clarification goes on (back to queued) when the user answers its question.
 TERMINAL: frozenset[str] = frozenset({"succeeded", "failed", "cancelled", "needs_clarification"})
+FINAL: frozenset[str] = frozenset({"succeeded", "failed", "cancelled"})
 TRANSITIONS: dict[str, frozenset[str]] = {
     "queued": frozenset({"running", "cancelled", "failed"}),
     "running": frozenset({"replanning", "succeeded", "failed", "cancelled"}),
@@ -25,7 +28,7 @@ TRANSITIONS: dict[str, frozenset[str]] = {
     "succeeded": frozenset(),
     "failed": frozenset(),
     "cancelled": frozenset(),
-    "needs_clarification": frozenset(),
+    "needs_clarification": frozenset({"queued", "cancelled"}),
 }
 
 
@@ -67,6 +70,7 @@ class TaskRecord(msgspec.Struct, kw_only=True):
     steps: list[StepRecord] = []
     explanations: list[Explanation] = []
     question: str | None = None
+    answers: list[str] = []  # the user's replies to ``question``, oldest first
     error: str | None = None
     cancel_requested: bool = False
 

@@ -185,3 +185,26 @@ def test_a_support_that_failed_is_not_chosen_again_for_a_room() -> None:
     first = RulesBackend().propose(PlanRequest("take the apple to the bedroom", v), [])
     again = RulesBackend().propose(PlanRequest("take the apple to the bedroom", v, avoid=frozenset({"desk-1"})), [])
     assert first.steps[-1].target == "desk-1" and again.steps[-1].target == "bed-1"
+
+
+@pytest.mark.parametrize(
+    ("answers", "target"),
+    [
+        (("the red one",), "bottle-2"),
+        (("the one in the bedroom",), "bottle-3"),
+        (("bottle-1",), "bottle-1"),
+        (("blue",), "bottle-1"),
+        (("the kitchen one",), "bottle-1"),
+        (("the green one", "the red bottle"), "bottle-2"),
+    ],
+)
+def test_answers_to_which_bottle_narrow_the_referent(answers: tuple[str, ...], target: str) -> None:
+    outcome = TaskPlanner(RulesBackend()).plan(PlanRequest("bring me the bottle", view("apartment"), answers=answers))
+    assert outcome.status == "ok" and outcome.plan is not None and outcome.plan.steps[1].target == target
+
+
+def test_an_answer_that_fits_nothing_asks_again() -> None:
+    outcome = TaskPlanner(RulesBackend()).plan(
+        PlanRequest("bring me the bottle", view("apartment"), answers=("the green one",))
+    )
+    assert outcome.status == "clarify"

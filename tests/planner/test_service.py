@@ -144,6 +144,22 @@ def test_http_api_auth_grounding_sse_and_restart(stack: tuple[Stack, ScriptedRob
     http.close()
 
 
+def test_a_clarification_is_answered_and_the_task_runs(stack: tuple[Stack, ScriptedRobot]) -> None:
+    s, robot = stack
+    robot.release()  # nothing is held in this test
+    with httpx.Client(base_url=s.url, timeout=10) as http:
+        ask = http.post("/tasks", json={"instruction": "pick up the bottle"}, headers=AUTH).json()
+        assert ask["state"] == "needs_clarification"
+        again = http.post(f"/tasks/{ask['id']}/answer", json={"answer": "the green one"}, headers=AUTH)
+        assert again.status_code == 202 and again.json()["state"] == "needs_clarification"
+        answered = http.post(f"/tasks/{ask['id']}/answer", json={"answer": "the one in the bedroom"}, headers=AUTH)
+        assert answered.status_code == 202 and answered.json()["state"] == "queued"
+        assert answered.json()["answers"] == ["the green one", "the one in the bedroom"]
+        task = s.wait_state(ask["id"], {"succeeded", "failed", "cancelled"})
+        assert task["state"] == "succeeded" and [p["target"] for p in task["plan"]] == ["bottle-3", "bottle-3"]
+        assert http.post(f"/tasks/{ask['id']}/answer", json={"answer": "x"}, headers=AUTH).status_code == 409
+
+
 def test_cancel_over_http(stack: tuple[Stack, ScriptedRobot]) -> None:
     s, robot = stack
     with httpx.Client(base_url=s.url, timeout=10) as http:
