@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from services.planner.grounding import (
+    DETERMINERS,
     AmbiguityError,
     GroundingError,
     Referent,
@@ -25,6 +26,7 @@ _POLITE = re.compile(
     r"^(?:(?:hey|ok|okay|robot|please|kindly|now|and)[\s,]+|(?:could|can|would|will)\s+you\s+(?:please\s+)?)+"
 )
 _TRAILING = re.compile(r"\s+(?:please|now|thanks|thank you|for me|right now|quickly)$")
+_FILLER = re.compile(r"\s+(?:back|again|away|over)(?= (?:on|onto|in|into|to|inside|at)\b)")
 _CLAUSE_SPLIT = re.compile(r"\s*(?:,\s*and then|,\s*then|\band then\b|\bthen\b|\band\b|,)\s*")
 DEST_PREPS = ("to", "onto", "into", "on", "in", "inside", "at")
 _PICK = r"(?:pick up|pick|grab|grasp|lift|collect|take|get)"
@@ -47,7 +49,7 @@ class Clause:
 def normalise(text: str) -> str:
     """Lower-case words separated by single spaces, commas kept, politeness stripped."""
     words = " ".join(re.sub(r"[^a-z0-9',\- ]+", " ", text.lower().replace("’", "'")).split())
-    words = words.replace(" ,", ",").strip(" ,")
+    words = _FILLER.sub("", words.replace(" ,", ",").strip(" ,"))
     previous = None
     while previous != words:
         previous = words
@@ -61,8 +63,16 @@ def parse_command(text: str) -> list[Clause]:
     norm = normalise(text)
     if not norm:
         raise GroundingError("an empty instruction")
-    parts = [normalise(p) for p in _CLAUSE_SPLIT.split(norm)]
-    return [_parse_clause(p) for p in parts if p]
+    clauses: list[Clause] = []
+    for part in (normalise(p) for p in _CLAUSE_SPLIT.split(norm)):
+        if not part:
+            continue
+        first = part.split()[0]
+        if clauses and first in DETERMINERS and clauses[-1].kind in ("deliver", "pick", "look"):
+            clauses.append(Clause(clauses[-1].kind, obj=part))  # "bring me the box and the apple"
+            continue
+        clauses.append(_parse_clause(part))
+    return clauses
 
 
 def _parse_clause(c: str) -> Clause:

@@ -64,6 +64,10 @@ CASES: list[tuple[str, str, str]] = [
     ("apartment", "where is the red book?", "GOTO book-2, LOOK_AT book-2"),
     ("apartment", "hey robot, please bring me the black remote control now", DELIVER.format(o="remote-1")),
     ("apartment", "bring me a bottle", DELIVER.format(o="bottle-1")),
+    ("apartment", "could you put the blue book back on the bed", place("book-1", "bed-1")),
+    ("apartment", "bring me the big box and the apple", DELIVER.format(o="box-1") + ", " + DELIVER.format(o="apple-1")),
+    ("apartment", "give the remote to me", DELIVER.format(o="remote-1")),
+    ("apartment", "go back to the kitchen", "GOTO kitchen"),
     ("office", "bring me the white mug", DELIVER.format(o="mug-1")),
     ("office", "bring me the mug from the kitchenette", DELIVER.format(o="mug-3")),
     ("office", "put the green bottle on the desk in the open office", None),  # two desks: ambiguous support
