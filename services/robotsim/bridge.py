@@ -233,6 +233,9 @@ class Bridge:
                     )
                 )
                 continue
+            if item.goal_id in self.sim.seen_goals:
+                log.warning("goal %s arrived again; ignored (it has or will have its one result)", item.goal_id)
+                continue
             log.info("goal %s: %s target=%s label=%s", item.goal_id, item.action, item.target, item.label)
             for r in self.sim.submit(item):
                 self._publish_result(r)

@@ -103,6 +103,7 @@ class Simulation:
         self.camera_rate_radps = 0.0  # how fast the camera turned in the last step
         self._scene: tuple[int, Scene] | None = None
         self._added = 0
+        self.seen_goals: set[str] = set()
 
     # ------------------------------------------------------------------ clock and views
     @property
@@ -279,7 +280,13 @@ class Simulation:
 
     # ------------------------------------------------------------------ goals
     def submit(self, goal: ActionGoal) -> list[ActionResult]:
-        """Start a goal; returns its result at once when it is refused (busy, invalid), else []."""
+        """Start a goal; returns its result at once when it is refused (busy, invalid), else [].
+
+        A goal id seen before (a re-delivered goal) is ignored: every goal gets exactly one result.
+        """
+        if goal.goal_id in self.seen_goals:
+            return []
+        self.seen_goals.add(goal.goal_id)
         if self.task is not None:
             return [self._result(goal.goal_id, "failed", "busy", f"goal {self.task.goal.goal_id} is running")]
         problem = self._check(goal)

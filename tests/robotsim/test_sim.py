@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -30,7 +31,12 @@ def run(sim: Simulation, goal: ActionGoal, max_s: float = 60.0) -> ActionResult:
     raise AssertionError(f"{goal.action} did not finish in {max_s} s")
 
 
-def goal(action: str, target: Target | None = None, label: str | None = None, gid: str = "g") -> ActionGoal:
+_IDS = itertools.count()
+
+
+def goal(action: str, target: Target | None = None, label: str | None = None, gid: str = "") -> ActionGoal:
+    """A goal with a fresh id unless ``gid`` is given (ids are never reused: a repeated id is ignored)."""
+    gid = gid or f"{action}-{next(_IDS)}"
     return ActionGoal(goal_id=gid, action=action, target=target, label=label)  # type: ignore[arg-type]
 
 
@@ -40,7 +46,7 @@ def bottle(sim: Simulation) -> Target:
 
 
 def at_table(sim: Simulation) -> None:
-    r = run(sim, goal("navigate", Target(1.2, 0.0, yaw=0.0), gid="nav"))
+    r = run(sim, goal("navigate", Target(1.2, 0.0, yaw=0.0)))
     assert r.status == "succeeded", r
 
 
@@ -219,3 +225,27 @@ def test_deterministic_for_a_seed() -> None:
 
     assert trace(4) == trace(4)
     assert trace(4) != trace(5)
+
+
+def test_a_goal_gets_one_result_even_when_delivered_twice() -> None:
+    sim = make_sim()
+    g = goal("navigate", Target(1.0, 0.0), gid="once")
+    assert sim.submit(g) == []
+    assert sim.submit(g) == []  # not "busy": the same goal again
+    results = []
+    for _ in range(200):
+        results += sim.step()
+    assert sim.submit(g) == []  # not run again after it finished
+    for _ in range(50):
+        results += sim.step()
+    assert [(r.goal_id, r.status) for r in results] == [("once", "succeeded")]
+
+
+@pytest.mark.parametrize("action", ["navigate", "look_at", "pick", "place", "handover"])
+def test_absurd_but_valid_goals_fail_cleanly(action: str) -> None:
+    sim = make_sim()
+    far = Target(1e12, -1e12, 1e9, yaw=1e6)
+    r = run(sim, ActionGoal(goal_id="far", action=action, target=far, label="cup", timeout_s=5.0))  # type: ignore[arg-type]
+    assert r.goal_id == "far" and r.status in ("failed", "succeeded")
+    assert r.status == "failed" or action == "look_at"
+    assert np.isfinite(sim.T_map_camera()).all()
