@@ -266,7 +266,8 @@ class Executor:
                 if alert is not None:
                     self.robot.cancel_goal(goal.goal_id)
                     self._drain_result(goal.goal_id)
-                    return self._fail_step(task, step, alert, goal)
+                    failure = Failure(alert.reason, alert.message, step.to_step(), goal, alert.stamp_ns)
+                    return self._fail_step(task, step, failure, goal)
                 current = self.book.get(task.id)
                 if current is not None and current.cancel_requested:
                     self.robot.cancel_goal(goal.goal_id)
