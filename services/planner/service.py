@@ -38,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--map-url", help="the mapstore's HTTP base URL")
     parser.add_argument("--host", help="HTTP bind address")
     parser.add_argument("--port", type=int, help="HTTP port")
-    parser.add_argument("--db", help="SQLite file for tasks")
+    parser.add_argument("--database", "--db", dest="database", help="SQLite file of tasks")
     parser.add_argument("--llm-url", help="OpenAI-compatible base URL, e.g. http://127.0.0.1:8080/v1")
     parser.add_argument("--llm-model", help="model name sent to the LLM endpoint")
     parser.add_argument("--world", help="world file or shipped world name (user position, furniture)")
@@ -47,8 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def overrides(args: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {}
-    for flag, key in (("backend", "backend"), ("map_url", "map_url"), ("host", "host"), ("port", "port"),
-                      ("db", "db_path"), ("world", "world")):  # fmt: skip
+    for flag, key in (("backend", "backend"), ("map_url", "map_url"), ("host", "http_host"), ("port", "http_port"),
+                      ("database", "database"), ("world", "world")):  # fmt: skip
         if getattr(args, flag, None) is not None:
             out[key] = getattr(args, flag)
     llm = {k: v for k, v in (("url", args.llm_url), ("model", args.llm_model)) if v is not None}
@@ -101,7 +101,7 @@ def build_core(settings: PlannerSettings, map_source: Any, robot: Any) -> Planne
     user_xy = world_user_xy(world) if world is not None else None
     if len(settings.user_position) >= 2:
         user_xy = (settings.user_position[0], settings.user_position[1])
-    book = TaskBook(TaskStore(settings.db_path))
+    book = TaskBook(TaskStore(settings.database))
     config = ExecutorConfig(
         max_replans=settings.max_replans,
         moved_tolerance_m=settings.moved_tolerance_m,
@@ -126,11 +126,15 @@ def serve(settings: PlannerSettings, bus: Bus, stop: threading.Event) -> None:
         worker.start()
         stack.callback(worker.join, 10.0)
         server = uvicorn.Server(
-            uvicorn.Config(create_app(core), host=settings.host, port=settings.port, log_level=settings.log_level)
+            uvicorn.Config(
+                create_app(core), host=settings.http_host, port=settings.http_port, log_level=settings.log_level
+            )
         )
         http = threading.Thread(target=server.run, name="planner-http", daemon=True)
         http.start()
-        log.info("planner HTTP on http://%s:%d (backend %s)", settings.host, settings.port, settings.backend.value)
+        log.info(
+            "planner HTTP on http://%s:%d (%s backend)", settings.http_host, settings.http_port, settings.backend.value
+        )
         stop.wait()
         server.should_exit = True
         http.join(10.0)

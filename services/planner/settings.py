@@ -40,11 +40,11 @@ class PlannerSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, k
 
     backend: BackendKind = BackendKind.RULES
     llm: LLMSettings = LLMSettings()
-    map_url: str = "http://127.0.0.1:8081"  # the mapstore's HTTP API
-    host: str = "127.0.0.1"
-    port: Annotated[int, Meta(ge=0, le=65535)] = 8082
+    map_url: str = "http://127.0.0.1:8077"  # the mapstore's HTTP API (its default http_port)
+    http_host: str = "127.0.0.1"
+    http_port: Annotated[int, Meta(ge=0, le=65535)] = 8082
     token: str = ""  # bearer token required by POST /tasks and cancel when set
-    db_path: str = "var/planner.sqlite3"
+    database: str = "var/planner.sqlite3"  # SQLite file of tasks and their events
     world: str = ""  # a world file or shipped world name: the user's position and furniture obstacles
     user_position: list[float] = msgspec.field(default_factory=list)  # map-frame x, y of "me"; overrides world
     max_plan_attempts: Annotated[int, Meta(ge=1, le=10)] = 3  # backend tries per plan, errors fed back

@@ -37,7 +37,7 @@ class Stack:
     def start(self) -> Any:
         user = scene("apartment")["user_xy"]
         args = ["planner", "--connect", self.router, "--map-url", self.maps.url, "--port", str(self.port)]
-        args += ["--db", str(self.db), "--user-position", str(user[0]), str(user[1])]
+        args += ["--database", str(self.db), "--user-position", str(user[0]), str(user[1])]
         proc = self.spawn(args, env={"TIMESIGHT_PLANNER__TOKEN": TOKEN, "TIMESIGHT_PLANNER__RESULT_GRACE_S": "2"})
         try:
             wait_for_port(self.port, 30)

@@ -45,7 +45,7 @@ def stack(spawn: Any, router: str, tmp_path: Path) -> Iterator[dict[str, Any]]:
         port = free_port()
         planner = spawn(
             ["planner", "--connect", router, "--map-url", maps.url, "--port", str(port), "--world", "apartment",
-             "--db", str(tmp_path / "p.sqlite3")]
+             "--database", str(tmp_path / "p.sqlite3")]
         )  # fmt: skip
         wait_for_port(port, 30)
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10) as http:
