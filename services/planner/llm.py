@@ -31,6 +31,7 @@ MODES = ("json_schema", "json_object", "prompt")
 FALLBACK_STATUS = frozenset({400, 404, 415, 422, 500, 501})  # a server that refuses the response_format
 RETRY_STATUS = frozenset({408, 429, 502, 503, 504})
 _FENCE = re.compile(r"```(?:json)?\s*(.*?)```", re.S)
+_THINK = re.compile(r"<think>.*?</think>", re.S)
 
 
 class ChatClient:
@@ -123,11 +124,15 @@ class ChatClient:
 def _content(response: httpx.Response) -> str:
     try:
         data = response.json()
-        content = data["choices"][0]["message"]["content"]
+        choice = data["choices"][0]
+        content = choice["message"]["content"]
     except (ValueError, KeyError, IndexError, TypeError) as e:
         raise BackendOutputError(f"not a chat completion: {e}", response.text[:2000]) from e
     if not isinstance(content, str):
         raise BackendOutputError("the completion has no text content", response.text[:2000])
+    content = _THINK.sub("", content)  # reasoning models (DeepSeek-R1, Qwen3) think out loud first
+    if choice.get("finish_reason") == "length":
+        raise BackendOutputError("the reply was cut off at max_tokens; answer with a shorter plan", content)
     return content
 
 
@@ -153,7 +158,11 @@ The person speaking is "user" ("me", "here"). Skills (with preconditions and eff
 Rules: GOTO an object before LOOK_AT or PICK it; GOTO a piece of furniture before PLACE on it; GOTO "user"
 before HANDOVER; the gripper holds one object at a time. When several objects fit the instruction equally well,
 return no steps and a short question in "question". Reply with one JSON object matching this schema, nothing else:
-{schema}"""
+{schema}
+Example, for "bring me the red cup" with cup-2 the only red cup:
+{{"reasoning": "cup-2 is the red cup", "steps": [{{"skill": "GOTO", "target": "cup-2", "object": null}},
+{{"skill": "PICK", "target": "cup-2", "object": null}}, {{"skill": "GOTO", "target": "user", "object": null}},
+{{"skill": "HANDOVER", "target": "user", "object": "cup-2"}}], "question": null}}"""
 
 
 class OpenAIBackend:

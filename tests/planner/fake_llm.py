@@ -25,6 +25,7 @@ class Reply:
     content: str = ""
     status: int = 200
     delay_s: float = 0.0
+    finish_reason: str = "stop"
 
     @staticmethod
     def plan(steps: list[tuple[str, str, str | None]], question: str | None = None) -> Reply:
@@ -81,7 +82,11 @@ class FakeOpenAI:
             "created": int(time.time()),
             "model": body.get("model", self.model),
             "choices": [
-                {"index": 0, "message": {"role": "assistant", "content": reply.content}, "finish_reason": "stop"}
+                {
+                    "index": 0,
+                    "message": {"role": "assistant", "content": reply.content},
+                    "finish_reason": reply.finish_reason,
+                }
             ],
             "usage": {"prompt_tokens": 100, "completion_tokens": 20, "total_tokens": 120},
         }

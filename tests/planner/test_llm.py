@@ -134,3 +134,12 @@ def test_llm_explainer_phrases_and_falls_back_to_rules() -> None:
         fallback = explainer.explain(failure, v, [], None)
     assert good.source == "llm" and good.text == "The hallway is blocked." and good.hint == "replan"
     assert fallback.source == "rules" and "no path" in fallback.text
+
+
+def test_thinking_is_stripped_and_a_truncated_reply_is_fed_back() -> None:
+    thought = Reply("<think>The user wants {the bottle}.</think>" + Reply.plan(GOOD).content)
+    cut = Reply('{"reasoning": "x", "steps": [{"skill": "GO', finish_reason="length")
+    with FakeOpenAI([cut, thought]) as llm:
+        outcome = planner(llm.url).plan(request())
+    assert outcome.status == "ok" and outcome.attempts == 2
+    assert "cut off" in llm.requests[1]["messages"][-1]["content"]
