@@ -89,8 +89,14 @@ class FrameSampler:
         self.rng = rng
         self.randomise = randomise
         self.supports = [s for s in world.supports() if s.half[0] > 0.1 and s.half[1] > 0.1]
-        labels = {f.id: f.label for f in world.furniture}
-        self.support_weights = np.array([SUPPORT_WEIGHT.get(labels[s.furniture], 1.0) for s in self.supports])
+        furniture = world.furniture_by_id()
+        # a shelf's boards share its weight, so shelves are not looked at more often than tables
+        self.support_weights = np.array(
+            [
+                SUPPORT_WEIGHT.get(furniture[s.furniture].label, 1.0) / furniture[s.furniture].levels
+                for s in self.supports
+            ]
+        )
         self.support_weights /= self.support_weights.sum()
         self.grid = OccupancyGrid(world, radius_m=0.2, resolution_m=0.05)
         self.floor_cells = FloorCells(world)
@@ -114,8 +120,9 @@ class FrameSampler:
                 break
         return (float(xy[0]), float(xy[1]), float(support.centre[2]))
 
-    def objects(self) -> tuple[list[ObjectState], list[Distractor]]:
-        """The world's objects rearranged and recoloured, plus clutter, nesting and distractors."""
+    def objects(self, focus: Support | None = None) -> tuple[list[ObjectState], list[Distractor]]:
+        """The world's objects rearranged and recoloured, plus clutter (most of it on ``focus``), nesting and
+        distractors."""
         base = objects_from_world(self.world)
         if not self.randomise:
             return base, []
@@ -130,9 +137,11 @@ class FrameSampler:
             o = ObjectState(o.id, o.label, colour, o.base, o.yaw)
             taken.append(o.base)
             out.append(o)
-        for k in range(int(rng.integers(4, 14))):
+        n_focus = int(rng.integers(2, 9)) if focus is not None else 0
+        for k in range(n_focus + int(rng.integers(0, 5))):
             label = str(rng.choice(OBJECT_CLASSES))
-            pos = self._place_on(self._random_support(), label, taken)
+            support = focus if focus is not None and k < n_focus else self._random_support()
+            pos = self._place_on(support, label, taken)
             taken.append(pos)
             out.append(
                 ObjectState(f"clutter_{k}", label, str(rng.choice(COLOURS)), pos, float(rng.uniform(-3.14, 3.14)))
@@ -148,7 +157,7 @@ class FrameSampler:
                 )
         distractors: list[Distractor] = []
         for _ in range(int(rng.integers(0, 4))):
-            support = self._random_support()
+            support = focus if focus is not None and rng.random() < 0.5 else self._random_support()
             size = rng.uniform(0.04, 0.16, 3)
             kind = Kind(int(rng.choice([Kind.BOX, Kind.CYLINDER, Kind.SPHERE])))
             if kind == Kind.SPHERE:
@@ -167,12 +176,15 @@ class FrameSampler:
         """Whether a camera may stand at ``xy``: in ``room``, 0.2 m clear of walls and furniture."""
         return room is not None and self.grid.is_free(xy) and self.world.room_of(xy) == room
 
-    def viewpoint(self) -> NDArray[np.float64]:
-        """T_map_camera looking at a support surface from in front of it (or a random room view)."""
+    def viewpoint(self, focus: Support | None = None) -> NDArray[np.float64]:
+        """T_map_camera looking at ``focus`` (or a random support surface) from in front of it.
+
+        Falls back to other supports, then to a random room view, when no free spot sees it.
+        """
         rng = self.rng
         furniture = self.world.furniture_by_id()
-        for _ in range(40):
-            s = self._random_support()
+        for attempt in range(50):
+            s = focus if focus is not None and attempt < 30 else self._random_support()
             f = furniture[s.furniture]
             room = self.world.room_of(s.centre[:2])
             uv = rng.uniform([-s.half[0], -s.half[1]], [s.half[0], s.half[1]]) * 0.8
@@ -202,9 +214,11 @@ class FrameSampler:
                 return look_at(eye, ahead)
         raise RuntimeError(f"world {self.world.name}: found no free viewpoint")
 
-    def scene(self) -> Scene:
-        objects, distractors = self.objects()
-        return self.builder.build(objects, distractors)
+    def frame(self) -> tuple[Scene, NDArray[np.float64]]:
+        """A randomised scene and a viewpoint on the support surface most of its clutter stands on."""
+        focus = self._random_support()
+        objects, distractors = self.objects(focus)
+        return self.builder.build(objects, distractors), self.viewpoint(focus)
 
 
 def nearest_colour(rgb: NDArray[np.floating]) -> str:
@@ -301,8 +315,7 @@ def export(out: Path, options: ExportOptions, progress: Callable[[int], None] | 
         sampler = samplers[i % len(samplers)]
         if (i // len(samplers)) % APPEARANCE_EVERY == 0:
             sampler.new_appearance()
-        scene = sampler.scene()
-        T = sampler.viewpoint()
+        scene, T = sampler.frame()
         r = renderer.render(scene, T, noise=options.noise, rng=noise_rng)
         panoptic, record = frame_record(sampler.world.name, scene, T, r.instance, r.depth_true_m, r.rgb, min_area)
         stem = frames_dir / f"{i:06d}"

@@ -4,8 +4,8 @@ Predicates come from shared.vocabulary.PREDICATES:
 
 - ``on``: an object whose base rests on a furniture support, on the top of another object, or on the floor;
 - ``inside``: an object whose base lies within an open container (bowl, cup, mug, box) below its rim;
-- ``next to``: two objects on the same surface, or two pieces of furniture, with footprints closer than a gap
-  (both directions);
+- ``next to``: two objects on the same surface, or two pieces of furniture, with footprints closer than a gap,
+  the nearest such neighbour of either (both directions);
 - ``in front of``: a thing that hides part of another thing from the camera and is nearer to it.
 """
 
@@ -24,6 +24,7 @@ FLAT_TOPS = ("plate", "book", "box", "phone", "remote")
 REST_TOL_M = 0.025
 OBJECT_GAP_M = 0.12
 FURNITURE_GAP_M = 0.3
+NEXT_TO_NEIGHBOURS = 1
 FRONT_MIN_DEPTH_M = 0.1
 FRONT_MAX_DISTANCE_M = 1.5
 
@@ -94,14 +95,24 @@ def relations(scene: Scene, instance: NDArray[np.uint16], depth_m: NDArray[np.fl
         if not placed and a.base_z < REST_TOL_M and FLOOR_ID in segs:
             add(a.id, "on", FLOOR_ID)
     for group, gap in ((objects, OBJECT_GAP_M), (furniture, FURNITURE_GAP_M)):
+        # a pair is "next to" when one is the other's nearest close neighbour on the same level
+        near: dict[int, list[tuple[float, int]]] = {s.id: [] for s in group}
         for i, a in enumerate(group):
             for b in group[i + 1 :]:
                 if frozenset((a.id, b.id)) in related:
                     continue
                 same_level = group is furniture or abs(a.base_z - b.base_z) < REST_TOL_M
-                if same_level and _gap_xy(a, b) < gap:
-                    add(a.id, "next to", b.id)
-                    add(b.id, "next to", a.id)
+                d = _gap_xy(a, b)
+                if same_level and d < gap:
+                    near[a.id].append((d, b.id))
+                    near[b.id].append((d, a.id))
+        keep: set[frozenset[int]] = set()
+        for a_id, cands in near.items():
+            keep.update(frozenset((a_id, b_id)) for _, b_id in sorted(cands)[:NEXT_TO_NEIGHBOURS])
+        for pair in sorted(keep, key=sorted):
+            a_id, b_id = sorted(pair)
+            add(a_id, "next to", b_id)
+            add(b_id, "next to", a_id)
     things = [*objects, *furniture]
     if len(things) < 2:
         return out
