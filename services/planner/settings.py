@@ -58,4 +58,3 @@ class PlannerSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, k
     goal_timeout_s: PositiveFloat = 120.0  # per ActionGoal
     result_grace_s: PositiveFloat = 10.0  # how long past a goal's timeout to wait for its result
     map_timeout_s: PositiveFloat = 5.0  # HTTP calls to the mapstore
-    history_s: PositiveFloat = 600.0  # how far back the explainer looks in the map's events
