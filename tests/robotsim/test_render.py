@@ -119,3 +119,19 @@ def test_blue_bottle_is_visibly_blue() -> None:
     red, green, blue = np.median(pixels, axis=0)
     assert blue > 1.5 * max(red, green)
     assert set(np.unique(r.instance)) - {0} <= set(scene.segments)
+
+
+def test_motion_blur_smears_horizontally() -> None:
+    w = load_world("apartment")
+    scene = SceneBuilder(w).build(objects_from_world(w))
+    T = look_at([2.3, 3.0, 1.4], [2.3, 1.5, 0.75])
+    sharp = Renderer(CAMERA, SensorModel(rgb_sigma=0.0)).render(scene, T, noise=True, rng=np.random.default_rng(1))
+    blurred = Renderer(CAMERA, SensorModel(rgb_sigma=0.0, motion_blur_px=9.0)).render(
+        scene, T, noise=True, rng=np.random.default_rng(1)
+    )
+
+    def energy(img: np.ndarray) -> float:
+        return float(np.abs(np.diff(img.astype(float), axis=1)).mean())
+
+    assert energy(blurred.rgb) < 0.8 * energy(sharp.rgb)
+    np.testing.assert_array_equal(blurred.instance, sharp.instance)

@@ -249,3 +249,14 @@ def test_absurd_but_valid_goals_fail_cleanly(action: str) -> None:
     assert r.goal_id == "far" and r.status in ("failed", "succeeded")
     assert r.status == "failed" or action == "look_at"
     assert np.isfinite(sim.T_map_camera()).all()
+
+
+def test_odometry_drift_shows_in_reported_poses_not_in_truth() -> None:
+    sim = make_sim(body=RobotSettings(drift_m_per_m=0.05, drift_rad_per_m=0.02))
+    assert run(sim, goal("navigate", Target(3.0, 2.0))).status == "succeeded"
+    true_xy = np.array([sim.pose.x, sim.pose.y])
+    reported = np.asarray(sim.state("r1").T_map_base).reshape(4, 4)
+    truth = np.asarray(sim.truth().T_map_base).reshape(4, 4)
+    np.testing.assert_allclose(truth[:2, 3], true_xy)
+    assert 1e-4 < np.linalg.norm(reported[:2, 3] - true_xy) < 0.5
+    assert np.asarray(sim.state("r1").T_map_camera).reshape(4, 4)[2, 3] == pytest.approx(1.4, abs=0.06)
