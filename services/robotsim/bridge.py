@@ -89,7 +89,7 @@ class GoalQueue:
         return out
 
     def close(self) -> None:
-        self._subscriber.undeclare()
+        self._subscriber.undeclare()  # type: ignore[no-untyped-call]
 
 
 def _goal_id(payload: bytes) -> str | None:

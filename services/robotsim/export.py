@@ -65,7 +65,9 @@ def camera_for(height: int, width: int) -> CameraInfo:
     return CameraInfo(width=width, height=height, fx=525.0 * sx, fy=525.0 * sy, cx=(width - 1) / 2, cy=(height - 1) / 2)
 
 
-def look_at(eye: Sequence[float], target: Sequence[float], roll: float = 0.0) -> NDArray[np.float64]:
+def look_at(
+    eye: Sequence[float] | NDArray[np.floating], target: Sequence[float] | NDArray[np.floating], roll: float = 0.0
+) -> NDArray[np.float64]:
     """T_map_camera of an OpenCV optical camera at ``eye`` looking at ``target`` (map frame, z up)."""
     e, t = np.asarray(eye, dtype=np.float64), np.asarray(target, dtype=np.float64)
     z = t - e
@@ -78,7 +80,7 @@ def look_at(eye: Sequence[float], target: Sequence[float], roll: float = 0.0) ->
     if roll:
         c, s = math.cos(roll), math.sin(roll)
         x, y = c * x + s * y, -s * x + c * y
-    return make_transform(np.stack([x, y, z], 1), e)
+    return make_transform(np.stack([x, y, z], 1), e.tolist())
 
 
 class FrameSampler:
@@ -109,7 +111,9 @@ class FrameSampler:
     def _random_support(self) -> Support:
         return self.supports[int(self.rng.choice(len(self.supports), p=self.support_weights))]
 
-    def _place_on(self, support: Support, label: str, taken: list[tuple[float, float, float]]) -> tuple[float, ...]:
+    def _place_on(
+        self, support: Support, label: str, taken: list[tuple[float, float, float]]
+    ) -> tuple[float, float, float]:
         ex, ey, _ = object_extent(label)
         margin = max(ex, ey) / 2
         for _ in range(8):
@@ -204,10 +208,10 @@ class FrameSampler:
             return look_at(eye, target + rng.normal(0, 0.05, 3), float(rng.normal(0, 0.02)))
         # fallback: somewhere free in a random room, looking ahead and down
         for _ in range(200):
-            room = self.world.room_specs[int(rng.integers(len(self.world.room_specs)))]
-            poly = np.asarray(room.polygon)
+            spec = self.world.room_specs[int(rng.integers(len(self.world.room_specs)))]
+            poly = np.asarray(spec.polygon)
             xy = rng.uniform(poly.min(0), poly.max(0))
-            if self._free(xy, room.id):
+            if self._free(xy, spec.id):
                 yaw = rng.uniform(-math.pi, math.pi)
                 eye = np.array([xy[0], xy[1], 1.4])
                 ahead = eye + np.array([math.cos(yaw), math.sin(yaw), -math.tan(rng.uniform(0.2, 0.6))])
@@ -271,11 +275,16 @@ def frame_record(
         for t in triples
         if lut[t.subject] and lut[t.object]
     ]
-    record = {"world": world, "T_map_camera": pose_to_list(T_map_camera), "segments": segments, "relations": rels}
+    record: dict[str, object] = {
+        "world": world,
+        "T_map_camera": pose_to_list(T_map_camera),
+        "segments": segments,
+        "relations": rels,
+    }
     return panoptic, record
 
 
-def write_png(path: Path, image: NDArray[np.generic]) -> None:
+def write_png(path: Path, image: NDArray[np.uint8] | NDArray[np.uint16]) -> None:
     if not cv2.imwrite(str(path), image):
         raise OSError(f"could not write {path}")
 
@@ -319,7 +328,7 @@ def export(out: Path, options: ExportOptions, progress: Callable[[int], None] | 
         r = renderer.render(scene, T, noise=options.noise, rng=noise_rng)
         panoptic, record = frame_record(sampler.world.name, scene, T, r.instance, r.depth_true_m, r.rgb, min_area)
         stem = frames_dir / f"{i:06d}"
-        write_png(stem.with_suffix(".rgb.png"), cv2.cvtColor(r.rgb, cv2.COLOR_RGB2BGR))
+        write_png(stem.with_suffix(".rgb.png"), np.ascontiguousarray(r.rgb[..., ::-1]))  # OpenCV writes BGR
         depth_mm = np.clip(np.rint(np.nan_to_num(r.depth_m, nan=0.0) / DEPTH_SCALE), 0, 65535).astype(np.uint16)
         write_png(stem.with_suffix(".depth.png"), depth_mm)
         write_png(stem.with_suffix(".panoptic.png"), panoptic)

@@ -44,7 +44,8 @@ def _gap_xy(a: Segment, b: Segment) -> float:
 
 
 def _centre(s: Segment) -> NDArray[np.float64]:
-    return (np.asarray(s.aabb_min) + np.asarray(s.aabb_max)) / 2
+    centre: NDArray[np.float64] = (np.asarray(s.aabb_min) + np.asarray(s.aabb_max)) / 2
+    return centre
 
 
 def _rests_on(a: Segment, b: Segment) -> str | None:

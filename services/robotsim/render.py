@@ -25,6 +25,7 @@ F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
 U8 = NDArray[np.uint8]
 U16 = NDArray[np.uint16]
+Plane = F32 | np.float32  # a per-pixel value, or one value for the whole window
 
 BAND_PIXELS = 40960  # rows are drawn in bands of about this many pixels, so the buffers stay in cache
 _SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
@@ -144,7 +145,7 @@ class Renderer:
         if model.motion_blur_px >= 1.0:
             k = round(model.motion_blur_px)
             kernel = np.full((1, k), 1.0 / k, dtype=np.float32)
-            rgb = cv2.filter2D(rgb, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+            rgb = np.asarray(cv2.filter2D(rgb, -1, kernel, borderType=cv2.BORDER_REPLICATE), dtype=np.uint8)
         return Render(rgb, depth, segbuf, depth_true)
 
     def _draw_band(
@@ -284,7 +285,7 @@ class Renderer:
     # -- intersection
     def _intersect(
         self, scene: Scene, i: int, o: F64, dx: F32, dy: F32, dz: F32
-    ) -> tuple[F32, tuple[F32, F32, F32], F32]:
+    ) -> tuple[F32, tuple[Plane, Plane, Plane], Plane]:
         """Depth (inf = miss), map-frame normal (x, y, z components) and texture factor of primitive i on a window."""
         kind = int(scene.kind[i])
         cx, cy, cz = scene.centre[i]
@@ -369,14 +370,14 @@ class Renderer:
         ly: F32,
         lz: F32,
         t: F32,
-        nlz: F32,
-    ) -> F32:
+        nlz: Plane,
+    ) -> Plane:
         """Brightness factor from the primitive's pattern at the hit points (local frame)."""
         amp = float(scene.tex_amplitude[i])
         tex_kind = int(scene.texture[i])
         hollow = bool(scene.hollow[i])
         if (amp <= 0 or tex_kind == Texture.PLAIN) and not hollow:
-            return np.float32(1.0)  # type: ignore[return-value]  # broadcasts like a full window
+            return np.float32(1.0)  # broadcasts like a full window
         tt = np.where(np.isfinite(t), t, 0.0)
         coords = (ox + tt * lx, oy + tt * ly, oz + tt * lz)
         f = float(scene.tex_frequency[i])
@@ -393,7 +394,7 @@ class Renderer:
             pattern = np.sin(f * u + 3.0 * np.sin(0.13 * f * w))
         else:
             pattern = np.zeros_like(u)
-        out = (1.0 + amp * pattern).astype(np.float32)
+        out: F32 = (1.0 + amp * pattern).astype(np.float32)
         if hollow:  # the inside of an open top shows darker within the rim
             r2 = (coords[0] * coords[0] + coords[1] * coords[1]) / np.float32(float(scene.half[i][0]) ** 2)
             out = np.where((nlz > 0.5) & (r2 < 0.64), out * np.float32(0.78), out).astype(np.float32)
