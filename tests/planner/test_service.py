@@ -144,10 +144,15 @@ def test_http_api_auth_grounding_sse_and_restart(stack: tuple[Stack, ScriptedRob
     http.close()
 
 
-def test_a_clarification_is_answered_and_the_task_runs(stack: tuple[Stack, ScriptedRobot]) -> None:
+def test_a_clarification_is_answered_and_a_task_is_cancelled_over_http(stack: tuple[Stack, ScriptedRobot]) -> None:
     s, robot = stack
-    robot.release()  # nothing is held in this test
     with httpx.Client(base_url=s.url, timeout=10) as http:
+        task_id = http.post("/tasks", json={"instruction": "go to the bedroom"}, headers=AUTH).json()["id"]
+        goal = robot.wait_goals(1)[0]  # held by the robot until cancelled
+        assert http.post(f"/tasks/{task_id}/cancel", headers=AUTH).status_code == 202
+        task = s.wait_state(task_id, {"cancelled", "failed", "succeeded"})
+        assert task["state"] == "cancelled" and goal.goal_id in robot.cancels
+
         ask = http.post("/tasks", json={"instruction": "pick up the bottle"}, headers=AUTH).json()
         assert ask["state"] == "needs_clarification"
         again = http.post(f"/tasks/{ask['id']}/answer", json={"answer": "the green one"}, headers=AUTH)
@@ -158,13 +163,3 @@ def test_a_clarification_is_answered_and_the_task_runs(stack: tuple[Stack, Scrip
         task = s.wait_state(ask["id"], {"succeeded", "failed", "cancelled"})
         assert task["state"] == "succeeded" and [p["target"] for p in task["plan"]] == ["bottle-3", "bottle-3"]
         assert http.post(f"/tasks/{ask['id']}/answer", json={"answer": "x"}, headers=AUTH).status_code == 409
-
-
-def test_cancel_over_http(stack: tuple[Stack, ScriptedRobot]) -> None:
-    s, robot = stack
-    with httpx.Client(base_url=s.url, timeout=10) as http:
-        task_id = http.post("/tasks", json={"instruction": "go to the bedroom"}, headers=AUTH).json()["id"]
-        goal = robot.wait_goals(1)[0]
-        assert http.post(f"/tasks/{task_id}/cancel", headers=AUTH).status_code == 202
-        task = s.wait_state(task_id, {"cancelled", "failed", "succeeded"})
-    assert task["state"] == "cancelled" and goal.goal_id in robot.cancels
