@@ -92,7 +92,7 @@ def router(spawn: object) -> str:
     endpoint = f"tcp/127.0.0.1:{port}"
     proc = spawn(["router", "--listen", endpoint])  # type: ignore[operator]
     try:
-        wait_for_port(port)
+        wait_for_port(port, timeout_s=60)  # a loaded 2-core machine can take a while to start Python
     except TimeoutError:
         raise RuntimeError(f"router did not start:\n{proc.log()}") from None
     return endpoint

@@ -1,16 +1,113 @@
-"""``timesight mapstore``: holds its liveliness token until its issue lands the real service."""
+"""``timesight mapstore``: Detections and RobotState in over Zenoh; the map out over HTTP, SSE and Zenoh.
+
+| direction | what |
+| --- | --- |
+| subscribes | `timesight/{robot}/perception/detections` (Detections), `timesight/{robot}/state` (RobotState) |
+| publishes | `timesight/{robot}/map/events` (MapEvent, after each is journalled) |
+| serves | queryable `timesight/{robot}/map` (MapSnapshot; `room=`, `label=`), HTTP on `http_host:http_port` |
+| token | `timesight/{robot}/alive/mapstore` once the map is restored and subscriptions are up |
+| settings | `[mapstore]` TOML or `TIMESIGHT_MAPSTORE__*`: world, database, http_host, http_port, admin_token, core.* |
+"""
 
 from __future__ import annotations
 
 import argparse
+import logging
+from pathlib import Path
+from typing import Any, Literal
 
-from services.runtime import add_common_arguments, idle, run_service, settings_from_args
+import msgspec
+
+from services.mapstore.settings import CoreSettings
+from services.runtime import add_common_arguments, settings_from_args
 from shared.config import CommonSettings
+from shared.lifecycle import setup_logging
+
+log = logging.getLogger("timesight.mapstore")
+
+
+class MapstoreSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    world: str = "apartment"  # rooms and doors: a shipped world name or a world file
+    database: str = ""  # SQLite file; empty: var/mapstore-<robot>.sqlite
+    synchronous: Literal["NORMAL", "FULL"] = "NORMAL"  # FULL also survives power loss
+    http_host: str = "127.0.0.1"
+    http_port: int = 8077
+    admin_token: str = ""  # bearer token of the admin endpoints; empty disables them
+    seed: int = 0  # particle filter randomness
+    core: CoreSettings = msgspec.field(default_factory=CoreSettings)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_common_arguments(parser)
+    parser.add_argument("--world", help="world whose rooms the map uses (name or file)")
+    parser.add_argument("--database", help="SQLite map database")
+    parser.add_argument("--port", type=int, help="HTTP port")
 
 
 def main(args: argparse.Namespace) -> int:
-    return run_service("mapstore", settings_from_args(CommonSettings, "mapstore", args), idle)
+    extra: dict[str, Any] = {}
+    for key, value in (("world", args.world), ("database", args.database), ("http_port", args.port)):
+        if value is not None:
+            extra[key] = value
+    settings = settings_from_args(MapstoreSettings, "mapstore", args, extra)
+    setup_logging(settings.log_level)
+    from services.mapstore.store import StoreError
+
+    try:
+        return serve(settings)
+    except StoreError as e:
+        log.error("%s", e)
+        return 2
+
+
+def serve(settings: MapstoreSettings) -> int:
+    """Run until SIGINT/SIGTERM (uvicorn's handlers); everything is released on the way out."""
+    import uvicorn
+    from prometheus_client import CollectorRegistry, Gauge, generate_latest
+
+    from services.mapstore.api import create_app
+    from services.mapstore.runner import MapRunner, world_rooms
+    from services.mapstore.store import MapStore
+    from services.metrics import register_bus
+    from shared.bus import Bus
+
+    db_path = Path(settings.database or f"var/mapstore-{settings.robot}.sqlite")
+    store = MapStore(db_path, settings.robot, settings.synchronous)
+    try:
+        runner = MapRunner(world_rooms(settings.world), settings.core, store, settings.seed)
+        with Bus.open(settings) as bus:
+            registry = CollectorRegistry()
+            register_bus(bus.metrics, registry)
+            Gauge("timesight_map_revision", "map revision", registry=registry).set_function(
+                lambda: runner.core.revision
+            )
+            Gauge("timesight_map_objects", "objects in the map", registry=registry).set_function(
+                lambda: len(runner.snapshot().objects)
+            )
+            Gauge("timesight_map_apply_ms", "time of the latest update", registry=registry).set_function(
+                lambda: runner.last_apply_ms
+            )
+            runner.attach(bus)
+            bus.declare_alive("mapstore")
+            app = create_app(
+                runner,
+                admin_token=settings.admin_token,
+                routers=lambda: len(bus.routers()),
+                load_world=world_rooms,
+                metrics=lambda: generate_latest(registry),
+            )
+            log.info("mapstore for robot %s: http://%s:%d/ (database %s)", settings.robot,
+                     settings.http_host, settings.http_port, db_path)  # fmt: skip
+            config = uvicorn.Config(
+                app,
+                host=settings.http_host,
+                port=settings.http_port,
+                log_level="warning",
+                timeout_graceful_shutdown=1,
+            )
+            uvicorn.Server(config).run()
+            runner.stop()
+    finally:
+        store.close()
+    log.info("mapstore stopped")
+    return 0

@@ -1,0 +1,185 @@
+"""The map store's engine: Zenoh inputs -> MapCore -> journal -> MapEvents, and cached snapshots.
+
+One worker thread applies Detections and RobotState in arrival order under a lock; each batch of
+events is committed to the journal before it is published on Zenoh or handed to HTTP/SSE clients, so
+an acknowledged revision always survives a crash. Readers get an immutable snapshot (and its JSON)
+cached per revision, so serving ``GET /map`` costs no work on the mapping path.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+from services.mapstore.core import MapCore
+from services.mapstore.settings import CoreSettings
+from services.mapstore.store import MapStore
+from shared.bus import Bus
+from shared.messages import Detections, MapEvent, MapSnapshot, RobotState, Room
+from shared.topics import DETECTIONS, MAP_EVENTS, MAP_QUERY, STATE
+
+log = logging.getLogger("timesight.mapstore")
+
+EventListener = Callable[[list[MapEvent]], None]
+
+
+@dataclass(frozen=True)
+class CachedSnapshot:
+    snapshot: MapSnapshot
+    json: bytes
+
+
+class MapRunner:
+    """Owns the core and the journal of one robot's map; thread-safe."""
+
+    def __init__(self, rooms: list[Room], core_settings: CoreSettings, store: MapStore, seed: int = 0) -> None:
+        self.rooms = rooms
+        self.core_settings = core_settings
+        self.store = store
+        self.seed = seed
+        self._lock = threading.RLock()
+        self.core = self._restore()
+        self._cache: CachedSnapshot | None = None
+        self._listeners: list[EventListener] = []
+        self._inbox: queue.Queue[Detections | RobotState | None] = queue.Queue()
+        self._worker: threading.Thread | None = None
+        self._publish: Callable[[MapEvent], None] | None = None
+        self.last_apply_ms = 0.0
+        self.frames_applied = 0
+        self.robot_state: RobotState | None = None
+
+    def _restore(self) -> MapCore:
+        saved = self.store.latest_state()
+        rng = np.random.default_rng(self.seed)
+        if saved is None:
+            log.info("starting an empty map")
+            return MapCore(self.rooms, self.core_settings, rng)
+        revision, state = saved
+        core = MapCore.import_state(state, self.rooms, self.core_settings, rng)
+        log.info("restored the map at revision %d (%d objects)", revision, len(core.snapshot().objects))
+        return core
+
+    # ------------------------------------------------------------------------- wiring
+
+    def attach(self, bus: Bus) -> None:
+        """Subscribe to Detections and RobotState, publish MapEvents, serve the map queryable."""
+        publisher = bus.publisher(MAP_EVENTS)
+        self._publish = publisher.put
+        bus.subscribe(DETECTIONS, self._inbox.put)
+        bus.subscribe(STATE, self._inbox.put)
+        bus.serve(MAP_QUERY, self.query)
+        self._worker = threading.Thread(target=self._work, name="mapstore-worker", daemon=True)
+        self._worker.start()
+
+    def stop(self) -> None:
+        if self._worker is not None:
+            self._inbox.put(None)
+            self._worker.join(timeout=5)
+            self._worker = None
+
+    def add_listener(self, listener: EventListener) -> None:
+        """``listener(events)`` runs on the worker thread after each committed batch; it must not block."""
+        with self._lock:
+            self._listeners.append(listener)
+
+    def remove_listener(self, listener: EventListener) -> None:
+        with self._lock:
+            self._listeners.remove(listener)
+
+    # ------------------------------------------------------------------------- mapping
+
+    def _work(self) -> None:
+        while (msg := self._inbox.get()) is not None:
+            try:
+                self.apply(msg)
+            except Exception:
+                log.exception("failed to apply %s; the map is unchanged by it", type(msg).__name__)
+
+    def apply(self, msg: Detections | RobotState) -> list[MapEvent]:
+        """Fold one input into the map, journal and announce the events (blocks for the commit)."""
+        t0 = time.perf_counter()
+        with self._lock:
+            if isinstance(msg, Detections):
+                events = self.core.apply_detections(msg)
+                self.frames_applied += 1
+            else:
+                events = self.core.apply_state(msg)
+                self.robot_state = msg
+            self._commit(events)
+        self.last_apply_ms = (time.perf_counter() - t0) * 1000
+        return events
+
+    def _commit(self, events: list[MapEvent], force: bool = False) -> None:
+        """With the lock held: journal, then publish, then tell listeners."""
+        if not events and not force:
+            return
+        self.store.commit(events, self.core.revision, self.core.export_state())
+        self._cache = None
+        if self._publish is not None:
+            for e in events:
+                self._publish(e)
+        for listener in self._listeners:
+            listener(events)
+
+    # ------------------------------------------------------------------------- reads
+
+    def cached(self) -> CachedSnapshot:
+        with self._lock:
+            if self._cache is None or self._cache.snapshot.revision != self.core.revision:
+                snap = self.core.snapshot()
+                self._cache = CachedSnapshot(snap, msgspec.json.encode(snap))
+            return self._cache
+
+    def snapshot(self) -> MapSnapshot:
+        return self.cached().snapshot
+
+    def query(self, params: Mapping[str, str]) -> MapSnapshot:
+        """The MAP_QUERY answer: the snapshot, optionally narrowed by ``room=`` and ``label=``."""
+        snap = self.snapshot()
+        room, label = params.get("room"), params.get("label")
+        if not room and not label:
+            return snap
+        objects = [o for o in snap.objects if (not room or o.room == room) and (not label or o.label == label)]
+        ids = {o.id for o in objects}
+        relations = [r for r in snap.relations if r.subject in ids]
+        return msgspec.structs.replace(snap, objects=objects, relations=relations)
+
+    def path(self, a: str, b: str) -> list[str]:
+        with self._lock:
+            return self.core.shortest_room_path(a, b)
+
+    # ------------------------------------------------------------------------- admin
+
+    def remove_object(self, object_id: str) -> list[MapEvent]:
+        with self._lock:
+            events = self.core.remove_object(object_id)
+            self._commit(events)
+            return events
+
+    def reset(self, rooms: list[Room] | None = None) -> list[MapEvent]:
+        """Remove every object (announced as events) and optionally switch to new rooms."""
+        with self._lock:
+            events: list[MapEvent] = []
+            for obj in self.core.snapshot().objects:
+                events += self.core.remove_object(obj.id)
+            if rooms is not None:
+                fresh = MapCore(rooms, self.core_settings, np.random.default_rng(self.seed))
+                fresh.revision = self.core.revision
+                self.rooms, self.core = rooms, fresh
+            self._commit(events, force=True)
+            return events
+
+
+def world_rooms(world: str) -> list[Room]:
+    """Rooms (and door connectivity) of a shipped world name or a world file path."""
+    from shared.world import load_world
+
+    return load_world(Path(world) if world.endswith((".toml", ".json")) else world).rooms()
