@@ -27,6 +27,7 @@ U8 = NDArray[np.uint8]
 U16 = NDArray[np.uint16]
 Plane = F32 | np.float32  # a per-pixel value, or one value for the whole window
 
+EXPOSURE_TARGET = 235.0
 BAND_PIXELS = 40960  # rows are drawn in bands of about this many pixels, so the buffers stay in cache
 _SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
 _EDGES = np.array([(a, b) for a in range(8) for b in range(a + 1, 8) if np.abs(_SIGNS[a] - _SIGNS[b]).sum() == 2])
@@ -78,8 +79,14 @@ class Renderer:
         near_m: float = 0.05,
         cull: bool = True,
         noise_seed: int = 0,
+        auto_exposure: bool = True,
     ) -> None:
-        """``cull=False`` intersects every primitive with every ray (the naive baseline of bench/render.py)."""
+        """``cull=False`` intersects every primitive with every ray (the naive baseline of bench/render.py).
+
+        ``auto_exposure`` scales each frame, as a camera's exposure control does, so that its bright
+        pixels reach about 235 of 255 (gain 1 to 2): a dim room does not turn white objects grey.
+        """
+        self.auto_exposure = auto_exposure
         self.camera = camera
         self.sensor = sensor or SensorModel()
         self.near_m = near_m
@@ -133,6 +140,8 @@ class Renderer:
         hit = np.isfinite(zbuf)
         zbuf[~hit] = np.nan
         depth_true = zbuf
+        if self.auto_exposure:
+            rgbf *= np.float32(self._exposure_gain(rgbf))
 
         if not noise:
             return Render(_to_u8(rgbf), depth_true.copy(), segbuf, depth_true)
@@ -204,6 +213,13 @@ class Renderer:
         np.maximum(intensity, 0.0, out=intensity)
         intensity *= np.float32(light.diffuse)
         intensity += np.float32(light.ambient)
+        if light.fill > 0:  # a weak light from the camera's side: surfaces facing the camera are never in full shade
+            facing = nx * Dx
+            facing += ny * Dy
+            facing += nz * Dz
+            facing /= np.sqrt(Dx * Dx + Dy * Dy + Dz * Dz)
+            np.minimum(facing, 0.0, out=facing)
+            intensity -= np.float32(light.fill) * facing
         intensity *= texbuf
         palette = np.vstack([scene.albedo, np.asarray(light.background, dtype=np.float32)[None, :]])
         np.take(palette, primbuf, axis=0, out=albedo)  # index -1: background, until the floor is filled in below
@@ -214,6 +230,13 @@ class Renderer:
         intensity *= np.float32(255.0)
         np.multiply(albedo, intensity[..., None], out=rgbf)
         rgbf *= np.asarray(light.tint, dtype=np.float32)
+
+    @staticmethod
+    def _exposure_gain(rgbf: F32) -> float:
+        """Gain that brings the 97th percentile of the brightest channel (sampled) to 235, within [1, 2]."""
+        sample = rgbf[::4, ::4].max(axis=-1)
+        bright = float(np.percentile(sample, 97))
+        return float(np.clip(EXPOSURE_TARGET / max(bright, 1.0), 1.0, 2.0))
 
     # -- floor
     def _floor(

@@ -88,11 +88,13 @@ class Distractor:
 
 @dataclass(frozen=True)
 class Lighting:
-    """A directional light plus ambient; ``direction`` points from the light into the scene (map frame)."""
+    """A directional light, ambient and a fill light from the camera; ``direction`` points from the light
+    into the scene (map frame)."""
 
     direction: tuple[float, float, float] = (0.35, 0.25, -0.9)
     ambient: float = 0.45
     diffuse: float = 0.6
+    fill: float = 0.25
     tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
     background: tuple[float, float, float] = (0.1, 0.1, 0.12)
 
@@ -131,8 +133,9 @@ class Appearance:
         d /= np.linalg.norm(d)
         lighting = Lighting(
             direction=(float(d[0]), float(d[1]), float(d[2])),
-            ambient=float(rng.uniform(0.3, 0.6)),
+            ambient=float(rng.uniform(0.35, 0.6)),
             diffuse=float(rng.uniform(0.35, 0.8)),
+            fill=float(rng.uniform(0.1, 0.35)),
             tint=tuple(float(v) for v in rng.uniform(0.88, 1.0, 3)),  # type: ignore[arg-type]
             background=tuple(float(v) for v in rng.uniform(0.0, 0.3, 3)),  # type: ignore[arg-type]
         )
