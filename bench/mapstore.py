@@ -1,0 +1,241 @@
+"""Map store benchmark: HTTP reads under load while Detections stream in, event latency, journal cost.
+
+Run: .venv/bin/python bench/mapstore.py [--seconds 20] [--clients 4]
+Writes bench/results/mapstore.json (get_map_p99_ms, detections_to_event_p50_ms, ...) and mapstore.png.
+
+A router and ``timesight mapstore`` run as subprocesses. This process replays pre-rendered Detections
+of a room with 100 objects at 10 Hz (fresh stamps) and, at the same time, runs concurrent HTTP clients
+against GET /map, GET /objects?label=... and, as the baseline in the same run, GET /healthz (the
+cheapest route: what FastAPI + uvicorn + the network cost alone). Detections -> MapEvent latency is the
+arrival time of each MapEvent minus the stamp of the frame that caused it (both on this host's clock).
+The journal's cost per revision is measured in-process on a real SQLite file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import msgspec
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from services.mapstore.synthetic import Box, Renderer, look_at  # noqa: E402
+from services.supervisor import free_port, wait_for_port  # noqa: E402
+from shared.bus import Bus  # noqa: E402
+from shared.config import CommonSettings, ZenohSettings  # noqa: E402
+from shared.messages import Detections, MapEvent  # noqa: E402
+from shared.topics import DETECTIONS, MAP_EVENTS  # noqa: E402
+
+RESULTS = ROOT / "bench" / "results"
+LABELS = ("bottle", "cup", "mug", "bowl", "plate", "apple", "banana", "book", "phone", "remote")
+
+
+def scene() -> tuple[list[Box], list[np.ndarray]]:
+    """100 small objects on 10 tables along the apartment's living room, and camera poses that see them."""
+    boxes, poses = [], []
+    for t in range(10):
+        x = 2.6 + 0.45 * t
+        boxes.append(Box(f"table{t}", "table", (x, 1.4, 0.35), (0.4, 0.9, 0.7), "brown"))
+        for k in range(10):
+            y = 1.05 + 0.075 * k
+            boxes.append(Box(f"o{t}-{k}", LABELS[k], (x, y, 0.75), (0.05, 0.05, 0.1), "blue"))
+    for t in range(0, 10, 2):
+        x = 2.6 + 0.45 * t + 0.2
+        poses.append(look_at((x, 3.2, 1.5), (x, 1.4, 0.7)))
+    return boxes, poses
+
+
+def render_frames(n: int) -> list[Detections]:
+    boxes, poses = scene()
+    renderer = Renderer()
+    rng = np.random.default_rng(7)
+    frames = []
+    for i in range(n):
+        frames.append(renderer.render(boxes, poses[i % len(poses)], rng, seq=i))
+        if (i + 1) % 5 == 0:
+            print(f"rendered {i + 1}/{n} frames", flush=True)
+    return frames
+
+
+def pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def http_load(url: str, paths: list[str], stop: threading.Event, out: dict[str, list[float]]) -> None:
+    with httpx.Client(base_url=url, timeout=10) as http:
+        i = 0
+        while not stop.is_set():
+            path = paths[i % len(paths)]
+            t0 = time.perf_counter()
+            r = http.get(path)
+            dt = (time.perf_counter() - t0) * 1000
+            if r.status_code == 200:
+                out.setdefault(path.split("?")[0], []).append(dt)
+            i += 1
+
+
+def journal_cost(frames: list[Detections], n: int = 200) -> dict[str, float]:
+    """ms per revision of MapStore.commit with the real core state, against a commit of the events alone."""
+    from services.mapstore.core import MapCore
+    from services.mapstore.settings import CoreSettings
+    from services.mapstore.store import MapStore
+    from shared.world import load_world
+
+    core = MapCore(load_world("apartment").rooms(), CoreSettings(), np.random.default_rng(0))
+    for f in frames:
+        core.apply_detections(f)
+    state = core.export_state()
+    with tempfile.TemporaryDirectory() as tmp:
+        store = MapStore(Path(tmp) / "bench.sqlite", "r1")
+        event = core.snapshot().objects[0]
+        batch = [MapEvent(revision=0, kind="object_updated", payload=event)]
+        timings: dict[str, float] = {}
+        for name, blob in (("events_only", b""), ("events_and_state", state)):
+            t0 = time.perf_counter()
+            for i in range(n):
+                rev = (1 if name == "events_only" else 10_000) + i
+                store.commit([msgspec.structs.replace(batch[0], revision=rev)], rev, blob)
+            timings[name] = (time.perf_counter() - t0) / n * 1000
+        t0 = time.perf_counter()
+        for _ in range(20):
+            core.export_state()
+        timings["export_state"] = (time.perf_counter() - t0) / 20 * 1000
+        store.close()
+    timings["state_bytes"] = len(state)
+    timings["objects"] = len(core.snapshot().objects)
+    return timings
+
+
+def run(args: argparse.Namespace) -> dict[str, object]:
+    frames = render_frames(20)
+    tmp = Path(tempfile.mkdtemp(prefix="bench-mapstore-"))
+    port, http_port = free_port(), free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    procs = [subprocess.Popen([sys.executable, "-m", "services", "router", "--listen", endpoint], cwd=ROOT)]
+    try:
+        wait_for_port(port, 30)
+        procs.append(
+            subprocess.Popen(
+                [sys.executable, "-m", "services", "mapstore", "--connect", endpoint, "--database",
+                 str(tmp / "map.sqlite"), "--port", str(http_port)],
+                cwd=ROOT,
+            )
+        )  # fmt: skip
+        url = f"http://127.0.0.1:{http_port}"
+        wait_for_port(http_port, 60)
+        settings = CommonSettings(zenoh=ZenohSettings(mode="client", connect=[endpoint]))
+        latencies: list[float] = []
+        with Bus.open(settings) as bus:
+
+            def on_event(e: MapEvent) -> None:
+                latencies.append((time.time_ns() - e.stamp_ns) / 1e6)
+
+            bus.subscribe(MAP_EVENTS, on_event)
+            time.sleep(0.5)
+            pub = bus.publisher(DETECTIONS)
+            print("warming up: mapping the 100 objects")
+            for i in range(30):
+                pub.put(msgspec.structs.replace(frames[i % len(frames)], seq=i, stamp_ns=time.time_ns()))
+                time.sleep(0.1)
+            objects = len(httpx.get(url + "/objects", timeout=10).json())
+            latencies.clear()
+            stop = threading.Event()
+            samples: dict[str, list[float]] = {}
+            paths = ["/map", "/objects?label=cup", "/healthz"]
+            clients = [
+                threading.Thread(target=http_load, args=(url, paths, stop, samples), daemon=True)
+                for _ in range(args.clients)
+            ]
+            for c in clients:
+                c.start()
+            t0 = time.monotonic()
+            i = 30
+            while time.monotonic() - t0 < args.seconds:
+                pub.put(msgspec.structs.replace(frames[i % len(frames)], seq=i, stamp_ns=time.time_ns()))
+                i += 1
+                time.sleep(max(0.0, t0 + (i - 30) * 0.1 - time.monotonic()))
+                if (i - 30) % 50 == 0:
+                    print(f"streaming at 10 Hz with {args.clients} HTTP clients: {time.monotonic() - t0:4.1f}/"
+                          f"{args.seconds:.0f} s", flush=True)  # fmt: skip
+            stop.set()
+            for c in clients:
+                c.join(10)
+            time.sleep(0.5)
+        revision = httpx.get(url + "/healthz", timeout=10).json()["revision"]
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+            p.wait(20)
+    journal = journal_cost(frames)
+    result: dict[str, object] = {
+        "objects": objects,
+        "frames_streamed": i - 30,
+        "final_revision": revision,
+        "clients": args.clients,
+        "requests": {k: len(v) for k, v in samples.items()},
+        "get_map_p50_ms": pct(samples.get("/map", []), 50),
+        "get_map_p99_ms": pct(samples.get("/map", []), 99),
+        "get_objects_p50_ms": pct(samples.get("/objects", []), 50),
+        "get_objects_p99_ms": pct(samples.get("/objects", []), 99),
+        "baseline_healthz_p50_ms": pct(samples.get("/healthz", []), 50),
+        "baseline_healthz_p99_ms": pct(samples.get("/healthz", []), 99),
+        "events": len(latencies),
+        "detections_to_event_p50_ms": pct(latencies, 50),
+        "detections_to_event_p99_ms": pct(latencies, 99),
+        "journal_ms_per_revision": journal["events_and_state"],
+        "journal_events_only_ms": journal["events_only"],
+        "export_state_ms": journal["export_state"],
+        "state_bytes": journal["state_bytes"],
+    }
+    result["get_map_p99_over_healthz_p99"] = result["get_map_p99_ms"] / result["baseline_healthz_p99_ms"]  # type: ignore[operator]
+    plot(samples, latencies, RESULTS / "mapstore.png")
+    return result
+
+
+def plot(samples: dict[str, list[float]], latencies: list[float], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    names = [k for k in ("/map", "/objects", "/healthz") if samples.get(k)]
+    axes[0].boxplot([samples[k] for k in names], showfliers=False)
+    axes[0].set_xticks(range(1, len(names) + 1), names)
+    axes[0].axhline(20, color="r", ls="--", label="target p99 GET /map 20 ms")
+    axes[0].set_ylabel("ms")
+    axes[0].set_title("HTTP latency, 100 objects, Detections at 10 Hz")
+    axes[0].legend()
+    axes[1].hist(latencies, bins=40, color="#3a7")
+    axes[1].axvline(10, color="r", ls="--", label="target p50 10 ms")
+    axes[1].set_xlabel("ms")
+    axes[1].set_title("Detections -> MapEvent latency")
+    axes[1].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=20.0, help="duration of the measured phase")
+    ap.add_argument("--clients", type=int, default=4, help="concurrent HTTP clients")
+    args = ap.parse_args()
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    result = run(args)
+    (RESULTS / "mapstore.json").write_text(json.dumps(result, indent=2))
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
