@@ -126,14 +126,21 @@ class Bridge:
 
     # ------------------------------------------------------------------ control queryable
     def _control(self, params: Mapping[str, str]) -> GroundTruth:
+        """Zenoh query callback (quick: one change under the lock); an exception becomes the error reply."""
         op = params.get("op", "truth")
+
+        def need(name: str) -> str:
+            if not params.get(name):
+                raise ValueError(f"op={op} needs the parameter {name!r}")
+            return params[name]
+
         with self.lock:
             if op == "move":
-                self.sim.move_object(params["id"], _xyz(params))
+                self.sim.move_object(need("id"), _xyz(params))
             elif op == "remove":
-                self.sim.remove_object(params["id"])
+                self.sim.remove_object(need("id"))
             elif op == "add":
-                self.sim.add_object(params["label"], params.get("colour", "white"), _xyz(params), params.get("id"))
+                self.sim.add_object(need("label"), params.get("colour", "white"), _xyz(params), params.get("id"))
             elif op == "reset":
                 self._reset(params)
             elif op != "truth":
@@ -271,6 +278,8 @@ class Bridge:
 def _xyz(params: Mapping[str, str]) -> tuple[float, float, float] | None:
     if "x" not in params:
         return None
+    if "y" not in params:
+        raise ValueError("a position needs x and y (z defaults to 0)")
     xyz = (float(params["x"]), float(params["y"]), float(params.get("z", "0")))
     if not all(math.isfinite(v) for v in xyz):
         raise ValueError(f"position {xyz} is not finite")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from services.robotsim.bridge import SIM_CONTROL
-from shared.bus import Bus
+from shared.bus import Bus, BusError
 from shared.config import CommonSettings, ZenohSettings
 from shared.geometry import check_transform, decode_depth, pose_from_list
 from shared.images import decode_rgb
@@ -90,6 +90,10 @@ def test_sim_speaks_the_protocol(router: str, spawn: object) -> None:
 
         moved = bus.query(SIM_CONTROL, {"op": "move", "id": "red_cup", "x": "2.6", "y": "1.3", "z": "0.75"})
         assert next(o for o in moved.objects if o.id == "red_cup").position[:2] == [2.6, 1.3]
+        with pytest.raises(BusError, match="no object 'unicorn'"):
+            bus.query(SIM_CONTROL, {"op": "remove", "id": "unicorn"})
+        with pytest.raises(BusError, match="needs the parameter 'id'"):
+            bus.query(SIM_CONTROL, {"op": "move"})
         fresh = bus.query(SIM_CONTROL, {"op": "reset", "seed": "7", "start": "1.0,4.0,90"})
         cup = next(o for o in fresh.objects if o.id == "red_cup")
         assert cup.position[:2] == pytest.approx([2.4, 1.35]) and not any(o.held for o in fresh.objects)
