@@ -30,6 +30,7 @@ log = logging.getLogger("timesight.planner.executor")
 WATCHED_SKILLS = frozenset({"GOTO", "LOOK_AT", "PICK"})
 POSE_FAILURES = frozenset({"no_path", "out_of_reach", "user_not_reachable"})  # the base pose was the problem
 ARRIVED_M = 0.3  # a navigate goal counts as reached when the base is this close (restart check)
+HELD_NEAR_M = 1.5  # an object of the held label this close to the base is taken to be the held one
 
 
 @dataclass(frozen=True)
@@ -90,10 +91,12 @@ class Executor:
         self._watch: _Watch | None = None
         self._approached: dict[str, list[float]] = {}
         self._avoid: dict[str, list[Point2]] = {}  # target id -> base positions that failed for it (this task)
-        self._holding: str | None = None
-        self._holding_known = False
+        self._holding: str | None = None  # map id of the object in the gripper, as last known
+        self._state_seq = 0  # RobotStates received
+        self._holding_seq = -1  # _state_seq when _holding was last set by a step's effect
         self.goals_sent = 0
         self._stop = threading.Event()
+        self._last_run_ns = 0  # when the last task ended (or this executor started): plans older than it are stale
 
     # ------------------------------------------------------------------ from outside
     def post(self, item: ActionResult | ActionFeedback | RobotState | MapEvent) -> None:
@@ -103,6 +106,7 @@ class Executor:
                 self._results[item.goal_id] = item
             elif isinstance(item, RobotState):
                 self._state = item
+                self._state_seq += 1
             elif isinstance(item, MapEvent):
                 self._history.append(item)
                 self._check_watch(item)
@@ -138,8 +142,8 @@ class Executor:
         """The map id of the object in the gripper, as the executor knows it."""
         with self._cond:
             state = self._state
-        self._sync_holding(view, state)
-        return self._holding
+            self._sync_holding(view, state)
+            return self._holding
 
     def history(self) -> list[MapEvent]:
         with self._cond:
@@ -149,6 +153,7 @@ class Executor:
     def run(self, stop: threading.Event) -> None:
         """Resume unfinished tasks, then execute submitted ones until ``stop`` is set (blocks)."""
         self._stop = stop
+        self._last_run_ns = self._clock()
         resumed = self.book.unfinished()
         with self._cond:
             self._queue.extendleft(reversed([t.id for t in resumed if t.id not in self._queue]))
@@ -163,6 +168,7 @@ class Executor:
                 continue
             try:
                 self._run_task(task, stop)
+                self._last_run_ns = self._clock()
             except _Stopped:
                 log.info("stopped during task %s; it resumes when the planner restarts", task_id)
                 return
@@ -180,8 +186,9 @@ class Executor:
     def _run_task(self, task: TaskRecord, stop: threading.Event) -> None:
         self._approached.clear()
         self._avoid.clear()
-        self._holding_known = False
         if task.state == "queued":
+            if task.updated_ns < self._last_run_ns and not self._refresh_plan(task):
+                return
             task = self.book.transition(task.id, "running", "started")
         elif task.state == "replanning" and not self._replan(
             task.id, Failure("interrupted", "planner restarted while replanning", None, None, self._clock())
@@ -320,9 +327,9 @@ class Executor:
 
     def _apply_effect(self, step: StepRecord) -> None:
         if step.skill == "PICK":
-            self._holding, self._holding_known = step.target, True
+            self._set_holding(step.target)
         elif step.skill in ("PLACE", "HANDOVER"):
-            self._holding, self._holding_known = None, True
+            self._set_holding(None)
 
     def _fail_step(
         self, task: TaskRecord, step: StepRecord, failure: Failure, goal: ActionGoal | None = None
@@ -431,6 +438,35 @@ class Executor:
         self.book.transition(task_id, "failed", outcome.error or "replanning failed", error=outcome.error)
         return False
 
+    def _refresh_plan(self, task: TaskRecord) -> bool:
+        """A queued plan made before another task ran (or before a restart) may assume a stale gripper or
+        map: plan again from now. False when the task ended (failed or needs clarification) instead."""
+        try:
+            view = self._view()
+        except MapUnavailable as e:
+            self.book.transition(task.id, "failed", f"the map is unavailable: {e}", error=str(e))
+            return False
+        state = self.robot_state()
+        request = PlanRequest(
+            instruction=task.instruction,
+            view=view,
+            holding=self.holding(view),
+            robot_xy=None if state is None else (state.T_map_base[3], state.T_map_base[7]),
+            answers=tuple(task.answers),
+            map_prompt=self._prompt(),
+        )
+        outcome = self.planner.plan(request)
+        if outcome.status == "ok" and outcome.plan is not None:
+            if outcome.plan.steps != task.plan:
+                self.book.add_plan(task.id, outcome.plan.steps)
+            return True
+        if outcome.status == "clarify":
+            self.book.transition(task.id, "needs_clarification", outcome.question or "", question=outcome.question)
+            return False
+        error = outcome.error or "replanning failed"
+        self.book.transition(task.id, "failed", f"the situation changed while queued: {error}", error=error)
+        return False
+
     def _remember_failed_pose(self, task: TaskRecord, failure: Failure) -> None:
         """After no_path / out_of_reach / user_not_reachable, the next approach to that target avoids the
         base pose that failed (the GOTO's goal, or the GOTO before the failed PICK, PLACE or HANDOVER)."""
@@ -484,16 +520,36 @@ class Executor:
         except MapUnavailable:
             return None
 
+    def _set_holding(self, object_id: str | None) -> None:
+        with self._cond:
+            self._holding, self._holding_seq = object_id, self._state_seq
+
     def _sync_holding(self, view: MapView, state: RobotState | None) -> None:
-        """What the gripper holds: the executor's own record, else the map's held object, else the label."""
-        if self._holding_known:
-            return
-        held = [o.id for o in view.objects.values() if o.state == "held"]
-        if state is not None and state.holding:
-            same = [h for h in held if view.objects[h].label == state.holding]
-            self._holding = same[0] if same else None
-        else:
-            self._holding = held[0] if held else None
+        """What the gripper holds. The executor's own record (from its steps' effects) stands until a
+        RobotState received after it disagrees; otherwise the map's held object with the state's label."""
+        with self._cond:  # the HTTP thread asks too (holding())
+            fresh = state is not None and self._state_seq > self._holding_seq
+            if state is not None and fresh and state.holding is None:
+                self._holding = None
+                return
+            mine = view.objects.get(self._holding) if self._holding else None
+            if mine is not None and (not fresh or state is None or mine.label == state.holding):
+                return
+            if not fresh and self._holding_seq >= 0:
+                return  # our own effect, not yet contradicted (e.g. None after a handover)
+            held = [o.id for o in view.objects.values() if o.state == "held"]
+            if state is not None and state.holding:
+                same = [h for h in held if view.objects[h].label == state.holding]
+                if not same:  # the map has not marked it held: the one of that label nearest the gripper
+                    x, y = state.T_map_base[3], state.T_map_base[7]
+                    near = [o for o in view.objects.values() if o.label == state.holding]
+                    near = [o for o in near if math.hypot(o.position[0] - x, o.position[1] - y) < HELD_NEAR_M]
+                    same = (
+                        [min(near, key=lambda o: math.hypot(o.position[0] - x, o.position[1] - y)).id] if near else []
+                    )
+                self._holding = same[0] if same else None
+            else:
+                self._holding = held[0] if held else None
 
 
 def _find(task: TaskRecord, step: StepRecord) -> StepRecord:

@@ -22,7 +22,7 @@ StepStatus = Literal["pending", "active", "succeeded", "failed", "cancelled", "s
 TERMINAL: frozenset[str] = frozenset({"succeeded", "failed", "cancelled", "needs_clarification"})
 FINAL: frozenset[str] = frozenset({"succeeded", "failed", "cancelled"})
 TRANSITIONS: dict[str, frozenset[str]] = {
-    "queued": frozenset({"running", "cancelled", "failed"}),
+    "queued": frozenset({"running", "cancelled", "failed", "needs_clarification"}),
     "running": frozenset({"replanning", "succeeded", "failed", "cancelled"}),
     "replanning": frozenset({"running", "failed", "cancelled", "needs_clarification"}),
     "succeeded": frozenset(),

@@ -221,3 +221,26 @@ def test_a_restarted_planner_does_not_resend_a_goal_the_robot_finished(world: di
     finally:
         second.close()
         robot.close()
+
+
+def test_a_plan_queued_behind_another_task_is_refreshed_when_it_starts(world: dict) -> None:  # type: ignore[type-arg]
+    robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    try:
+        first = planner.submit("pick up the red cup")  # holds the robot at its first goal
+        robot.wait_goals(1)
+        second = planner.submit("bring me the red cup")  # planned now: GOTO, PICK, GOTO, HANDOVER
+        assert [s.skill for s in (planner.book.get(second) or pytest.fail()).plan] == [
+            "GOTO",
+            "PICK",
+            "GOTO",
+            "HANDOVER",
+        ]
+        robot.release()
+        assert planner.wait(first, ended).state == "succeeded"
+        task = planner.wait(second, ended)
+        assert task.state == "succeeded" and task.plans == 2  # the cup is in the gripper by then
+        assert [s.skill for s in task.plan] == ["GOTO", "HANDOVER"]
+    finally:
+        planner.close()
+        robot.close()
