@@ -110,6 +110,9 @@ def cases(name: str) -> Iterator[Case]:
             ("could you fetch {np}, please", deliver),
             ("hand me {np}", deliver),
             ("grab {np} and bring it to me", deliver),
+            ("I need {np}", deliver),
+            ("get {np} for me", deliver),
+            ("can I have {np}?", deliver),
             ("pick up {np}", (("PICK", obj.id),)),
             ("look at {np}", (("LOOK_AT", obj.id),)),
         ]

@@ -25,7 +25,7 @@ ClauseKind = Literal["deliver", "place", "pick", "goto", "look", "handover", "pu
 _POLITE = re.compile(
     r"^(?:(?:hey|ok|okay|robot|please|kindly|now|and)[\s,]+|(?:could|can|would|will)\s+you\s+(?:please\s+)?)+"
 )
-_TRAILING = re.compile(r"\s+(?:please|now|thanks|thank you|for me|right now|quickly)$")
+_TRAILING = re.compile(r"\s+(?:please|now|thanks|thank you|right now|quickly)$")
 _FILLER = re.compile(r"\s+(?:back|again|away|over)(?= (?:on|onto|in|into|to|inside|at)\b)")
 _CLAUSE_SPLIT = re.compile(r"\s*(?:,\s*and then|,\s*then|\band then\b|\bthen\b|\band\b|,)\s*")
 DEST_PREPS = ("to", "onto", "into", "on", "in", "inside", "at")
@@ -80,6 +80,7 @@ def _parse_clause(c: str) -> Clause:
         (rf"^{_GO} (?:back )?(?:to )?(?:me|here|us)$", "goto", "me"),
         (r"^come (?:back|over)$", "goto", "me"),
         (rf"^{_DELIVER} (?:me|us) (?P<obj>.+)$", "deliver", ""),
+        (r"^(?:i need|i want|i'd like|i would like|can i have|could i have|may i have) (?P<obj>.+)$", "deliver", ""),
         (r"^(?:give|hand|pass) (?P<obj>.+?) (?:over|back)(?: to (?:me|us))?$", "deliver", ""),
         (rf"^{_DELIVER} (?P<obj>.+?) (?:to|for) (?:me|us)$", "deliver", ""),
         (rf"^{_DELIVER} (?P<obj>.+?) (?:back|over) here$", "deliver", ""),
