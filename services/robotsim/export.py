@@ -32,6 +32,7 @@ from services.robotsim.scene import (
     Scene,
     SceneBuilder,
     objects_from_world,
+    triple,
 )
 from services.robotsim.shapes import COLOUR_RGB, Kind, Part, object_extent
 from shared.geometry import make_transform, pose_to_list
@@ -171,9 +172,9 @@ class FrameSampler:
             part = Part(
                 kind, (0.0, 0.0, float(size[2]) / 2), (float(size[0]) / 2, float(size[1]) / 2, float(size[2]) / 2)
             )
-            rgb = tuple(float(v) for v in rng.uniform(0.05, 0.95, 3))
+            rgb = triple(rng.uniform(0.05, 0.95, 3))
             pos = self._place_on(support, "box", taken)
-            distractors.append(Distractor((part,), rgb, pos, float(rng.uniform(-3.14, 3.14))))  # type: ignore[arg-type]
+            distractors.append(Distractor((part,), rgb, pos, float(rng.uniform(-3.14, 3.14))))
         return out, distractors
 
     def _free(self, xy: NDArray[np.float64], room: str | None) -> bool:

@@ -136,20 +136,20 @@ class Appearance:
             ambient=float(rng.uniform(0.35, 0.6)),
             diffuse=float(rng.uniform(0.35, 0.8)),
             fill=float(rng.uniform(0.1, 0.35)),
-            tint=tuple(float(v) for v in rng.uniform(0.88, 1.0, 3)),  # type: ignore[arg-type]
-            background=tuple(float(v) for v in rng.uniform(0.0, 0.3, 3)),  # type: ignore[arg-type]
+            tint=triple(rng.uniform(0.88, 1.0, 3)),
+            background=triple(rng.uniform(0.0, 0.3, 3)),
         )
 
         def pale() -> tuple[float, float, float]:
             base = rng.uniform(0.55, 0.95)
-            return tuple(float(np.clip(base + rng.normal(0, 0.06), 0, 1)) for _ in range(3))  # type: ignore[return-value]
+            return triple(np.clip(base + rng.normal(0, 0.06, 3), 0, 1))
 
         rooms = [r.id for r in world.room_specs]
         furniture_names = [c for c in COLOURS if c not in ("pink", "purple")]
         return Appearance(
             lighting=lighting,
             wall_rgb={r: pale() for r in rooms},
-            floor_rgb={r: tuple(float(v) for v in rng.uniform(0.2, 0.75, 3)) for r in rooms},  # type: ignore[misc]
+            floor_rgb={r: triple(rng.uniform(0.2, 0.75, 3)) for r in rooms},
             floor_texture={r: int(rng.integers(0, 4)) for r in rooms},
             furniture_colour={
                 f.id: str(rng.choice(furniture_names)) if rng.random() < 0.5 else f.colour for f in world.furniture
@@ -437,6 +437,11 @@ class SceneBuilder:
         )
 
 
+def triple(v: Sequence[float] | NDArray[np.floating]) -> tuple[float, float, float]:
+    """Three numbers as a tuple of Python floats (colours, positions)."""
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
 def _t(v: F64) -> tuple[float, float, float]:
     return (float(v[0]), float(v[1]), float(v[2]))
 
@@ -499,6 +504,6 @@ def _subtract(start: float, end: float, cuts: list[tuple[float, float]]) -> list
 def objects_from_world(world: World) -> list[ObjectState]:
     """The world file's objects at their initial places."""
     return [
-        ObjectState(o.id, o.label, o.colour, tuple(world.object_base(o)), math.radians(o.yaw_deg))  # type: ignore[arg-type]
+        ObjectState(o.id, o.label, o.colour, triple(world.object_base(o)), math.radians(o.yaw_deg))
         for o in world.objects
     ]

@@ -41,7 +41,15 @@ from services.robotsim.scene import Distractor, ObjectState, Scene, SceneBuilder
 from services.robotsim.settings import SimSettings
 from services.robotsim.shapes import COLOUR_RGB, PERSON_PARTS, object_centre_height, object_extent
 from shared.geometry import F64, pose_to_list
-from shared.messages import ActionFeedback, ActionGoal, ActionResult, GroundTruth, RobotState, TruthObject
+from shared.messages import (
+    ActionFeedback,
+    ActionGoal,
+    ActionResult,
+    ActionStatus,
+    GroundTruth,
+    RobotState,
+    TruthObject,
+)
 from shared.vocabulary import COLOURS, OBJECT_CLASSES
 from shared.world import World
 
@@ -344,8 +352,8 @@ class Simulation:
             return f"label {goal.label!r} is no object class the robot can pick (one of {list(OBJECT_CLASSES)})"
         return ""
 
-    def _result(self, goal_id: str, status: str, reason: str = "", message: str = "") -> ActionResult:
-        return ActionResult(goal_id=goal_id, status=status, reason=reason, message=message, stamp_ns=self.stamp_ns)  # type: ignore[arg-type]
+    def _result(self, goal_id: str, status: ActionStatus, reason: str = "", message: str = "") -> ActionResult:
+        return ActionResult(goal_id=goal_id, status=status, reason=reason, message=message, stamp_ns=self.stamp_ns)
 
     def _out_of_reach(self, goal: ActionGoal, x: float, y: float) -> ActionResult:
         d = math.hypot(x - self.pose.x, y - self.pose.y)
