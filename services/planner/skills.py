@@ -12,6 +12,7 @@ import msgspec
 SkillName = Literal["GOTO", "PICK", "PLACE", "HANDOVER", "LOOK_AT"]
 SKILL_NAMES: tuple[str, ...] = ("GOTO", "LOOK_AT", "PICK", "PLACE", "HANDOVER")
 USER = "user"  # the target id of the person who gives the instruction ("me")
+MAX_ENUM = 400  # OpenAI's strict mode caps enum sizes; beyond this ids are left free (the validator checks them)
 
 
 class Step(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -113,10 +114,10 @@ def plan_schema(ids: Sequence[str] | None = None) -> dict[str, Any]:
     """JSON schema of a :class:`Plan` (with a ``$defs`` Step, as OpenAI and vLLM accept it).
 
     ``ids`` (map ids plus ``"user"``) become an enum on ``target`` and ``object``, so a
-    constrained decoder cannot name an id that is not in the map.
+    constrained decoder cannot name an id that is not in the map (up to ``MAX_ENUM`` ids).
     """
     id_schema: dict[str, Any] = {"type": "string"}
-    if ids:
+    if ids and len(set(ids)) <= MAX_ENUM:
         id_schema = {"type": "string", "enum": sorted(set(ids))}
     step = {
         "type": "object",

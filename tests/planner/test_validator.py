@@ -86,6 +86,7 @@ def test_schema_inlining_removes_defs_and_keeps_the_enum() -> None:
     flat = inline_refs(schema)
     assert "$defs" not in str(flat) and "$ref" not in str(flat)
     assert flat["properties"]["steps"]["items"]["properties"]["target"]["enum"] == ["cup-1", "user"]
+    assert "enum" not in plan_schema([f"o{i}" for i in range(1000)])["$defs"]["Step"]["properties"]["target"]
     with pytest.raises(ValueError, match="recursive"):
         inline_refs({"$defs": {"A": {"$ref": "#/$defs/A"}}, "items": {"$ref": "#/$defs/A"}})
 
