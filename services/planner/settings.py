@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Annotated
+from typing import Annotated, Literal
 
 import msgspec
 from msgspec import Meta
@@ -31,7 +31,7 @@ class LLMSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_on
     temperature: Annotated[float, Meta(ge=0.0, le=2.0)] = 0.0
     max_tokens: Annotated[int, Meta(gt=0)] = 512
     # "auto" tries json_schema, then llama.cpp's json_object+schema, then plain prompting.
-    response_format: str = "auto"
+    response_format: Literal["auto", "json_schema", "json_object", "prompt"] = "auto"
     explain: bool = False  # also ask the LLM to phrase failure explanations
 
 
