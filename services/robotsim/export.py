@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from services.robotsim.navigation import OccupancyGrid
 from services.robotsim.relations import relations
-from services.robotsim.render import Renderer, SensorModel
+from services.robotsim.render import CAVITY_FLOOR, Renderer, SensorModel
 from services.robotsim.scene import (
     Appearance,
     Distractor,
@@ -156,7 +156,7 @@ class FrameSampler:
             if rng.random() < 0.35:
                 label = str(rng.choice(("apple", "banana", "phone", "remote")))
                 ex = object_extent(c.label)
-                z = c.base[2] + (0.006 if c.label == "bowl" else ex[2] + 0.0)
+                z = c.base[2] + (ex[2] * CAVITY_FLOOR if c.label == "bowl" else ex[2])  # on the inner floor or the lid
                 out.append(
                     ObjectState(f"nested_{c.id}", label, str(rng.choice(COLOURS)), (c.base[0], c.base[1], z), c.yaw)
                 )

@@ -28,6 +28,9 @@ U16 = NDArray[np.uint16]
 Plane = F32 | np.float32  # a per-pixel value, or one value for the whole window
 
 EXPOSURE_TARGET = 235.0
+CAVITY_RADIUS = 0.85  # inner radius of cups, mugs and bowls, a fraction of the outer
+CAVITY_FLOOR = 0.25  # bottom thickness, a fraction of the half height
+CAVITY_SHADE = 0.75  # the inside is darker: less light reaches it
 BAND_PIXELS = 40960  # rows are drawn in bands of about this many pixels, so the buffers stay in cache
 _SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
 _EDGES = np.array([(a, b) for a in range(8) for b in range(a + 1, 8) if np.abs(_SIGNS[a] - _SIGNS[b]).sum() == 2])
@@ -361,13 +364,23 @@ class Renderer:
                 side = (disc >= 0) & (ts > near) & (np.abs(oz + ts * lz) <= hz)
                 tcap = np.where(lz < 0, (hz - oz) / lz, (-hz - oz) / lz)
                 capx, capy = ox + tcap * lx, oy + tcap * ly
-                cap = (tcap > near) & (capx * capx + capy * capy <= hx * hx)
+                rho2 = capx * capx + capy * capy
+                cap = (tcap > near) & (rho2 <= hx * hx)
                 t = np.minimum(np.where(side, ts, inf), np.where(cap, tcap, inf))
+                if bool(scene.hollow[i]):  # open top: a rim, and a cavity seen through the opening
+                    t, cavity_normal, cavity = _cavity(ox, oy, oz, lx, ly, lz, a, b, hx, hz, tcap, rho2, cap, t)
                 use_side = side & (t == ts)
                 px, py = ox + t * lx, oy + t * ly
                 nlx = np.where(use_side, px / hx, 0.0)
                 nly = np.where(use_side, py / hx, 0.0)
                 nlz = np.where(use_side, 0.0, -np.sign(lz))
+                if bool(scene.hollow[i]):
+                    nlx = np.where(cavity, cavity_normal[0], nlx)
+                    nly = np.where(cavity, cavity_normal[1], nly)
+                    nlz = np.where(cavity, cavity_normal[2], nlz)
+                    normal = (*_unrotate_normal(nlx, nly, quarter % 4 if axis_aligned else None, c, s), nlz)
+                    tex = self._texture(scene, i, kind, ox, oy, oz, lx, ly, lz, t, nlz)
+                    return t, normal, np.where(cavity, np.float32(CAVITY_SHADE) * tex, tex).astype(np.float32)
             else:  # sphere
                 b = 2.0 * (ox * lx + oy * ly + oz * lz)
                 a = lx * lx + ly * ly + lz * lz
@@ -398,8 +411,7 @@ class Renderer:
         """Brightness factor from the primitive's pattern at the hit points (local frame)."""
         amp = float(scene.tex_amplitude[i])
         tex_kind = int(scene.texture[i])
-        hollow = bool(scene.hollow[i])
-        if (amp <= 0 or tex_kind == Texture.PLAIN) and not hollow:
+        if amp <= 0 or tex_kind == Texture.PLAIN:
             return np.float32(1.0)  # broadcasts like a full window
         tt = np.where(np.isfinite(t), t, 0.0)
         coords = (ox + tt * lx, oy + tt * ly, oz + tt * lz)
@@ -418,9 +430,6 @@ class Renderer:
         else:
             pattern = np.zeros_like(u)
         out: F32 = (1.0 + amp * pattern).astype(np.float32)
-        if hollow:  # the inside of an open top shows darker within the rim
-            r2 = (coords[0] * coords[0] + coords[1] * coords[1]) / np.float32(float(scene.half[i][0]) ** 2)
-            out = np.where((nlz > 0.5) & (r2 < 0.64), out * np.float32(0.78), out).astype(np.float32)
         return out
 
     # -- sensor model
@@ -480,3 +489,45 @@ def _unrotate_normal(nlx: F32, nly: F32, quarter: int | None, c: np.float32, s: 
     if quarter == 3:
         return nly, -nlx
     return c * nlx - s * nly, s * nlx + c * nly
+
+
+def _cavity(
+    ox: np.float32,
+    oy: np.float32,
+    oz: np.float32,
+    lx: F32,
+    ly: F32,
+    lz: F32,
+    a: NDArray[np.floating],
+    b: NDArray[np.floating],
+    hx: np.float32,
+    hz: np.float32,
+    tcap: F32,
+    rho2: F32,
+    cap: NDArray[np.bool_],
+    t: F32,
+) -> tuple[F32, tuple[F32, F32, F32], NDArray[np.bool_]]:
+    """An open-topped cylinder (local frame): rays through the opening hit the inner wall or floor.
+
+    Returns the new depth, the local normals of the cavity hits and which rays hit the cavity.
+    """
+    r_in = np.float32(CAVITY_RADIUS) * hx
+    z_floor = -hz + np.float32(2.0 * CAVITY_FLOOR) * hz
+    opening = cap & (lz < 0) & (rho2 < r_in * r_in)
+    inf = np.float32(np.inf)
+    cc = ox * ox + oy * oy - r_in * r_in
+    disc = b * b - 4.0 * a * cc
+    tw = (-b + np.sqrt(np.maximum(disc, 0.0))) / (2.0 * a)  # far root: the wall seen from inside
+    zw = oz + tw * lz
+    wall = opening & (disc >= 0) & (tw > tcap) & (zw >= z_floor) & (zw <= hz)
+    tf = (z_floor - oz) / lz
+    fx, fy = ox + tf * lx, oy + tf * ly
+    floor = opening & (fx * fx + fy * fy <= r_in * r_in)
+    t_in = np.minimum(np.where(wall, tw, inf), np.where(floor, tf, inf))
+    t = np.where(opening, t_in, t)
+    on_wall = opening & wall & (t == tw)
+    px, py = ox + t * lx, oy + t * ly
+    nx = np.where(on_wall, -px / r_in, 0.0).astype(np.float32)
+    ny = np.where(on_wall, -py / r_in, 0.0).astype(np.float32)
+    nz = np.where(on_wall, 0.0, 1.0).astype(np.float32)
+    return t.astype(np.float32), (nx, ny, nz), opening
