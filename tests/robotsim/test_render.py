@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from services.robotsim.export import look_at
-from services.robotsim.render import Renderer, SensorModel
-from services.robotsim.scene import FLOOR_ID, WALL_ID, Distractor, SceneBuilder, objects_from_world
-from services.robotsim.shapes import COLOUR_RGB, Kind, Part
+from services.robotsim.render import CAVITY_FLOOR, Renderer, SensorModel
+from services.robotsim.scene import FLOOR_ID, WALL_ID, Distractor, ObjectState, SceneBuilder, objects_from_world
+from services.robotsim.shapes import COLOUR_RGB, Kind, Part, object_extent
 from shared.world import World, load_world
 from tests.robotsim.conftest import CAMERA, room_world
 
@@ -135,3 +135,14 @@ def test_motion_blur_smears_horizontally() -> None:
 
     assert energy(blurred.rgb) < 0.8 * energy(sharp.rgb)
     np.testing.assert_array_equal(blurred.instance, sharp.instance)
+
+
+def test_looking_into_a_cup_sees_its_inner_floor() -> None:
+    scene = SceneBuilder(empty_world()).build([ObjectState("cup", "cup", "red", (2.0, 0.0, 0.5))])
+    r = Renderer(CAMERA).render(scene, look_at([2.0, 0.0, 1.5], [2.0, 0.0, 0.0]))
+    height = object_extent("cup")[2]
+    floor_z = 0.5 + CAVITY_FLOOR * height
+    cy, cx = int(CAMERA.cy), int(CAMERA.cx)
+    assert r.depth_m[cy, cx] == pytest.approx(1.5 - floor_z, abs=1e-3)
+    cup = r.instance == r.instance[cy, cx]
+    assert r.depth_m[cup].min() == pytest.approx(1.5 - (0.5 + height), abs=2e-3)  # the rim
