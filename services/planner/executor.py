@@ -41,6 +41,7 @@ class ExecutorConfig:
     moved_tolerance_m: float = 0.10
     result_grace_s: float = 10.0
     reconcile_s: float = 5.0  # after a restart, how long to wait for the robot to say where it is
+    look_settle_s: float = 2.0  # after LOOK_AT, how long to wait for the map to update the object
     history_len: int = 2000  # map events kept for the explainer
 
 
@@ -88,6 +89,9 @@ class Executor:
         self._state: RobotState | None = None
         self._feedback: ActionFeedback | None = None
         self._history: deque[MapEvent] = deque(maxlen=config.history_len)
+        self._events_seen = 0  # MapEvents received
+        self._last_event_of: dict[str, int] = {}  # object id -> _events_seen at its latest event
+        self._look_mark = 0  # _events_seen when the running goal was sent
         self._watch: _Watch | None = None
         self._approached: dict[str, list[float]] = {}
         self._avoid: dict[str, list[Point2]] = {}  # target id -> base positions that failed for it (this task)
@@ -109,6 +113,9 @@ class Executor:
                 self._state_seq += 1
             elif isinstance(item, MapEvent):
                 self._history.append(item)
+                self._events_seen += 1
+                if isinstance(item.payload, MapObject):
+                    self._last_event_of[item.payload.id] = self._events_seen
                 self._check_watch(item)
             elif isinstance(item, ActionFeedback):
                 self._feedback = item
@@ -250,6 +257,7 @@ class Executor:
         self.book.update(task.id, activate, kind="step")  # persisted before sending: a restart knows it may run
         with self._cond:
             self._watch = watch
+            self._look_mark = self._events_seen
         self.robot.send_goal(goal)
         self.goals_sent += 1
         return self._await(task, step, goal)
@@ -315,6 +323,9 @@ class Executor:
                 task, step, Failure(result.reason or result.status, result.message, step.to_step(), goal, self._clock())
             )
         self._apply_effect(step)
+        if step.skill == "LOOK_AT":
+            self.book.log(task.id, "log", f"looked at {step.target}; waiting for the map to report it")
+            self._settle(step.target)
 
         def done(t: TaskRecord) -> str:
             s = _find(t, step)
@@ -324,6 +335,17 @@ class Executor:
 
         self.book.update(task.id, done, kind="step")
         return None
+
+    def _settle(self, object_id: str) -> None:
+        """After a look, give the map up to ``look_settle_s`` to report the object again (the next goal
+        is computed from the map, so it should see what the look saw)."""
+        deadline = time.monotonic() + self.config.look_settle_s
+        with self._cond:
+            while self._last_event_of.get(object_id, -1) <= self._look_mark and not self._stop.is_set():
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return
+                self._cond.wait(min(remaining, 0.1))
 
     def _apply_effect(self, step: StepRecord) -> None:
         if step.skill == "PICK":

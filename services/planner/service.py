@@ -106,6 +106,7 @@ def build_core(settings: PlannerSettings, map_source: Any, robot: Any) -> Planne
         max_replans=settings.max_replans,
         moved_tolerance_m=settings.moved_tolerance_m,
         result_grace_s=settings.result_grace_s,
+        look_settle_s=settings.look_settle_s,
     )
     executor = Executor(book, planner, skills, explainer, map_source, robot, user_xy, config)
     return PlannerCore(book, executor, planner, map_source, user_xy, settings.token)

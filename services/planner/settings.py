@@ -58,3 +58,4 @@ class PlannerSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, k
     goal_timeout_s: PositiveFloat = 120.0  # per ActionGoal
     result_grace_s: PositiveFloat = 10.0  # how long past a goal's timeout to wait for its result
     map_timeout_s: PositiveFloat = 5.0  # HTTP calls to the mapstore
+    look_settle_s: Annotated[float, Meta(ge=0.0)] = 2.0  # after LOOK_AT, wait this long for the map to see the object

@@ -55,7 +55,7 @@ class Planner:
             self.map,
             ZenohRobotLink(self.bus),
             USER,
-            ExecutorConfig(result_grace_s=2.0, reconcile_s=3.0),
+            ExecutorConfig(result_grace_s=2.0, reconcile_s=3.0, look_settle_s=1.0),
         )
         for topic in (ACTION_RESULT, ACTION_FEEDBACK, STATE, MAP_EVENTS):
             self.bus.subscribe(topic, self.executor.post)  # type: ignore[arg-type]
@@ -241,6 +241,30 @@ def test_a_plan_queued_behind_another_task_is_refreshed_when_it_starts(world: di
         task = planner.wait(second, ended)
         assert task.state == "succeeded" and task.plans == 2  # the cup is in the gripper by then
         assert [s.skill for s in task.plan] == ["GOTO", "HANDOVER"]
+    finally:
+        planner.close()
+        robot.close()
+
+
+def test_the_pick_after_a_look_uses_the_position_the_look_refreshed(world: dict) -> None:  # type: ignore[type-arg]
+    robot = ScriptedRobot(world["robot_bus"], hold={"look_at"})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    events = world["robot_bus"].publisher(MAP_EVENTS)
+    try:
+        task_id = planner.submit("bring me the phone")  # std 0.25 m: GOTO, LOOK_AT, PICK, ...
+        look = robot.wait_goals(2)[1]
+        assert look.action == "look_at"
+        robot.release()
+        planner.wait(task_id, lambda t: any("waiting for the map" in e.message for e in planner.book.events(t.id)))
+        old = world["maps"].get()  # the look has succeeded; the map reports what it saw only now
+        phone = next(o for o in old.objects if o.id == "phone-1")
+        seen = msgspec.structs.replace(phone, position=[phone.position[0] + 0.06, *phone.position[1:]], std=[0.02] * 3)
+        world["maps"].set(msgspec.structs.replace(old, objects=[seen if o.id == "phone-1" else o for o in old.objects]))
+        events.put(MapEvent(revision=old.revision + 1, kind="object_updated", payload=seen, stamp_ns=old.stamp_ns))
+        task = planner.wait(task_id, ended)
+        assert task.state == "succeeded" and task.plans == 1, task
+        pick = next(g for g in robot.goals if g.action == "pick")
+        assert pick.target is not None and pick.target.x == pytest.approx(seen.position[0])
     finally:
         planner.close()
         robot.close()
