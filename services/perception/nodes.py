@@ -36,6 +36,7 @@ class NodeSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_o
     outlier_mad: float = 3.0  # depth readings beyond median ± k·1.4826·MAD (at least outlier_floor_m) are outliers
     outlier_floor_m: float = 0.04
     max_points: int = 256
+    max_samples: int = 3000  # depth pixels per entity used for the centroid and extent
     relation_score: float = 0.3  # relations below this probability are dropped
     depth_coarse_factor: int = 8
 
@@ -162,6 +163,9 @@ def _lift(
     if valid.sum() < s.min_depth_pixels:
         return None
     u, v, z = us[valid] + x0, vs[valid] + y0, z[valid]
+    if len(z) > s.max_samples:  # an even subsample: the statistics below need thousands, not 10^5, pixels
+        pick = np.linspace(0, len(z) - 1, s.max_samples).astype(np.int64)
+        u, v, z = u[pick], v[pick], z[pick]
     med = float(np.median(z))
     mad = float(np.median(np.abs(z - med))) * 1.4826
     keep = np.abs(z - med) <= max(s.outlier_mad * mad, s.outlier_floor_m)
@@ -200,6 +204,8 @@ def colour_name(pixels: NDArray[np.uint8]) -> str:
     """
     if len(pixels) == 0:
         return "grey"
+    if len(pixels) > 4000:
+        pixels = pixels[:: len(pixels) // 4000]
     hsv = cv2.cvtColor(pixels.reshape(-1, 1, 3).astype(np.uint8), cv2.COLOR_RGB2HSV).reshape(-1, 3)
     hue, sat, val = hsv[:, 0], hsv[:, 1], hsv[:, 2]
     code = _HUE_CODE[hue]  # chromatic name by hue
