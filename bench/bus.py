@@ -106,9 +106,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             timings: dict[str, float] = {}
             codec_us = _codec_costs(frame, det)
 
-            print(
-                f"rgbd: {len(frame_bytes) / 1e6:.2f} MB per frame, {args.frames} frames per path at {args.fps} Hz"
-            )
+            print(f"rgbd: {len(frame_bytes) / 1e6:.2f} MB per frame, {args.frames} frames per path at {args.fps} Hz")
             period = 1.0 / args.fps
             for path in ("raw", "typed"):
                 t0 = time.perf_counter()
