@@ -38,7 +38,7 @@ from services.robotsim.shapes import COLOUR_RGB, Kind, Part, object_extent
 from shared.geometry import make_transform, pose_to_list
 from shared.messages import CameraInfo
 from shared.vocabulary import CLASSES, COLOURS, OBJECT_CLASSES, PREDICATES, THING_CLASSES
-from shared.world import Support, World, load_world
+from shared.world import Support, World, WorldError, load_world
 
 log = logging.getLogger("timesight.sim.export")
 
@@ -92,6 +92,8 @@ class FrameSampler:
         self.rng = rng
         self.randomise = randomise
         self.supports = [s for s in world.supports() if s.half[0] > 0.1 and s.half[1] > 0.1]
+        if not self.supports:
+            raise WorldError(f"world {world.name}: no support surface (table, shelf, ...) for the export to look at")
         furniture = world.furniture_by_id()
         # a shelf's boards share its weight, so shelves are not looked at more often than tables
         self.support_weights = np.array(

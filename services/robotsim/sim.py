@@ -261,7 +261,7 @@ class Simulation:
         ex, ey, _ = object_extent(label)
         margin = max(ex, ey) / 2
         rng = self._place_rng
-        for _ in range(20):
+        for _ in range(20 if self.supports else 0):
             s = self.supports[int(rng.integers(len(self.supports)))]
             hu, hv = s.half[0] - margin, s.half[1] - margin
             if hu <= 0 or hv <= 0:
@@ -273,8 +273,11 @@ class Simulation:
             )
             if not crowded:
                 return (float(xy[0]), float(xy[1]), float(s.centre[2]))
-        s = self.supports[0]
-        return (float(s.centre[0]), float(s.centre[1]), float(s.centre[2]))
+        # no room on any surface: somewhere on the floor where the robot could stand
+        rows, cols = np.nonzero(self.grid.free)
+        k = int(rng.integers(len(rows)))
+        x, y = self.grid.centre(int(cols[k]), int(rows[k]))
+        return (x, y, 0.0)
 
     def apply(self, d: Disturbance) -> None:
         """Carry out one disturbance (from the disturber or a test); it is kept in ``disturbances``."""

@@ -260,3 +260,12 @@ def test_odometry_drift_shows_in_reported_poses_not_in_truth() -> None:
     np.testing.assert_allclose(truth[:2, 3], true_xy)
     assert 1e-4 < np.linalg.norm(reported[:2, 3] - true_xy) < 0.5
     assert np.asarray(sim.state("r1").T_map_camera).reshape(4, 4)[2, 3] == pytest.approx(1.4, abs=0.06)
+
+
+def test_people_put_things_on_the_floor_when_no_surface_is_left() -> None:
+    world = room_world(furniture=[], objects=[{"id": "box", "label": "box", "colour": "red", "position": [1, 1, 0]}])
+    sim = Simulation(world, SimSettings(disturber=DisturberSettings(move_per_min=60.0, add_per_min=30.0)))
+    for _ in range(400):
+        sim.step()
+    assert sim.disturbances
+    assert all(o.position[2] < 0.3 and o.room == "room" for o in sim.truth().objects)
