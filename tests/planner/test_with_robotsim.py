@@ -36,7 +36,7 @@ SIM_ENV = {
 @pytest.fixture
 def stack(spawn: Any, router: str, tmp_path: Path) -> Iterator[dict[str, Any]]:
     world = load_world("apartment")
-    sim = spawn(["sim", "--world", "apartment", "--connect", router, "--time-scale", "4", "--frame-rate", "0.5"],
+    sim = spawn(["sim", "--world", "apartment", "--connect", router, "--time-scale", "8", "--frame-rate", "0.5"],
                 SIM_ENV)  # fmt: skip
     settings = CommonSettings(zenoh=ZenohSettings(mode="client", connect=[router]))
     with Bus.open(settings) as bus, GoldenMapServer(_empty()) as maps:
