@@ -333,8 +333,13 @@ def validate_world(world: World, where: str = "world") -> None:
             fail(entry, f"size {f.size} must be positive")
         if f.levels > 1 and f.label != "shelf":
             fail(entry, "only a shelf has more than one level")
-        if world.room_of(f.position) is None:
+        room = world.room_of(f.position)
+        if room is None:
             fail(entry, f"position {f.position} lies in no room")
+        corners = f.footprint()
+        inset = corners.mean(0) + (corners - corners.mean(0)) * 0.97  # a few mm of slack at the walls
+        if not points_in_polygon(inset, rooms[room].polygon).all():
+            fail(entry, f"footprint {np.round(corners, 2).tolist()} sticks out of room {room!r}")
     furniture = world.furniture_by_id()
     for i, o in enumerate(world.objects):
         entry = f"objects[{i}] {o.id!r}"

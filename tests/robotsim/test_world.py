@@ -69,6 +69,7 @@ def test_load_by_path_and_json(tmp_path: Path) -> None:
         (lambda d: d["objects"][1].update(id="red_apple"), "id already used by objects[0]"),
         (lambda d: d["objects"][2].update(weight=3), "objects[2]"),
         (lambda d: d["user"].update(position=[50.0, 50.0]), "user.position"),
+        (lambda d: d["furniture"][0].update(position=[0.1, 1.6]), "furniture[0] 'kitchen_counter': footprint"),
     ],
 )
 def test_bad_entries_are_named(mutate: Any, message: str) -> None:
