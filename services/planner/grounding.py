@@ -209,8 +209,8 @@ def _parse_head(head: list[str], phrase: str, definite: bool, view: MapView) -> 
             size = "big"
         elif w in SMALL:
             size = "small"
-        elif w:
-            raise GroundingError(f"do not know the word {head[i]!r} in {phrase!r}")
+        # any other modifier ("favourite", "plastic") cannot be checked against the map: it is ignored,
+        # and an ambiguity it would have settled still asks
         i += 1
     return Referent(text=phrase, kind="object", label=label, colour=colour, size=size, room=room, definite=definite)
 

@@ -71,6 +71,7 @@ CASES: list[tuple[str, str, str]] = [
     ("apartment", "I need the blue book", DELIVER.format(o="book-1")),
     ("apartment", "get the banana for me", DELIVER.format(o="banana-1")),
     ("apartment", "can I have the apple?", DELIVER.format(o="apple-1")),
+    ("apartment", "bring me my favourite yellow mug", DELIVER.format(o="mug-1")),
     ("office", "bring me the white mug", DELIVER.format(o="mug-1")),
     ("office", "bring me the mug from the kitchenette", DELIVER.format(o="mug-3")),
     ("office", "put the green bottle on the desk in the open office", None),  # two desks: ambiguous support
