@@ -18,6 +18,7 @@ import pytest
 from shared.bus import Bus
 from shared.config import CommonSettings, ZenohSettings
 from tests.conftest import free_port, wait_for_port
+from tests.planner.fake_llm import FakeOpenAI, Reply
 from tests.planner.golden import scene, snapshot
 from tests.planner.map_server import GoldenMapServer
 from tests.planner.robot_peer import ScriptedRobot
@@ -163,3 +164,31 @@ def test_a_clarification_is_answered_and_a_task_is_cancelled_over_http(stack: tu
         task = s.wait_state(ask["id"], {"succeeded", "failed", "cancelled"})
         assert task["state"] == "succeeded" and [p["target"] for p in task["plan"]] == ["bottle-3", "bottle-3"]
         assert http.post(f"/tasks/{ask['id']}/answer", json={"answer": "x"}, headers=AUTH).status_code == 409
+
+
+def test_the_openai_backend_plans_through_the_service(spawn: Any, router: str, tmp_path: Path) -> None:
+    good = Reply.plan([("GOTO", "cup-1", None), ("PICK", "cup-1", None)])
+    hallucinated = Reply.plan([("GOTO", "cup-9", None), ("PICK", "cup-9", None)])
+    with (
+        GoldenMapServer(snapshot("apartment")) as maps,
+        FakeOpenAI([hallucinated, good], llamacpp=True) as llm,
+        Bus.open(CommonSettings(zenoh=ZenohSettings(mode="client", connect=[router]))) as robot_bus,
+    ):
+        robot = ScriptedRobot(robot_bus)
+        port = free_port()
+        env = {"TIMESIGHT_PLANNER__BACKEND": "openai", "TIMESIGHT_PLANNER__LLM__URL": llm.url}
+        proc = spawn(["planner", "--connect", router, "--map-url", maps.url, "--port", str(port),
+                      "--database", str(tmp_path / "p.sqlite3")], env)  # fmt: skip
+        try:
+            wait_for_port(port, 30)
+            with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as http:
+                created = http.post("/tasks", json={"instruction": "pick up the red cup"})
+                assert created.status_code == 202, (created.text, proc.log())
+                assert created.json()["backend"] == "openai"
+                assert [s["target"] for s in created.json()["plan"]] == ["cup-1", "cup-1"]
+            assert robot.wait_goals(2)[1].action == "pick"
+        finally:
+            robot.close()
+    kinds = [r.get("response_format", {}).get("type") for r in llm.requests]
+    assert kinds == ["json_schema", "json_object", "json_object"]  # llama.cpp fallback, then the retry
+    assert "cup-9" in llm.requests[2]["messages"][-1]["content"]
