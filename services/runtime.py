@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -83,6 +84,26 @@ def run_service(
         body(bus, stop)
     log.info("%s stopped", name)
     return 0
+
+
+def serve_http(app: Any, host: str, port: int, stop: threading.Event) -> None:
+    """Serve an ASGI app with uvicorn until ``stop`` is set (blocks).
+
+    uvicorn runs in a thread so that our own SIGINT/SIGTERM handling (``stop_on_signals``) stays in
+    charge: in the main thread uvicorn re-raises the signal after shutting down, which would kill the
+    process before it releases its Zenoh session and database. Raises RuntimeError if it cannot serve.
+    """
+    import uvicorn
+
+    server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", timeout_graceful_shutdown=1))
+    thread = threading.Thread(target=server.run, name="http", daemon=True)
+    thread.start()
+    while not stop.is_set() and thread.is_alive():
+        stop.wait(0.2)
+    server.should_exit = True
+    thread.join(timeout=10)
+    if not server.started and not stop.is_set():
+        raise RuntimeError(f"could not serve HTTP on {host}:{port} (is the port in use?)")
 
 
 def idle(bus: Bus, stop: Any) -> None:

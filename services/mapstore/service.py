@@ -12,16 +12,18 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
+from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any, Literal
 
 import msgspec
 
 from services.mapstore.settings import CoreSettings
-from services.runtime import add_common_arguments, settings_from_args
+from services.runtime import add_common_arguments, serve_http, settings_from_args
 from shared.config import CommonSettings
-from shared.lifecycle import setup_logging
+from shared.lifecycle import setup_logging, stop_on_signals
 
 log = logging.getLogger("timesight.mapstore")
 
@@ -55,14 +57,14 @@ def main(args: argparse.Namespace) -> int:
 
     try:
         return serve(settings)
-    except StoreError as e:
+    except (StoreError, RuntimeError) as e:
         log.error("%s", e)
         return 2
 
 
 def serve(settings: MapstoreSettings) -> int:
-    """Run until SIGINT/SIGTERM (uvicorn's handlers); everything is released on the way out."""
-    import uvicorn
+    """Run until SIGINT/SIGTERM; everything is released on the way out."""
+    stop = stop_on_signals()
     from prometheus_client import CollectorRegistry, Gauge, generate_latest
 
     from services.mapstore.api import create_app
@@ -88,9 +90,16 @@ def serve(settings: MapstoreSettings) -> int:
                 lambda: runner.last_apply_ms
             )
             runner.attach(bus)
-            bus.declare_alive("mapstore")
+
+            @contextlib.asynccontextmanager
+            async def lifespan(app: object) -> AsyncIterator[None]:
+                # Ready only once HTTP serves (and uvicorn's SIGINT/SIGTERM handlers are installed).
+                bus.declare_alive("mapstore")
+                yield
+
             app = create_app(
                 runner,
+                lifespan=lifespan,
                 admin_token=settings.admin_token,
                 routers=lambda: len(bus.routers()),
                 load_world=world_rooms,
@@ -98,14 +107,7 @@ def serve(settings: MapstoreSettings) -> int:
             )
             log.info("mapstore for robot %s: http://%s:%d/ (database %s)", settings.robot,
                      settings.http_host, settings.http_port, db_path)  # fmt: skip
-            config = uvicorn.Config(
-                app,
-                host=settings.http_host,
-                port=settings.http_port,
-                log_level="warning",
-                timeout_graceful_shutdown=1,
-            )
-            uvicorn.Server(config).run()
+            serve_http(app, settings.http_host, settings.http_port, stop)
             runner.stop()
     finally:
         store.close()

@@ -177,8 +177,11 @@ def test_queryable_handler_error_reaches_the_caller(router: str) -> None:
             b.query(MAP_QUERY, {"room": "x"}, timeout_s=3)
 
 
-def test_service_declares_liveliness_and_stops_within_two_seconds_on_sigterm(router: str, spawn: object) -> None:
-    proc = spawn(["mapstore", "--connect", router])  # type: ignore[operator]
+def test_service_declares_liveliness_and_stops_within_two_seconds_on_sigterm(
+    router: str, spawn: object, tmp_path: Path
+) -> None:
+    args = ["mapstore", "--connect", router, "--database", str(tmp_path / "m.sqlite"), "--port", str(free_port())]
+    proc = spawn(args)  # type: ignore[operator]
     with Bus.open(client_settings(router)) as bus:
         assert bus.wait_for_services({"mapstore"}, timeout_s=20) == set(), proc.log()
         proc.popen.terminate()
