@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import multiprocessing
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -312,32 +313,96 @@ class Progress:
         sys.stderr.flush()
 
 
-def export(out: Path, options: ExportOptions, progress: Callable[[int], None] | None = None) -> dict[str, object]:
-    """Write ``options.frames`` frames under ``out`` (see docs/DATASET.md); returns meta.json's content."""
-    worlds = [load_world(w) for w in options.worlds]
-    rng = np.random.default_rng(options.seed)
-    samplers = [FrameSampler(w, np.random.default_rng(rng.integers(2**63)), options.randomise) for w in worlds]
-    camera = camera_for(options.height, options.width)
-    renderer = Renderer(camera, SensorModel())
-    noise_rng = np.random.default_rng(rng.integers(2**63))
-    frames_dir = out / "frames"
-    frames_dir.mkdir(parents=True, exist_ok=True)
-    min_area = max(4, options.height * options.width // 4000)
-    for i in range(options.frames):
-        sampler = samplers[i % len(samplers)]
-        if (i // len(samplers)) % APPEARANCE_EVERY == 0:
+class _FrameWriter:
+    """Renders and writes frames by number; every frame draws from its own seed, so any subset of frames
+    (another worker, a resumed export) comes out the same."""
+
+    def __init__(self, out: Path, options: ExportOptions) -> None:
+        self.options = options
+        self.worlds = [load_world(w) for w in options.worlds]
+        self.samplers = [
+            FrameSampler(w, np.random.default_rng([options.seed, k]), options.randomise)
+            for k, w in enumerate(self.worlds)
+        ]
+        self.blocks = [-1] * len(self.samplers)  # the appearance block each sampler is set up for
+        self.renderer = Renderer(camera_for(options.height, options.width), SensorModel())
+        self.frames_dir = out / "frames"
+        self.min_area = max(4, options.height * options.width // 4000)
+
+    def write(self, i: int) -> None:
+        o = self.options
+        k = i % len(self.samplers)
+        sampler = self.samplers[k]
+        block = (i // len(self.samplers)) // APPEARANCE_EVERY
+        if self.blocks[k] != block:
+            sampler.rng = np.random.default_rng([o.seed, k, block, 0])
             sampler.new_appearance()
+            self.blocks[k] = block
+        sampler.rng = np.random.default_rng([o.seed, i, 1])
         scene, T = sampler.frame()
-        r = renderer.render(scene, T, noise=options.noise, rng=noise_rng)
-        panoptic, record = frame_record(sampler.world.name, scene, T, r.instance, r.depth_true_m, r.rgb, min_area)
-        stem = frames_dir / f"{i:06d}"
+        r = self.renderer.render(scene, T, noise=o.noise, rng=np.random.default_rng([o.seed, i, 2]))
+        panoptic, record = frame_record(sampler.world.name, scene, T, r.instance, r.depth_true_m, r.rgb, self.min_area)
+        stem = self.frames_dir / f"{i:06d}"
         write_png(stem.with_suffix(".rgb.png"), np.ascontiguousarray(r.rgb[..., ::-1]))  # OpenCV writes BGR
         depth_mm = np.clip(np.rint(np.nan_to_num(r.depth_m, nan=0.0) / DEPTH_SCALE), 0, 65535).astype(np.uint16)
         write_png(stem.with_suffix(".depth.png"), depth_mm)
         write_png(stem.with_suffix(".panoptic.png"), panoptic)
+        # the record last: a frame whose json exists is complete (resume relies on it)
         stem.with_suffix(".json").write_text(json.dumps(record))
-        if progress is not None:
-            progress(i + 1)
+
+
+_WRITER: _FrameWriter | None = None  # one per worker process
+
+
+def _worker_init(out: Path, options: ExportOptions) -> None:
+    global _WRITER
+    _WRITER = _FrameWriter(out, options)
+
+
+def _worker_write(frames: list[int]) -> int:
+    assert _WRITER is not None
+    for i in frames:
+        _WRITER.write(i)
+    return len(frames)
+
+
+def export(
+    out: Path,
+    options: ExportOptions,
+    progress: Callable[[int], None] | None = None,
+    workers: int = 1,
+    resume: bool = False,
+) -> dict[str, object]:
+    """Write ``options.frames`` frames under ``out`` (see docs/DATASET.md); returns meta.json's content.
+
+    ``workers`` > 1 renders in that many processes; ``resume`` skips frames whose json already exists.
+    The files do not depend on either.
+    """
+    frames_dir = out / "frames"
+    frames_dir.mkdir(parents=True, exist_ok=True)
+    todo = [i for i in range(options.frames) if not (resume and (frames_dir / f"{i:06d}.json").exists())]
+    done = options.frames - len(todo)
+    if progress is not None:
+        progress(done)
+    if workers <= 1:
+        writer = _FrameWriter(out, options)
+        worlds = writer.worlds
+        for i in todo:
+            writer.write(i)
+            done += 1
+            if progress is not None:
+                progress(done)
+    else:
+        worlds = [load_world(w) for w in options.worlds]
+        # frames of one appearance block stay together, so a worker rarely rebuilds a scene's appearance
+        chunk = len(worlds) * 4
+        chunks = [todo[k : k + chunk] for k in range(0, len(todo), chunk)]
+        with multiprocessing.get_context("spawn").Pool(workers, _worker_init, (out, options)) as pool:
+            for n in pool.imap_unordered(_worker_write, chunks):
+                done += n
+                if progress is not None:
+                    progress(done)
+    camera = camera_for(options.height, options.width)
     meta: dict[str, object] = {
         "format": FORMAT,
         "version": VERSION,

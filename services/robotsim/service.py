@@ -48,6 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ex.add_argument("--seed", dest="export_seed", type=int, default=0)
     ex.add_argument("--clean", action="store_true", help="no sensor noise (exact depth, no RGB noise)")
     ex.add_argument("--no-randomise", action="store_true", help="the worlds as written, no domain randomisation")
+    ex.add_argument("--workers", type=int, default=1, help="render in this many processes (default 1)")
+    ex.add_argument("--resume", action="store_true", help="keep the frames already in --out, write the rest")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -93,5 +95,5 @@ def _export(args: argparse.Namespace) -> int:
         noise=not args.clean,
         randomise=not args.no_randomise,
     )
-    export(args.out, options, Progress(args.frames, "export"))
+    export(args.out, options, Progress(args.frames, "export"), workers=args.workers, resume=args.resume)
     return 0

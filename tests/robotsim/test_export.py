@@ -105,3 +105,18 @@ def test_same_seed_same_dataset(dataset: Path, tmp_path: Path) -> None:
     )
     for name in ("000000.rgb.png", "000001.panoptic.png", "000001.json"):
         assert (tmp_path / "frames" / name).read_bytes() == (dataset / "frames" / name).read_bytes()
+
+
+def test_workers_and_resume_write_the_same_files(dataset: Path, tmp_path: Path) -> None:
+    args = ["sim", "export", "--world", "apartment,hospital", "--frames", "6", "--size", "120x160", "--seed", "5"]
+    assert cli_main([*args, "--out", str(tmp_path), "--workers", "2"]) == 0
+    names = sorted(p.name for p in (dataset / "frames").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "frames").iterdir())
+    for name in names:
+        assert (tmp_path / "frames" / name).read_bytes() == (dataset / "frames" / name).read_bytes(), name
+    (tmp_path / "frames" / "000004.json").unlink()
+    (tmp_path / "frames" / "000004.rgb.png").write_bytes(b"partial")
+    before = (tmp_path / "frames" / "000001.json").stat().st_mtime_ns
+    assert cli_main([*args, "--out", str(tmp_path), "--resume"]) == 0
+    assert (tmp_path / "frames" / "000004.rgb.png").read_bytes() == (dataset / "frames" / "000004.rgb.png").read_bytes()
+    assert (tmp_path / "frames" / "000001.json").stat().st_mtime_ns == before  # kept, not rewritten
