@@ -91,9 +91,9 @@ class Planner:
 
 
 @pytest.fixture
-def world(router: str, tmp_path: Path) -> Iterator[dict]:  # type: ignore[type-arg]
-    with GoldenMapServer(snapshot("apartment")) as maps, bus(router) as robot_bus:
-        yield {"router": router, "maps": maps, "robot_bus": robot_bus, "db": tmp_path / "planner.sqlite3"}
+def world(module_router: str, tmp_path: Path) -> Iterator[dict]:  # type: ignore[type-arg]
+    with GoldenMapServer(snapshot("apartment")) as maps, bus(module_router) as robot_bus:
+        yield {"router": module_router, "maps": maps, "robot_bus": robot_bus, "db": tmp_path / "planner.sqlite3"}
 
 
 def ended(task: TaskRecord) -> bool:
