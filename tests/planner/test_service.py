@@ -64,7 +64,8 @@ class Stack:
 
 
 @pytest.fixture
-def stack(spawn: Any, router: str, tmp_path: Path) -> Iterator[tuple[Stack, ScriptedRobot]]:
+def stack(spawn: Any, module_router: str, tmp_path: Path) -> Iterator[tuple[Stack, ScriptedRobot]]:
+    router = module_router
     with (
         GoldenMapServer(snapshot("apartment")) as maps,
         Bus.open(CommonSettings(zenoh=ZenohSettings(mode="client", connect=[router]))) as robot_bus,
@@ -166,7 +167,8 @@ def test_a_clarification_is_answered_and_a_task_is_cancelled_over_http(stack: tu
         assert http.post(f"/tasks/{ask['id']}/answer", json={"answer": "x"}, headers=AUTH).status_code == 409
 
 
-def test_the_openai_backend_plans_through_the_service(spawn: Any, router: str, tmp_path: Path) -> None:
+def test_the_openai_backend_plans_through_the_service(spawn: Any, module_router: str, tmp_path: Path) -> None:
+    router = module_router
     good = Reply.plan([("GOTO", "cup-1", None), ("PICK", "cup-1", None)])
     hallucinated = Reply.plan([("GOTO", "cup-9", None), ("PICK", "cup-9", None)])
     with (
