@@ -9,6 +9,7 @@ centres, a predicted mask is the union of splatted projected points.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,15 +43,23 @@ class Grid:
         return cls(rows=camera.height // factor, cols=camera.width // factor, factor=factor)
 
 
+@functools.lru_cache(maxsize=16)
+def _samples(grid: Grid, width: int) -> I64:
+    """Flat pixel index of every cell centre, row-major (cached: one camera, one grid)."""
+    half = grid.factor // 2
+    r = np.arange(grid.rows) * grid.factor + half
+    c = np.arange(grid.cols) * grid.factor + half
+    out: I64 = (r[:, None] * width + c[None, :]).ravel()
+    out.setflags(write=False)
+    return out
+
+
 def rle_to_grid(rle: RLEMask, grid: Grid) -> B:
     """Sample a run-length mask (image size) at the centre pixel of every grid cell; (cells,) bool.
 
     Binary search of the sample pixels in the run boundaries: no full-size decode.
     """
-    half = grid.factor // 2
-    r = np.arange(grid.rows) * grid.factor + half
-    c = np.arange(grid.cols) * grid.factor + half
-    samples = (r[:, None] * rle.width + c[None, :]).ravel()
+    samples = _samples(grid, rle.width)
     ends = np.cumsum(np.asarray(rle.counts, dtype=np.int64))
     run = np.searchsorted(ends, samples, side="right")
     out: B = (run % 2) == 1
@@ -116,8 +125,14 @@ def iou_matrix(pred: B, det: B) -> F64:
     a = pred[rows]
     # Gather each detection's cells instead of a float matmul: masks are sparse, and BLAS threads
     # contend badly on a loaded 2-core machine.
-    inter = np.stack([np.count_nonzero(a[:, np.flatnonzero(d)], axis=1) for d in det], axis=1).astype(np.float64)
-    union = np.count_nonzero(a, axis=1)[:, None] + np.count_nonzero(det, axis=1)[None, :] - inter
+    det_area = np.count_nonzero(det, axis=1)
+    inter = np.zeros((rows.size, det.shape[0]))
+    full = np.flatnonzero(det_area)
+    if full.size:
+        owner, cell = np.nonzero(det[full])  # every detection's cells, detection by detection
+        starts = np.searchsorted(owner, np.arange(full.size))
+        inter[:, full] = np.add.reduceat(a[:, cell].astype(np.int64), starts, axis=1)
+    union = np.count_nonzero(a, axis=1)[:, None] + det_area[None, :] - inter
     with np.errstate(divide="ignore", invalid="ignore"):
         out[rows] = np.where(union > 0, inter / union, 0.0)
     return out
@@ -138,13 +153,15 @@ def associate(
     pred_area: I64,
     det_area: I64,
     params: AssociationParams,
+    bonus: F64 | None = None,
 ) -> list[tuple[int, int]]:
     """Hungarian assignment of tracks (rows) to detections (columns); returns accepted (track, detection) pairs.
 
     A pair is admissible when the labels agree, the 3D centroid distance is within ``max_distance_m`` and
     either IoU > λ_IoU or the distance is within ``tiny_gate_m`` (the 3D gate, which is what decides for
     tiny masks). Among admissible pairs the assignment maximises the summed score: the IoU, or the
-    nearness 1 − d/gate (scaled by λ_IoU unless a mask is tiny, so overlap wins over mere proximity).
+    nearness 1 − d/gate (scaled by λ_IoU unless a mask is tiny, so overlap wins over mere proximity),
+    plus a per-track ``bonus`` (T,) (confirmed tracks win ties against tentative ones).
     """
     if iou.size == 0:
         return []
@@ -158,6 +175,8 @@ def associate(
     # Near in 3D admits any pair (stale points, tiny masks); for large masks it scores below λ_IoU.
     nearness = np.clip(1.0 - distance_m / params.tiny_gate_m, 0.0, 1.0)
     score = np.maximum(iou, nearness * np.where(tiny, 1.0, params.iou_min))
+    if bonus is not None:
+        score = score + bonus[:, None]
     cost = np.where(admissible, -score, _UNASSIGNABLE)
     rows, cols = linear_sum_assignment(cost)
     keep = admissible[rows, cols]

@@ -8,6 +8,7 @@ event up to its revision (objects and relations are published records, refreshed
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -79,6 +80,7 @@ class _Track:
     tentative_misses: int = 0
     miss_streak: int = 0  # consecutive frames expected visible but not detected
     colours: dict[str, float] = field(default_factory=dict)
+    agreed: bool = False  # the last measurement agreed with the filter (a tentative track confirms only then)
     held_from: list[float] | None = None
     held_from_room: str | None = None
     published: MapObject | None = None
@@ -103,6 +105,7 @@ class _TrackState(msgspec.Struct, frozen=True):
     held_from: list[float] | None
     held_from_room: str | None
     published: MapObject | None
+    agreed: bool = False
 
 
 class _Grave(msgspec.Struct, frozen=True):
@@ -230,8 +233,15 @@ class MapCore:
             iou = iou_matrix(pred, det_masks)
             dist = np.linalg.norm(self._bank.mean[slots][:, None, :] - centroids[None, :, :], axis=2)
             same = np.asarray([[t.label == e.label for e, _ in ents] for t in cand], dtype=bool)
+            bonus = np.asarray([0.0 if t.id is None else s.confirmed_bonus for t in cand])
             pairs = associate(
-                iou, same, dist, pred.sum(axis=1).astype(np.int64), det_masks.sum(axis=1).astype(np.int64), self._assoc
+                iou,
+                same,
+                dist,
+                pred.sum(axis=1).astype(np.int64),
+                det_masks.sum(axis=1).astype(np.int64),
+                self._assoc,
+                bonus,
             )
         matched_track = {cand[ti].key: di for ti, di in pairs}
         matched_det = {di for _, di in pairs}
@@ -246,6 +256,7 @@ class MapCore:
             outcome = self._bank.update(slots, z, depth_m)
             for k, (t, di) in enumerate(upd):
                 e = ents[di][0]
+                t.agreed = bool(outcome.in_gate[k] or outcome.reinit[k])
                 if outcome.reinit[k]:
                     self._store_points(t.slot, e)
                     t.extent = np.asarray(e.extent, dtype=np.float64)
@@ -291,7 +302,7 @@ class MapCore:
         if live:
             slots = np.asarray([t.slot for t in live], dtype=np.int64)
             pts, valid = self._points_of(slots)
-            ext = np.asarray([float(np.max(t.extent)) for t in live])
+            ext = np.asarray([t.extent for t in live]).max(axis=1)
             vis = expected_visibility(
                 det.camera, T_cam_map, self._bank.mean[slots], pts, valid, ext, depth, grid, self._vis
             )
@@ -318,7 +329,7 @@ class MapCore:
             if t.state == TENTATIVE:
                 if t.tentative_misses >= s.tentative_max_misses or now - t.first_seen_ns > s.tentative_timeout_s * 1e9:
                     self._drop(t)
-                elif t.hits >= s.confirm_observations:
+                elif t.hits >= s.confirm_observations and t.agreed:
                     events += self._confirm(t, now)
                     touched.add(t.key)
         for tk in sorted(touched):
@@ -327,13 +338,15 @@ class MapCore:
             t = self._tracks[tk]
             if t.id is None or t.state == "held":
                 continue
-            p = float(probability(t.logodds))
+            p = 1.0 / (1.0 + math.exp(-t.logodds))
             if p < s.remove_below:
                 events += self._remove(t, now)
             elif t.state == "present" and p < s.missing_below:
                 t.state = "missing"
                 events += self._publish(t, now)
-                events += self._merge_into_missing(t, now)
+                events += self._merge_moved(t, now)
+            elif t.state == "present" and t.miss_streak >= s.move_min_misses and t.key not in matched_track:
+                events += self._merge_moved(t, now)
             elif t.state == "missing" and t.key in matched_track and p >= s.missing_below:
                 t.state = "present"
                 events += self._publish(t, now)
@@ -492,6 +505,7 @@ class MapCore:
                     held_from=t.held_from,
                     held_from_room=t.held_from_room,
                     published=t.published,
+                    agreed=t.agreed,
                 )
             )
         state = _CoreState(
@@ -553,6 +567,7 @@ class MapCore:
                 held_from=ts.held_from,
                 held_from_room=ts.held_from_room,
                 published=ts.published,
+                agreed=ts.agreed,
             )
         core._evidence.evidence = {(s, p, o): v for s, p, o, v in state.evidence}
         core._evidence.active = {(s, p, o) for s, p, o in state.active}
@@ -619,7 +634,7 @@ class MapCore:
         """A tentative track becomes an object, or is recognised as one that moved here.
 
         It is a moved object when a same-label object is ``missing``, or was expected visible and missed in
-        at least as many frames as the tentative track took to confirm, or was removed within the window.
+        the last ``move_min_misses`` frames, or was removed within the window.
         """
         s = self.settings
         window_ns = s.moved_window_s * 1e9
@@ -629,7 +644,7 @@ class MapCore:
         for o in self._tracks.values():
             if o.id is None or o.label != t.label or o.state == "held" or o.key == t.key:
                 continue
-            if o.state != "missing" and o.miss_streak < s.confirm_observations:
+            if o.state != "missing" and o.miss_streak < s.move_min_misses:
                 continue
             d = float(np.linalg.norm(self._bank.mean[o.slot] - here))
             if d < best_d:
@@ -685,8 +700,9 @@ class MapCore:
         )
         return events
 
-    def _merge_into_missing(self, old: _Track, now: int) -> list[MapEvent]:
-        """``old`` just went missing: a same-label object first seen after it was last seen is it, moved."""
+    def _merge_moved(self, old: _Track, now: int) -> list[MapEvent]:
+        """``old`` is being missed where it should be seen: a same-label object first seen after ``old`` was last
+        seen (within the window) is ``old``, moved. ``old`` keeps its id; the newer one is removed."""
         window_ns = self.settings.moved_window_s * 1e9
         here = self._bank.mean[old.slot]
         cands = [
@@ -721,7 +737,7 @@ class MapCore:
         assert t.id is not None
         mean = self._bank.mean[t.slot]
         std = self._bank.std[t.slot]
-        colour = max(sorted(t.colours), key=lambda c: t.colours[c]) if t.colours else None
+        colour = _colour(t)
         state: ObjectState = "present" if t.state == TENTATIVE else t.state  # type: ignore[assignment]
         return MapObject(
             id=t.id,
@@ -809,8 +825,7 @@ class MapCore:
         out: NDArray[np.bool_] = fresh | moved | spread | confident | stale
         for k in np.flatnonzero(~out):
             t, p = tracks[int(k)], pubs[int(k)]
-            colour = max(sorted(t.colours), key=lambda c: t.colours[c]) if t.colours else None
-            out[k] = p is not None and colour != p.attributes.get("colour")
+            out[k] = p is not None and _colour(t) != p.attributes.get("colour")
         return out
 
     def _changed(self, t: _Track, pub: MapObject) -> bool:
@@ -826,8 +841,7 @@ class MapCore:
             return True
         if t.last_seen_ns - pub.last_seen_ns >= s.publish_max_age_s * 1e9:
             return True
-        colour = max(sorted(t.colours), key=lambda c: t.colours[c]) if t.colours else None
-        return colour != pub.attributes.get("colour")
+        return _colour(t) != pub.attributes.get("colour")
 
     def _emit(
         self,
@@ -894,6 +908,14 @@ class MapCore:
             self._relations[key] = rel
             events += self._emit("relation_added", rel, now)
         return events
+
+
+def _colour(t: _Track) -> str | None:
+    """The colour with the most evidence (ties: alphabetical), or None."""
+    if not t.colours:
+        return None
+    best = max(t.colours.values())
+    return min(c for c, v in t.colours.items() if v == best)
 
 
 def replay(events: Sequence[MapEvent]) -> tuple[dict[str, MapObject], dict[RelKey, MapRelation]]:

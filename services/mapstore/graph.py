@@ -10,7 +10,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from shared.geometry import points_in_polygon
 from shared.messages import Room
 
 F64 = NDArray[np.float64]
@@ -33,6 +32,7 @@ class RoomGraph:
         self.rooms: list[Room] = sorted(rooms, key=lambda r: r.id)
         self._by_id = {r.id: r for r in self.rooms}
         self._centroid = {r.id: np.asarray(r.polygon, dtype=np.float64).mean(axis=0) for r in self.rooms}
+        self._edges_xy = [_polygon_edges(r.polygon) for r in self.rooms]
         self._edges: dict[str, set[str]] = {r.id: set() for r in self.rooms}
         for r in self.rooms:
             for other in r.connected:
@@ -53,7 +53,7 @@ class RoomGraph:
         pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         if not self.rooms:
             return [None] * pts.shape[0]
-        inside = np.stack([points_in_polygon(pts, r.polygon) for r in self.rooms], axis=1)
+        inside = np.stack([_inside(pts, edges) for edges in self._edges_xy], axis=1)
         best = np.argmax(inside, axis=1)
         outside = np.flatnonzero(~inside.any(axis=1))
         if outside.size:
@@ -89,6 +89,23 @@ class RoomGraph:
         while path[-1] != a:
             path.append(prev[path[-1]])
         return path[::-1]
+
+
+def _polygon_edges(polygon: Sequence[Sequence[float]]) -> F64:
+    """(E, 4) edges x0, y0, x1, y1 of a closed polygon."""
+    a = np.asarray(polygon, dtype=np.float64)
+    return np.concatenate([a, np.roll(a, -1, axis=0)], axis=1)
+
+
+def _inside(pts: F64, edges: F64) -> NDArray[np.bool_]:
+    """Even-odd test of (N, 2) points against precomputed edges (same rule as shared.geometry.points_in_polygon)."""
+    x, y = pts[:, 0:1], pts[:, 1:2]
+    x0, y0, x1, y1 = edges[:, 0], edges[:, 1], edges[:, 2], edges[:, 3]
+    crosses = (y0 > y) != (y1 > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_at = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+    out: NDArray[np.bool_] = (np.count_nonzero(crosses & (x < x_at), axis=1) % 2) == 1
+    return out
 
 
 def _distance_to_polygon(pts: F64, polygon: Sequence[Sequence[float]]) -> F64:

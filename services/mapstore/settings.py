@@ -31,12 +31,12 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     paper_sigma0_m: Annotated[list[float], Meta(min_length=3, max_length=3)] = msgspec.field(
         default_factory=lambda: [0.05, 0.05, 0.05]
     )  # the paper's Σ0 diagonal (initial spread and per-update diffusion), map axes
-    meas_sigma_base_m: PositiveFloat = 0.012  # centroid noise at zero depth (robust likelihood)
-    meas_sigma_per_m2: NonNegFloat = 0.008  # growth with depth²: σ(z) = base + k z²
-    init_sigma_scale: PositiveFloat = 2.0  # initial particle spread in units of σ(z)
+    meas_sigma_base_m: PositiveFloat = 0.018  # centroid noise of a well-segmented mask at zero depth
+    meas_sigma_per_m2: NonNegFloat = 0.002  # growth with depth²: σ(z) = base + k z² (1 m: 2 cm, 4 m: 5 cm)
+    init_sigma_scale: PositiveFloat = 1.0  # initial particle spread in units of σ(z) (one measurement's posterior)
     process_sigma_m: NonNegFloat = 0.002  # static-object process noise per update
     resample_ess_fraction: Fraction = 0.5  # resample when ESS < fraction · N
-    gate_chi2: PositiveFloat = 16.27  # Mahalanobis² gate (3 dof, 99.9 %)
+    gate_chi2: PositiveFloat = 11.34  # Mahalanobis² gate (3 dof, 99 %)
     reinit_after: PositiveInt = 2  # agreeing out-of-gate measurements (since the last in-gate one) that re-initialise
     reinit_buffer: PositiveInt = 6  # how many such measurements are remembered
     reinit_agree_sigmas: PositiveFloat = 4.0  # how close those measurements must be, in σ(z)
@@ -45,6 +45,7 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     tiny_mask_cells: PositiveInt = 6  # masks smaller than this (coarse cells) use the 3D gate instead
     tiny_gate_m: PositiveFloat = 0.15  # 3D centroid gate for tiny masks
     associate_max_m: PositiveFloat = 1.0  # no association across a larger 3D centroid distance
+    confirmed_bonus: NonNegFloat = 0.2  # association score bonus of confirmed over tentative tracks
     points_per_track: PositiveInt = 96  # surface points kept per track for mask prediction
     splat_radius_m: PositiveFloat = 0.02  # world radius of one projected surface point
     # --- tracks and dynamics
@@ -64,6 +65,7 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     occlusion_margin_m: NonNegFloat = 0.05  # surface point behind observed depth by more → occluded
     min_unoccluded_fraction: Fraction = 0.5  # of projected surface points, to count as visible
     moved_window_s: PositiveFloat = 120.0  # a same-label track (re)appearing within this is a move
+    move_min_misses: PositiveInt = 1  # visible misses of the old object that, with a newer same-label one, make a move
     move_event_min_m: PositiveFloat = 0.1  # position jump reported as object_moved instead of updated
     # --- publishing
     publish_min_move_m: PositiveFloat = 0.02  # position change that is published (object_updated)

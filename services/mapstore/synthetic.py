@@ -38,6 +38,7 @@ class BleedNoise:
     p_bleed: float = 0.4
     bleed_mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
     bleed_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    inlier_per_m2: float = 0.0  # inlier std grows by this times depth² (m⁻¹)
 
     @classmethod
     def table1(
@@ -60,9 +61,10 @@ class BleedNoise:
             bleed_std=(float(np.sqrt(var[0])), float(np.sqrt(var[1])), float(np.sqrt(var[2]))),
         )
 
-    def sample(self, rng: np.random.Generator, n: int) -> F64:
-        """(n, 3) errors in metres."""
-        e: F64 = rng.standard_normal((n, 3)) * np.asarray(self.inlier_std)
+    def sample(self, rng: np.random.Generator, n: int, depth_m: float = 0.0) -> F64:
+        """(n, 3) errors in metres for measurements taken at camera depth ``depth_m``."""
+        inlier = np.asarray(self.inlier_std) + self.inlier_per_m2 * depth_m * depth_m
+        e: F64 = rng.standard_normal((n, 3)) * inlier
         bleed = rng.random(n) < self.p_bleed
         k = int(bleed.sum())
         e[bleed] += np.asarray(self.bleed_mean) + rng.standard_normal((k, 3)) * np.asarray(self.bleed_std)
@@ -140,11 +142,11 @@ class Renderer:
         *,
         seq: int = 0,
         stamp_ns: int = 0,
-        noise: Callable[[np.random.Generator, int], F64] | None = None,
+        noise: Callable[[np.random.Generator, float], F64] | None = None,
         p_detect: float = 1.0,
         relations: Sequence[tuple[str, str, str, float]] = (),
     ) -> Detections:
-        """One frame: z-buffered masks, noisy centroids (``noise(rng, 1)``), surface points, coarse depth.
+        """One frame: ray-cast masks, noisy centroids (``noise(rng, depth_m)`` gives a (3,) error), coarse depth.
 
         ``relations`` are (subject box id, predicate, object box id, score), reported when both are detected.
         """
@@ -185,7 +187,8 @@ class Renderer:
             if area < self.min_area_px or rng.random() >= p_detect:
                 continue
             ys, xs = np.nonzero(mask)
-            err = noise(rng, 1)[0] if noise is not None else np.zeros(3)
+            depth_c = float((np.asarray(b.centre) - eye) @ T_map_camera[:3, 2])
+            err = noise(rng, depth_c) if noise is not None else np.zeros(3)
             centroid = np.asarray(b.centre) + err
             pick = rng.choice(area, size=min(area, self.points_per_entity), replace=False)
             flat = ys[pick] * W + xs[pick]

@@ -6,11 +6,11 @@ Three modes share one bank of slots (see docs/TRACKING.md):
   N(0, Σ0) noise (the prediction; the camera motion cancels for a static object kept in the map frame),
   weights are recomputed as w = 1/(1+d) with d the distance to the measurement, normalised, and the
   estimate is the weighted mean. No resampling, no gating.
-- ``robust``: a static map-frame model with small process noise, a Gaussian likelihood whose σ grows with
-  depth, systematic resampling when the effective sample size is low, a Mahalanobis gate that rejects
-  outliers, and re-initialisation when ``reinit_after`` consecutive out-of-gate measurements agree
-  among the out-of-gate measurements since the last in-gate one (the object was moved, or the track
-  was started by an outlier).
+- ``robust``: a static map-frame model with small process noise (applied to resampled particles), a
+  Gaussian likelihood whose σ grows with depth, systematic resampling when the effective sample size is
+  low, a Mahalanobis gate that rejects outliers, and re-initialisation when ``reinit_after`` of the
+  out-of-gate measurements since the last in-gate one agree (the object was moved, or the track was
+  started by an outlier).
 - ``none``: the raw latest centroid, with σ(depth) as its std.
 
 All arrays are float64, map frame, metres. ``P`` is (m, N, 3) particles, ``W`` (m, N) weights.
@@ -222,12 +222,15 @@ class ParticleBank:
         g = slots[in_gate]
         if g.size:
             P = self.P[g]
-            if s.process_sigma_m > 0:
-                P = P + self._rng.standard_normal(P.shape) * s.process_sigma_m
             W = gaussian_reweight(self.W[g], P, z[in_gate], sigma[in_gate])
             low = effective_sample_size(W) < s.resample_ess_fraction * self.n
             if low.any():
-                P[low] = systematic_resample(self._rng, P[low], W[low])
+                # the static model's process noise is applied where it matters: to the copies made by
+                # resampling (regularised resampling), so duplicated particles spread again
+                Pr = systematic_resample(self._rng, P[low], W[low])
+                if s.process_sigma_m > 0:
+                    Pr += self._rng.standard_normal(Pr.shape) * s.process_sigma_m
+                P[low] = Pr
                 W[low] = 1.0 / self.n
             self.P[g], self.W[g] = P, W
             self.mean[g], self.std[g] = weighted_mean_std(P, W)

@@ -104,6 +104,7 @@ def test_vanished_object_is_removed_but_an_occluded_one_is_kept(rooms: list[Room
     sc = make(rooms, seed)
     for _ in range(5):
         sc.frame([TABLE, BOTTLE, CUP])
+    before = sc.obj("cup").confidence
     person = Box("person", None, (1.3, 1.75, 0.9), (0.3, 0.3, 1.8))  # between the camera and the cup only
     removed_at = None
     for k in range(25):
@@ -112,7 +113,7 @@ def test_vanished_object_is_removed_but_an_occluded_one_is_kept(rooms: list[Room
             removed_at = k
     assert removed_at is not None and removed_at <= 10
     cup = sc.obj("cup")
-    assert cup.state == "present" and cup.confidence > 0.9
+    assert cup.state == "present" and cup.confidence >= before > 0.5  # hidden, not doubted
     assert "bottle-1" not in {o.id for o in sc.core.snapshot().objects}
 
 
