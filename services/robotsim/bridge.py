@@ -122,6 +122,7 @@ class Bridge:
         self.cancels = bus.inbox(ACTION_CANCEL)
         self.seq = 0
         self.published_revision = -1  # truth revision last published
+        self.logged_disturbances = 0
         bus.serve(SIM_CONTROL, self._control)
 
     # ------------------------------------------------------------------ control queryable
@@ -173,6 +174,7 @@ class Bridge:
         self.noise_rng = np.random.default_rng([settings.seed, 1])
         self.settings = settings
         self.published_revision = -1
+        self.logged_disturbances = 0
 
     # ------------------------------------------------------------------ loop
     def run(self, stop: threading.Event) -> None:
@@ -196,6 +198,9 @@ class Bridge:
                         for r in self.sim.step():
                             self._publish_result(r)
                         steps += 1
+                    for d in self.sim.disturbances[self.logged_disturbances :]:
+                        log.info("people: %s %s%s", d.kind, d.object_id, " (the task's object)" if d.targeted else "")
+                    self.logged_disturbances = len(self.sim.disturbances)
                     revision = self.sim.revision
                     if revision != self.published_revision or now >= next_truth:
                         self.truth.put(self.sim.truth(self.bus.robot))
