@@ -177,6 +177,7 @@ def run(backend: Backend, limit: int | None) -> dict[str, Any]:
     per_world: dict[str, dict[str, Any]] = {}
     latencies: list[float] = []
     base_latencies: list[float] = []
+    attempts: list[int] = []
     totals = {"act": [0, 0], "clarify": [0, 0], "refuse": [0, 0], "baseline": [0, 0]}
     failures: list[dict[str, str]] = []
     for name in WORLDS:
@@ -188,6 +189,7 @@ def run(backend: Backend, limit: int | None) -> dict[str, Any]:
             t0 = time.perf_counter()
             outcome = planner.plan(PlanRequest(case.instruction, view, robot_xy=robot))
             latencies.append(time.perf_counter() - t0)
+            attempts.append(outcome.attempts)
             ok = grounded(outcome, case, view)
             counts[case.kind][0] += ok
             counts[case.kind][1] += 1
@@ -222,6 +224,8 @@ def run(backend: Backend, limit: int | None) -> dict[str, Any]:
         "latency_ms_p50": statistics.median(ms),
         "latency_ms_p95": ms[int(0.95 * (len(ms) - 1))],
         "latency_ms_max": ms[-1],
+        "attempts_mean": statistics.fmean(attempts),
+        "response_format": backend.client.mode if isinstance(backend, OpenAIBackend) else None,
         "baseline_latency_ms_p50": statistics.median(x * 1e3 for x in base_latencies) if base_latencies else None,
         "per_world": per_world,
         "failures": failures[:50],
