@@ -123,6 +123,7 @@ class Bridge:
         self.seq = 0
         self.published_revision = -1  # truth revision last published
         self.logged_disturbances = 0
+        self.pending_results: list[ActionResult] = []  # made on Zenoh's threads, published by the loop
         bus.serve(SIM_CONTROL, self._control)
 
     # ------------------------------------------------------------------ control queryable
@@ -170,6 +171,17 @@ class Bridge:
             body=body,
         )
         world = self.sim.world if settings.world == self.settings.world else load_world(settings.world)
+        if self.sim.task is not None:  # the running goal still gets its one result (published by the loop)
+            goal_id = self.sim.task.goal.goal_id
+            self.pending_results.append(
+                ActionResult(
+                    goal_id=goal_id,
+                    status="aborted",
+                    reason="reset",
+                    message="the episode was reset",
+                    stamp_ns=self.sim.stamp_ns,
+                )
+            )
         self.sim = Simulation(world, settings, start_ns=self.sim.stamp_ns)
         self.noise_rng = np.random.default_rng([settings.seed, 1])
         self.settings = settings
@@ -193,6 +205,9 @@ class Bridge:
                     t0 += (due - MAX_CATCH_UP_STEPS) * s.step_s / s.time_scale
                     due = MAX_CATCH_UP_STEPS
                 with self.lock:
+                    for r in self.pending_results:
+                        self._publish_result(r)
+                    self.pending_results.clear()
                     self._inputs()
                     for _ in range(max(due, 0)):
                         for r in self.sim.step():

@@ -94,7 +94,13 @@ def test_sim_speaks_the_protocol(router: str, spawn: object) -> None:
             bus.query(SIM_CONTROL, {"op": "remove", "id": "unicorn"})
         with pytest.raises(BusError, match="needs the parameter 'id'"):
             bus.query(SIM_CONTROL, {"op": "move"})
+        goals.put(ActionGoal(goal_id="nav-long", action="navigate", target=Target(8.5, 6.5)))
+        deadline = time.monotonic() + 10
+        while (f := feedback.get(timeout=1)) is not None and f.goal_id != "nav-long" and time.monotonic() < deadline:
+            pass
         fresh = bus.query(SIM_CONTROL, {"op": "reset", "seed": "7", "start": "1.0,4.0,90"})
+        interrupted = wait_result(results, "nav-long")
+        assert (interrupted.status, interrupted.reason) == ("aborted", "reset")
         cup = next(o for o in fresh.objects if o.id == "red_cup")
         assert cup.position[:2] == pytest.approx([2.4, 1.35]) and not any(o.held for o in fresh.objects)
         assert fresh.T_map_base[3] == pytest.approx(1.0) and fresh.T_map_base[7] == pytest.approx(4.0)
