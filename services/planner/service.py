@@ -128,7 +128,11 @@ def serve(settings: PlannerSettings, bus: Bus, stop: threading.Event) -> None:
         stack.callback(worker.join, 10.0)
         server = uvicorn.Server(
             uvicorn.Config(
-                create_app(core), host=settings.http_host, port=settings.http_port, log_level=settings.log_level
+                create_app(core),
+                host=settings.http_host,
+                port=settings.http_port,
+                log_level=settings.log_level,
+                access_log=settings.log_level == "debug",  # clients poll GET /tasks/{id}; keep info logs readable
             )
         )
         http = threading.Thread(target=server.run, name="planner-http", daemon=True)
