@@ -76,9 +76,11 @@ def _run(args: argparse.Namespace) -> int:
     world = load_world(settings.world)
 
     def body(bus: Bus, stop: Any) -> None:
-        Bridge(bus, settings, world).run(stop)
+        bridge = Bridge(bus, settings, world)
+        bus.declare_alive("sim")  # only now: goals can be received
+        bridge.run(stop)
 
-    return run_service("sim", settings, body)
+    return run_service("sim", settings, body, declare_alive=False)
 
 
 def _export(args: argparse.Namespace) -> int:
