@@ -7,7 +7,6 @@ The robot is the scripted peer on a real Zenoh router; the map is the golden-map
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -47,20 +46,14 @@ class Stack:
         return proc
 
     def wait_state(self, task_id: str, states: set[str], timeout_s: float = 30.0) -> dict[str, Any]:
-        deadline = time.monotonic() + timeout_s
-        with httpx.Client(base_url=self.url, timeout=5) as http:
-            while time.monotonic() < deadline:
-                task = http.get(f"/tasks/{task_id}").json()
-                if task["state"] in states:
-                    return task  # type: ignore[no-any-return]
-                # follow the SSE stream until something happens (no fixed sleeps)
-                with http.stream("GET", f"/tasks/{task_id}/events", params={"after": 10_000}, timeout=2) as r:
-                    try:
-                        for _ in r.iter_lines():
-                            break
-                    except httpx.ReadTimeout:
-                        pass
-        raise AssertionError(f"task {task_id} never reached {states}:\n{self.proc.log()}")
+        """Follow the task's event stream to its end (it ends with the task), then read the task."""
+        with httpx.Client(base_url=self.url, timeout=timeout_s) as http:
+            with http.stream("GET", f"/tasks/{task_id}/events") as r:
+                for _ in r.iter_lines():
+                    pass
+            task: dict[str, Any] = http.get(f"/tasks/{task_id}").json()
+        assert task["state"] in states, f"task {task_id} is {task['state']}, not one of {states}:\n{self.proc.log()}"
+        return task
 
 
 @pytest.fixture
