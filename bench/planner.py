@@ -12,7 +12,9 @@ probes naming an absent colour must be refused with the phrase quoted.
     .venv/bin/python bench/planner.py                       # rules backend
     .venv/bin/python bench/planner.py --llm-url http://127.0.0.1:8080/v1 --llm-model gemma --limit 20
 
-Writes bench/results/planner.json (valid_grounded_rate, ...) and bench/results/planner.png.
+    .venv/bin/python bench/planner.py --execute 6           # + deliveries in the simulator, controller on/off
+
+Writes bench/results/planner.json (valid_grounded_rate, ..., execution) and bench/results/planner.png.
 """
 
 from __future__ import annotations
@@ -253,6 +255,109 @@ def plot(result: dict[str, Any], path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+# ------------------------------------------------------------------ execution with the simulator
+
+EXECUTE_OBJECTS = ("purple_book", "red_cup", "blue_mug", "white_bowl", "black_remote", "yellow_banana")
+SIM_ENV = {
+    "TIMESIGHT_SIM__CAMERA__WIDTH": "160",
+    "TIMESIGHT_SIM__CAMERA__HEIGHT": "120",
+    "TIMESIGHT_SIM__CAMERA__FX": "131.25",
+    "TIMESIGHT_SIM__CAMERA__FY": "131.25",
+    "TIMESIGHT_SIM__TRUTH_RATE_HZ": "5",
+}
+
+
+def execute(n_tasks: int, time_scale: float) -> dict[str, Any]:
+    """Deliveries in the apartment while someone moves the target as the robot sets off, with the
+    map-event controller (abort and replan at once) and without it (moved_tolerance_m = 1 km: the
+    robot finds out at the pick). The map is the simulator's ground truth (tests/planner/truth_map.py)."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    import httpx
+
+    root = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root))
+    from services.robotsim.bridge import SIM_CONTROL
+    from shared.bus import Bus
+    from shared.config import CommonSettings, ZenohSettings
+    from shared.messages import MapSnapshot
+    from tests.conftest import free_port, wait_for_port
+    from tests.planner.map_server import GoldenMapServer
+    from tests.planner.truth_map import TruthMap
+
+    world = load_world("apartment")
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        logs = Path(tmp)
+
+        def start(args: list[str], env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
+            log = open(logs / f"{args[0]}-{len(list(logs.iterdir()))}.log", "wb")  # noqa: SIM115 - closed with the process
+            return subprocess.Popen([sys.executable, "-m", "services", *args], cwd=root, stdout=log,
+                                    stderr=subprocess.STDOUT, env={**os.environ, **(env or {})})  # fmt: skip
+
+        router_port = free_port()
+        endpoint = f"tcp/127.0.0.1:{router_port}"
+        router = start(["router", "--listen", endpoint])
+        wait_for_port(router_port, 30)
+        try:
+            for mode, tolerance in (("controller", "0.10"), ("no_controller", "1000")):
+                sim = start(["sim", "--world", "apartment", "--connect", endpoint, "--time-scale", str(time_scale),
+                             "--frame-rate", "0.5", "--seed", "7"], SIM_ENV)  # fmt: skip
+                empty = MapSnapshot(revision=0, stamp_ns=0, rooms=[], objects=[], relations=[])
+                settings = CommonSettings(zenoh=ZenohSettings(mode="client", connect=[endpoint]))
+                with Bus.open(settings) as bus, GoldenMapServer(empty) as maps:
+                    truth = TruthMap(bus, world, maps)
+                    if not truth.first.wait(60):
+                        raise RuntimeError("the simulator published no ground truth")
+                    port = free_port()
+                    planner = start(["planner", "--connect", endpoint, "--map-url", maps.url, "--port", str(port),
+                                     "--world", "apartment", "--database", str(logs / f"{mode}.sqlite3")],
+                                    {"TIMESIGHT_PLANNER__MOVED_TOLERANCE_M": tolerance})  # fmt: skip
+                    wait_for_port(port, 60)
+                    runs = []
+                    with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=300) as http:
+                        for oid in EXECUTE_OBJECTS[:n_tasks]:
+                            obj = next(o for o in world.objects if o.id == oid)
+                            phrase = object_phrase(world, obj)
+                            t0 = time.monotonic()
+                            task = http.post("/tasks", json={"instruction": f"bring me {phrase}"}).json()
+                            with http.stream("GET", f"/tasks/{task['id']}/events") as r:
+                                moved = False
+                                for line in r.iter_lines():
+                                    if not moved and line == "event: step":
+                                        bus.query(SIM_CONTROL, {"op": "move", "id": oid}, timeout_s=10)
+                                        moved = True
+                            record = http.get(f"/tasks/{task['id']}").json()
+                            runs.append({
+                                "object": oid,
+                                "state": record["state"],
+                                "seconds": time.monotonic() - t0,
+                                "goals": sum(1 for s in record["steps"] if s["goal"] is not None),
+                                "failed_goals": sum(1 for s in record["steps"] if s["status"] == "failed"),
+                                "plans": record["plans"],
+                                "reasons": [e["reason"] for e in record["explanations"]],
+                            })  # fmt: skip
+                    planner.terminate()
+                    planner.wait(30)
+                sim.terminate()
+                sim.wait(30)
+                done = [r for r in runs if r["state"] == "succeeded"]
+                out[mode] = {
+                    "success_rate": len(done) / len(runs),
+                    "seconds_mean": statistics.fmean(r["seconds"] for r in runs),
+                    "goals_mean": statistics.fmean(r["goals"] for r in runs),
+                    "failed_goals_mean": statistics.fmean(r["failed_goals"] for r in runs),
+                    "tasks": runs,
+                }
+        finally:
+            router.terminate()
+            router.wait(30)
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--llm-url", help="benchmark an OpenAI-compatible endpoint instead of the rules backend")
@@ -260,12 +365,22 @@ def main() -> int:
     ap.add_argument("--llm-key", default="")
     ap.add_argument("--limit", type=int, help="at most this many cases per world")
     ap.add_argument("--out", type=Path, default=RESULTS / "planner.json")
+    ap.add_argument(
+        "--execute",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also run N deliveries with the simulator, with and without the map-event controller",
+    )
+    ap.add_argument("--time-scale", type=float, default=8.0, help="simulated seconds per wall second (--execute)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     backend: Backend = RulesBackend()
     if args.llm_url:
         backend = OpenAIBackend(ChatClient(args.llm_url, args.llm_model, args.llm_key, timeout_s=60.0))
     result = run(backend, args.limit)
+    if args.execute:
+        result["execution"] = execute(args.execute, args.time_scale)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     plot(result, args.out.with_suffix(".png"))
@@ -275,6 +390,9 @@ def main() -> int:
     print(f"  clarification probes   {result['clarification_rate']:.1%}, refusal probes {result['refusal_rate']:.1%}")
     print(f"  latency ms p50/p95/max {result['latency_ms_p50']:.2f} / {result['latency_ms_p95']:.2f} / "
           f"{result['latency_ms_max']:.2f}")  # fmt: skip
+    for mode, ex in result.get("execution", {}).items():
+        print(f"  execution {mode:13s}: success {ex['success_rate']:.0%}, {ex['seconds_mean']:.1f} s per task, "
+              f"{ex['goals_mean']:.1f} goals ({ex['failed_goals_mean']:.1f} failed)")  # fmt: skip
     for f in result["failures"][:10]:
         print(f"  FAIL {f['world']}: {f['instruction']!r} -> {f['status']}: {f['error']}")
     print(f"wrote {args.out}")
