@@ -11,7 +11,6 @@ probes naming an absent colour must be refused with the phrase quoted.
 
     .venv/bin/python bench/planner.py                       # rules backend
     .venv/bin/python bench/planner.py --llm-url http://127.0.0.1:8080/v1 --llm-model gemma --limit 20
-
     .venv/bin/python bench/planner.py --execute 6           # + deliveries in the simulator, controller on/off
 
 Writes bench/results/planner.json (valid_grounded_rate, ..., execution) and bench/results/planner.png.
