@@ -240,7 +240,9 @@ def plot(result: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     worlds = list(result["per_world"])
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+    execution = result.get("execution")
+    fig, axes = plt.subplots(1, 2 if execution else 1, figsize=(11 if execution else 7, 3.5), squeeze=False)
+    ax = axes[0][0]
     x = range(len(worlds))
     ax.bar([i - 0.2 for i in x], [result["per_world"][w]["act"] for w in worlds], 0.4, label=result["backend"])
     ax.bar([i + 0.2 for i in x], [result["per_world"][w]["baseline"] for w in worlds], 0.4, label="label-only")
@@ -250,6 +252,15 @@ def plot(result: dict[str, Any], path: Path) -> None:
     ax.set_ylabel("valid grounded plans")
     ax.set_title(f"planner ({result['instructions']} instructions, p50 {result['latency_ms_p50']:.1f} ms)")
     ax.legend(loc="lower right")
+    if execution:
+        ex = axes[0][1]
+        modes = list(execution)
+        for k, (key, label) in enumerate((("seconds_mean", "wall s per task"), ("goals_mean", "goals per task"))):
+            ex.bar([i + 0.4 * k - 0.2 for i in range(len(modes))], [execution[m][key] for m in modes], 0.4, label=label)
+        ex.set_xticks(range(len(modes)), [m.replace("_", " ") for m in modes])
+        n = len(execution[modes[0]]["tasks"])
+        ex.set_title(f"{n} deliveries, target moved as the robot sets off")
+        ex.legend(loc="upper left")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
