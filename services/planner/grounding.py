@@ -247,10 +247,11 @@ def plural(noun: str) -> str:
 
 
 def _on_or_in(view: MapView, obj: MapObject, supports: set[str]) -> bool:
+    """Whether ``obj`` stands on (or inside) one of ``supports``: by relation, else by geometry."""
     if any(r.predicate in ("on", "inside") and r.object in supports for r in view.relations_of(obj.id)):
         return True
-    under = view.furniture_under(obj.position)
-    return under is not None and under.id in supports and not view.relations_of(obj.id)
+    support = view.support_of(obj.id)
+    return support is not None and support.id in supports
 
 
 def _is_near(view: MapView, obj: MapObject, near: list[MapObject]) -> bool:

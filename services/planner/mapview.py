@@ -60,14 +60,24 @@ class MapView:
         return self._relations.get(subject, [])
 
     def support_of(self, object_id: str) -> MapObject | None:
-        """The furniture the object stands ``on`` (most confident relation), if the map knows it."""
+        """The furniture the object stands ``on``: the most confident ``on`` relation, else (a map with
+        no such relation for it) the furniture under it whose top is within 0.3 m below its centre."""
         best: tuple[float, MapObject] | None = None
         for rel in self.relations_of(object_id):
             other = self.objects.get(rel.object)
             is_support = rel.predicate == "on" and other is not None and is_furniture(other)
             if is_support and other is not None and (best is None or rel.confidence > best[0]):
                 best = (rel.confidence, other)
-        return None if best is None else best[1]
+        if best is not None:
+            return best[1]
+        obj = self.objects.get(object_id)
+        if obj is None or is_furniture(obj):
+            return None
+        under = self.furniture_under(obj.position)
+        if under is None:
+            return None
+        top = under.position[2] + under.extent[2] / 2
+        return under if -0.05 <= obj.position[2] - top <= 0.3 else None
 
     def room_at(self, xy: Point2) -> str | None:
         """Id of the room whose polygon contains the map-frame point, if any."""

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import msgspec
 import pytest
 
 from services.planner.grounding import AmbiguityError, GroundingError
+from services.planner.mapview import MapView
 from services.planner.planning import TaskPlanner, Uncertainty
 from services.planner.request import PlanRequest
 from services.planner.rules import RulesBackend, normalise, parse_command
@@ -216,3 +218,12 @@ def test_an_answer_that_fits_nothing_asks_again() -> None:
         PlanRequest("bring me the bottle", view("apartment"), answers=("the green one",))
     )
     assert outcome.status == "clarify"
+
+
+def test_support_phrases_fall_back_to_geometry_when_the_map_has_no_on_relations() -> None:
+    v = view("apartment")
+    bare = msgspec.structs.replace(v.snapshot, relations=[r for r in v.snapshot.relations if r.predicate != "on"])
+    plain = MapView(bare, v.user_xy)
+    plan = RulesBackend().propose(PlanRequest("bring me the bottle on the shelf", plain), [])
+    assert plan.steps[1].target == "bottle-2"
+    assert plain.describe("cup-2") == "the blue cup on the kitchen counter"
