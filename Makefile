@@ -6,7 +6,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 ARGS ?=
 
-.PHONY: venv demo test test-fast lint format bench train up down clean
+.PHONY: venv demo test test-fast test-llm lint format bench train up down clean
 
 venv: $(VENV)/.installed
 
@@ -24,6 +24,10 @@ test: venv lint  ## lint, then every test (unit, integration, e2e)
 
 test-fast: venv  ## unit tests only
 	$(PY) -m pytest -q -m "not integration and not slow and not e2e" $(ARGS)
+
+test-llm: venv  ## opt-in: planner openai backend vs a real server (TIMESIGHT_LLM_URL=http://127.0.0.1:8080/v1)
+	@test -n "$$TIMESIGHT_LLM_URL" || { echo "set TIMESIGHT_LLM_URL to an OpenAI-compatible /v1 URL"; exit 2; }
+	$(PY) -m pytest -q -rs tests/planner/test_llm_real.py $(ARGS)
 
 lint: venv
 	$(VENV)/bin/ruff check .

@@ -1,6 +1,6 @@
 """Opt-in protocol check against a real OpenAI-compatible server (``make test-llm``; not part of CI).
 
-Runs only when TIMESIGHT_LLM_URL is set, e.g. a llama.cpp server serving the PyPI gemma3-270m GGUF
+Collected only when TIMESIGHT_LLM_URL is set, e.g. a llama.cpp server serving the PyPI gemma3-270m GGUF
 (see docs/PLANNER.md). That base model writes junk plans, so this checks the protocol — the
 request shape the server accepts, the fallback the backend settles on, a decodable reply, the
 validator's verdict — not plan quality.
@@ -18,10 +18,8 @@ from services.planner.request import PlanRequest
 from tests.planner.golden import view
 
 URL = os.environ.get("TIMESIGHT_LLM_URL", "")
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(not URL, reason="set TIMESIGHT_LLM_URL to an OpenAI-compatible /v1 URL (make test-llm)"),
-]
+# Marked llm: tests/conftest.py deselects it (not a skip) unless TIMESIGHT_LLM_URL is set.
+pytestmark = [pytest.mark.slow, pytest.mark.llm]
 
 
 def test_a_real_server_answers_in_a_structured_mode_and_the_plan_is_judged() -> None:
