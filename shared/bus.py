@@ -71,6 +71,10 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
 # ------------------------------------------------------------------------------- metrics
 
 
+# Drops that are the design working (a newer frame replaced an older one), not a fault: counted, not warned.
+EXPECTED_DROPS = frozenset({"overwritten"})
+
+
 class BusMetrics:
     """Thread-safe counters of samples received and dropped, by key suffix and cause."""
 
@@ -89,7 +93,7 @@ class BusMetrics:
             self.dropped[(name, cause)] += 1
             first = (name, cause) not in self._logged
             self._logged.add((name, cause))
-        if first:
+        if first and cause not in EXPECTED_DROPS:
             log.warning("dropped a sample on %s (%s): %s; further drops of this kind are counted", name, cause, detail)
         else:
             log.debug("dropped a sample on %s (%s): %s", name, cause, detail)
