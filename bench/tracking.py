@@ -329,11 +329,15 @@ def evaluate(frames: list[Frame], script: list[WorldEvent], mode: FilterMode, se
         before = per_frame[ev.frame - 1]
         gid = _matched_id(before[0].get(ev.target), before[1])
         gone = next((k for k, oid, _ in removals if oid == gid and k >= ev.frame), None)
+        old_box = before[0].get(ev.target)
+        end = len(frames) if gone is None else gone + 1
+        in_view = sum(1 for k in range(ev.frame, end) if old_box is not None and _spot_visible(frames[k], old_box))
         ghosts.append(
             {
                 "object": ev.target,
                 "frames": None if gone is None else gone - ev.frame,
                 "seconds": None if gone is None else (gone - ev.frame) * STEP_NS / 1e9,
+                "frames_its_place_was_seen": in_view,
             }
         )
     move_obs = [m["observations_after_evidence"] for m in moves]
@@ -633,7 +637,9 @@ def main() -> int:
             f"MAE {d['position_mae_m']} m  "
             f"false removals {d['false_removals']}  moves (raw/after evidence) "
             f"{[(m['observations'], m['observations_after_evidence']) for m in d['moves']]}  "  # type: ignore[union-attr]
-            f"ghosts {[g['frames'] for g in d['ghosts']]}  {d['frame_ms_mean']} ms/frame",  # type: ignore[union-attr]
+            f"ghosts (frames / frames its place was seen) "
+            f"{[(g['frames'], g['frames_its_place_was_seen']) for g in d['ghosts']]}  "  # type: ignore[union-attr]
+            f"{d['frame_ms_mean']} ms/frame",
             flush=True,
         )
 
@@ -660,6 +666,7 @@ def main() -> int:
             "id_switches": robust["id_switches"],
             "position_mae_m": robust["position_mae_m"],
             "ghost_frames": [g["frames"] for g in robust["ghosts"]],  # type: ignore[union-attr]
+            "ghost_frames_place_seen": [g["frames_its_place_was_seen"] for g in robust["ghosts"]],  # type: ignore[union-attr]
             "frames": n_frames,
             "by_mode": {k: {kk: vv for kk, vv in v.items() if kk != "mapping"} for k, v in dyn.items()},
         },

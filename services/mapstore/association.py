@@ -10,6 +10,7 @@ centres, a predicted mask is the union of splatted projected points.
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,6 +64,26 @@ def rle_to_grid(rle: RLEMask, grid: Grid) -> B:
     ends = np.cumsum(np.asarray(rle.counts, dtype=np.int64))
     run = np.searchsorted(ends, samples, side="right")
     out: B = (run % 2) == 1
+    return out
+
+
+def rles_to_grid(rles: Sequence[RLEMask], grid: Grid) -> B:
+    """:func:`rle_to_grid` of several same-size masks at once: (M, cells) bool, one binary search in all.
+
+    The masks' runs are laid end to end (mask i's pixels offset by i·H·W); every mask starts with a run of
+    zeros, so a sample is inside a mask where its run index, counted from the mask's first run, is odd.
+    """
+    if not rles:
+        return np.zeros((0, grid.cells), dtype=bool)
+    size = rles[0].height * rles[0].width
+    if any(r.height * r.width != size or r.width != rles[0].width for r in rles):
+        raise ValueError("masks of one frame must all have the image size")
+    counts = [np.asarray(r.counts, dtype=np.int64) for r in rles]
+    first_run = np.cumsum([0] + [c.size for c in counts[:-1]])
+    ends = np.cumsum(np.concatenate(counts))
+    samples = _samples(grid, rles[0].width)[None, :] + (np.arange(len(rles)) * size)[:, None]
+    run = np.searchsorted(ends, samples.ravel(), side="right").reshape(len(rles), -1)
+    out: B = ((run - first_run[:, None]) % 2) == 1
     return out
 
 

@@ -23,7 +23,7 @@ from services.mapstore.association import (
     iou_matrix,
     predicted_masks,
     project_points,
-    rle_to_grid,
+    rles_to_grid,
 )
 from services.mapstore.dynamics import VisibilityParams, coarse_depth, expected_visibility, probability, update_logodds
 from services.mapstore.graph import (
@@ -226,7 +226,7 @@ class MapCore:
             cand = []
         pairs: list[tuple[int, int]] = []
         if cand and ents:
-            det_masks = np.stack([rle_to_grid(e.mask, grid) for e, _ in ents])
+            det_masks = rles_to_grid([e.mask for e, _ in ents], grid)
             slots = np.asarray([t.slot for t in cand], dtype=np.int64)
             pts, valid = self._points_of(slots)
             pred = predicted_masks(det.camera, T_cam_map, pts, valid, grid, s.splat_radius_m)

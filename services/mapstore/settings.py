@@ -39,7 +39,7 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     gate_chi2: PositiveFloat = 11.34  # Mahalanobis² gate (3 dof, 99 %)
     reinit_after: PositiveInt = 2  # agreeing out-of-gate measurements (since the last in-gate one) that re-initialise
     reinit_buffer: PositiveInt = 6  # how many such measurements are remembered
-    reinit_agree_sigmas: PositiveFloat = 4.0  # how close those measurements must be, in σ(z)
+    reinit_agree_sigmas: PositiveFloat = 2.5  # how close those measurements must be to each other, in σ(z)
     # --- association
     iou_min: Fraction = 0.2  # λ_IoU: predicted-vs-detected mask IoU needed to associate
     tiny_mask_cells: PositiveInt = 6  # masks smaller than this (coarse cells) use the 3D gate instead

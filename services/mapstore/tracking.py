@@ -70,11 +70,15 @@ def weighted_mean_std(P: F64, W: F64) -> tuple[F64, F64]:
 def gaussian_reweight(W: F64, P: F64, z: F64, sigma: F64) -> F64:
     """Multiply weights by the isotropic Gaussian likelihood N(z; s_i, σ² I), σ (m,), renormalised in log space."""
     d2 = np.sum((P - z[:, None, :]) ** 2, axis=2)
-    with np.errstate(divide="ignore"):
-        logw = np.log(W) - 0.5 * d2 / (sigma[:, None] ** 2)
-    logw -= logw.max(axis=1, keepdims=True)
-    w = np.exp(logw)
-    out: F64 = w / w.sum(axis=1, keepdims=True)
+    loglik = -0.5 * d2 / (sigma[:, None] ** 2)
+    loglik -= loglik.max(axis=1, keepdims=True)
+    w = W * np.exp(loglik)
+    total = w.sum(axis=1, keepdims=True)
+    bad = ~(total[:, 0] > 1e-300)  # every weighted particle underflowed: fall back to the likelihood alone
+    if bad.any():
+        w[bad] = np.exp(loglik[bad])
+        total[bad] = w[bad].sum(axis=1, keepdims=True)
+    out: F64 = w / total
     return out
 
 

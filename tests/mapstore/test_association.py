@@ -14,6 +14,7 @@ from services.mapstore.association import (
     iou_matrix,
     predicted_masks,
     rle_to_grid,
+    rles_to_grid,
 )
 from services.mapstore.synthetic import Box, Renderer, look_at
 from shared.geometry import invert, pose_from_list
@@ -29,6 +30,11 @@ def test_rle_to_grid_samples_cell_centres(mask: np.ndarray, factor: int) -> None
     grid = Grid(rows=mask.shape[0] // factor, cols=mask.shape[1] // factor, factor=factor)
     expected = decode_mask(rle)[factor // 2 :: factor, factor // 2 :: factor][: grid.rows, : grid.cols]
     np.testing.assert_array_equal(rle_to_grid(rle, grid).reshape(grid.rows, grid.cols), expected)
+    # the batched form agrees mask by mask, also next to an empty and a full mask
+    others = [encode_mask(np.zeros_like(mask)), rle, encode_mask(np.ones_like(mask))]
+    batch = rles_to_grid(others, grid)
+    np.testing.assert_array_equal(batch[1].reshape(grid.rows, grid.cols), expected)
+    assert not batch[0].any() and batch[2].all()
 
 
 def test_predicted_mask_of_stored_points_overlaps_the_rendered_mask(rng: np.random.Generator) -> None:
