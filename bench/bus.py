@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import struct
 import subprocess
 import sys
@@ -27,6 +26,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from services.supervisor import free_port, wait_for_port  # noqa: E402
 from shared.bus import Bus, codec_for  # noqa: E402
 from shared.config import CommonSettings, ZenohSettings  # noqa: E402
 from shared.messages import Detections, RGBDFrame  # noqa: E402
@@ -80,14 +80,13 @@ def pct(values: list[int], q: float) -> float:
 
 
 def run(args: argparse.Namespace) -> dict[str, object]:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     router = subprocess.Popen([sys.executable, "-m", "services", "router", "--listen", endpoint], cwd=ROOT)
     recv = None
     try:
-        time.sleep(1.0)
+        if not wait_for_port(port, 60):
+            raise RuntimeError("the router did not start")
         recv = subprocess.Popen(
             [sys.executable, __file__, "--receiver", endpoint], cwd=ROOT, stdout=subprocess.PIPE, text=True
         )
