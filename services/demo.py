@@ -42,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-scale", type=float, default=2.0, help="simulated seconds per wall second")
     parser.add_argument("--logs", type=Path, help="folder for the services' logs and databases (default: temporary)")
     parser.add_argument("--keep", action="store_true", help="keep the stack running after the task, until Ctrl-C")
-    parser.add_argument("--status-only", action="store_true", help="start the stack, report, and stop")
+    parser.add_argument("--status-only", action="store_true", help="start the stack and report, without a task")
     parser.add_argument("--timeout", type=float, default=90.0, help="seconds to wait for the services")
     parser.add_argument("--task-timeout", type=float, default=600.0, help="seconds to let the task run")
 
@@ -136,9 +136,7 @@ def main(args: argparse.Namespace) -> int:
             if missing:
                 return fail(f"{', '.join(sorted(missing))} did not come up; logs in {log_dir}")
             say(f"viewer: {map_url}/   tasks: {planner_url}/tasks")
-            if args.status_only:
-                return 0
-            code = run_demo(args, world, Robot(bus), map_url, planner_url, stop)
+            code = 0 if args.status_only else run_demo(args, world, Robot(bus), map_url, planner_url, stop)
             if args.keep and not stop.is_set():
                 say("running; Ctrl-C stops every process")
                 while not stop.is_set() and not sup.dead():
