@@ -117,3 +117,34 @@ def test_depth_coarse_is_min_pooled_float16() -> None:
     pooled = np.frombuffer(coarse.data, "<f2").reshape(60, 80)
     block = frame.depth_m[:8, :8]
     assert pooled[0, 0] == pytest.approx(np.nanmin(block), abs=0.01)
+
+
+def test_centroid_from_a_simulator_frame_matches_ground_truth(tmp_path: object) -> None:
+    """A blue bottle on the apartment's kitchen table, rendered with the sensor model (noisy depth,
+    missing edges), through the real loader, onnxruntime, post-processing and node construction."""
+    from pathlib import Path
+
+    from services.perception.model import SceneGraphModel
+    from services.robotsim.export import camera_for, look_at
+    from services.robotsim.render import Renderer
+    from services.robotsim.scene import ObjectState, SceneBuilder
+    from shared.world import load_world
+    from tests.perception.colour_model import write_colour_model
+
+    world = load_world("apartment")
+    top = next(f for f in world.furniture if f.id == "kitchen_table").supports()[0].centre
+    scene = SceneBuilder(world).build(
+        [ObjectState(id="b", label="bottle", colour="blue", base=[top[0] + 0.1, top[1], top[2]])]
+    )
+    truth = next(s for s in scene.segments.values() if s.object_id == "b")
+    centre = (np.asarray(truth.aabb_min) + np.asarray(truth.aabb_max)) / 2
+    camera = camera_for(480, 640)
+    T = look_at([top[0] + 0.2, top[1] + 1.3, 1.4], [top[0], top[1], top[2]])
+    render = Renderer(camera).render(scene, T, noise=True, rng=np.random.default_rng(0))
+    model = SceneGraphModel.load(write_colour_model(Path(str(tmp_path)) / "colour.onnx"))
+    frame = Frame(render.rgb, render.depth_m, camera, T)
+    entities, _, _ = build_nodes(model.postprocess(model.infer(render.rgb)), frame, NodeSettings())
+    bottles = [e for e in entities if e.label == "bottle"]
+    assert len(bottles) == 1
+    np.testing.assert_allclose(bottles[0].centroid, centre, atol=0.05)
+    assert bottles[0].attributes["colour"] == "blue"
