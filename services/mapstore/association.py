@@ -182,7 +182,7 @@ def associate(
     either IoU > λ_IoU or the distance is within ``tiny_gate_m`` (the 3D gate, which is what decides for
     tiny masks). Among admissible pairs the assignment maximises the summed score: the IoU, or the
     nearness 1 − d/gate (scaled by λ_IoU unless a mask is tiny, so overlap wins over mere proximity),
-    plus a per-track ``bonus`` (T,) (confirmed tracks win ties against tentative ones).
+    plus a ``bonus`` per track (T,) or pair (T, M) (confirmed tracks win ties against tentative ones).
     """
     if iou.size == 0:
         return []
@@ -197,7 +197,7 @@ def associate(
     nearness = np.clip(1.0 - distance_m / params.tiny_gate_m, 0.0, 1.0)
     score = np.maximum(iou, nearness * np.where(tiny, 1.0, params.iou_min))
     if bonus is not None:
-        score = score + bonus[:, None]
+        score = score + (bonus[:, None] if bonus.ndim == 1 else bonus)
     cost = np.where(admissible, -score, _UNASSIGNABLE)
     rows, cols = linear_sum_assignment(cost)
     keep = admissible[rows, cols]

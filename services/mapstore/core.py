@@ -37,7 +37,7 @@ from services.mapstore.graph import (
     without_pairs,
 )
 from services.mapstore.settings import CoreSettings, FilterMode
-from services.mapstore.tracking import ParticleBank
+from services.mapstore.tracking import ParticleBank, measurement_sigma
 from shared.geometry import invert, pose_from_list
 from shared.messages import (
     Detections,
@@ -233,7 +233,13 @@ class MapCore:
             iou = iou_matrix(pred, det_masks)
             dist = np.linalg.norm(self._bank.mean[slots][:, None, :] - centroids[None, :, :], axis=2)
             same = np.asarray([[t.label == e.label for e, _ in ents] for t in cand], dtype=bool)
-            bonus = np.asarray([0.0 if t.id is None else s.confirmed_bonus for t in cand])
+            # confirmed tracks win ties, but only for detections their filter would accept (a moved
+            # object's detection goes to the tentative track at its new place, not to the old track)
+            sig = measurement_sigma(np.asarray([d for _, d in ents]), s.meas_sigma_base_m, s.meas_sigma_per_m2)
+            var = self._bank.std[slots][:, None, :] ** 2 + (sig**2)[None, :, None]
+            gate2 = np.sum((self._bank.mean[slots][:, None, :] - centroids[None, :, :]) ** 2 / var, axis=2)
+            is_confirmed = np.asarray([t.id is not None for t in cand])
+            bonus = np.where(is_confirmed[:, None] & (gate2 <= s.gate_chi2), s.confirmed_bonus, 0.0)
             pairs = associate(
                 iou,
                 same,

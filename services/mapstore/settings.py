@@ -45,7 +45,7 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     tiny_mask_cells: PositiveInt = 6  # masks smaller than this (coarse cells) use the 3D gate instead
     tiny_gate_m: PositiveFloat = 0.15  # 3D centroid gate for tiny masks
     associate_max_m: PositiveFloat = 1.0  # no association across a larger 3D centroid distance
-    confirmed_bonus: NonNegFloat = 0.2  # association score bonus of confirmed over tentative tracks
+    confirmed_bonus: NonNegFloat = 0.2  # association score bonus of confirmed tracks, for detections in their gate
     points_per_track: PositiveInt = 96  # surface points kept per track for mask prediction
     splat_radius_m: PositiveFloat = 0.02  # world radius of one projected surface point
     # --- tracks and dynamics
