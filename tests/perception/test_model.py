@@ -10,8 +10,11 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from services.perception.model import ModelContractError, SceneGraphModel, resolve_providers
+from services.perception.model import DEFAULT_MODEL_PATH, ModelContractError, SceneGraphModel, resolve_providers
 from services.perception.postprocess import Thresholds
+from shared.vocabulary import CLASSES as SHARED_CLASSES
+from shared.vocabulary import PREDICATES as SHARED_PREDICATES
+from shared.vocabulary import THING_CLASSES
 
 CLASSES = ["cup", "table", "floor"]
 PREDICATES = ["on", "next to"]
@@ -210,3 +213,14 @@ def test_resolve_providers() -> None:
         "CUDAExecutionProvider",
         "CPUExecutionProvider",
     ]
+
+
+def test_shipped_model_satisfies_the_contract() -> None:
+    model = SceneGraphModel.load(DEFAULT_MODEL_PATH)
+    assert model.class_names == list(SHARED_CLASSES) and model.predicate_names == list(SHARED_PREDICATES)
+    assert [model.class_names[i] for i in model.thing_class_ids] == list(THING_CLASSES)
+    raw = model.infer(np.zeros((480, 640, 3), np.uint8))
+    assert raw.mask_logits.shape[1:] == (model.input_height // 4, model.input_width // 4)
+    sg = model.postprocess(raw)
+    for e in sg.entities:
+        assert e.mask.shape == raw.mask_logits.shape[1:] and e.label in SHARED_CLASSES
