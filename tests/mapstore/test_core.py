@@ -233,3 +233,22 @@ def test_snapshot_stamp_comes_from_the_clock(rooms: list[Room]) -> None:
     snap = core.snapshot()
     assert snap.stamp_ns == 123 and snap.revision == 0 and snap.rooms == sorted(rooms, key=lambda r: r.id)
     assert core.shortest_room_path("kitchen", "study") == ["kitchen", "hall", "study"]
+
+
+def test_a_removed_object_seen_again_elsewhere_comes_back_under_its_id(rooms: list[Room], seed: int) -> None:
+    sc = make(rooms, seed)
+    for _ in range(5):
+        sc.frame([TABLE, BOTTLE, CUP])
+    old = sc.obj("bottle")
+    for _ in range(12):  # a person took it away: its place is seen empty until it is removed
+        sc.frame([TABLE, CUP])
+    assert "bottle" not in [o.label for o in sc.core.snapshot().objects]
+    back = replace(BOTTLE, centre=(1.6, 1.75, 0.9))  # ... and put it back somewhere else on the table
+    for _ in range(3):
+        sc.frame([TABLE, back, CUP])
+    b = sc.obj("bottle")
+    assert b.id == old.id and b.first_seen_ns == old.first_seen_ns
+    assert np.linalg.norm(np.asarray(b.position) - back.centre) < 0.05
+    kinds = [e.kind for e in sc.events if isinstance(e.payload, type(b)) and e.payload.id == old.id]
+    assert "object_removed" in kinds and kinds[-1] in ("object_moved", "object_updated")
+    assert "object_moved" in kinds[kinds.index("object_removed") :]
