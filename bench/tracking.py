@@ -480,12 +480,12 @@ def cost_grid(tracks: list[int], particles: list[int], repeats: int) -> tuple[di
         depth = 0.5 * (T // cols + 1)
         rng = np.random.default_rng(T)
         dets = []
-        for k, x in enumerate(np.arange(-0.5, width + 0.5, 0.25)):
+        for k, x in enumerate(np.arange(-0.5, width + 0.5, 0.5)):  # every object is in view in ~4 frames
             for yoff in np.arange(0.0, depth, 2.0):
                 T_cam = look_at([x, 1.6 + yoff, 2.0], [x, 3.2 + yoff, 0.8])
                 dets.append(renderer.render(boxes, T_cam, rng, seq=k, stamp_ns=len(dets) * STEP_NS))
         seeded = MapCore(ROOMS, CoreSettings(particles=50), np.random.default_rng(0))
-        for d in dets * 2:
+        for d in dets:
             seeded.apply_detections(_restamp(d, seeded))
         state = seeded.export_state()
         n_tracks = seeded.track_count()
@@ -582,7 +582,7 @@ def plot(result: dict[str, object], trace: dict[str, np.ndarray], dyn: dict[str,
         axes[2].set_xticks(np.arange(len(moves)), [m["object"] for m in moves])  # type: ignore[index]
     axes[2].axhline(3, color="k", ls="--", lw=0.8)
     axes[2].set_title("observations to map a move (target 3)")
-    axes[2].set_yscale("log")
+    axes[2].set_yscale("symlog", linthresh=1.0)
     axes[2].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(RESULTS / "tracking_dynamic.png", dpi=100)

@@ -37,7 +37,7 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     process_sigma_m: NonNegFloat = 0.002  # static-object process noise per update
     resample_ess_fraction: Fraction = 0.5  # resample when ESS < fraction · N
     gate_chi2: PositiveFloat = 11.34  # Mahalanobis² gate (3 dof, 99 %)
-    reinit_after: PositiveInt = 2  # agreeing out-of-gate measurements (since the last in-gate one) that re-initialise
+    reinit_after: PositiveInt = 3  # agreeing out-of-gate measurements (since the last in-gate one) that re-initialise
     reinit_buffer: PositiveInt = 6  # how many such measurements are remembered
     reinit_agree_sigmas: PositiveFloat = 2.5  # how close those measurements must be to each other, in σ(z)
     # --- association

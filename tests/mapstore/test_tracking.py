@@ -98,9 +98,12 @@ def test_robust_reinitialises_on_agreeing_out_of_gate_measurements(seed: int) ->
     for _ in range(5):
         bank.update(np.array([slot]), TRUE[None], np.array([1.0]))
     moved = TRUE + np.array([0.4, 0.0, 0.0])
+    outlier = bank.update(np.array([slot]), (TRUE + np.array([0.0, -0.5, 0.0]))[None], np.array([1.0]))
     first = bank.update(np.array([slot]), moved[None], np.array([1.0]))
     second = bank.update(np.array([slot]), (moved + 0.005)[None], np.array([1.0]))
-    assert not first.reinit[0] and second.reinit[0]
+    third = bank.update(np.array([slot]), (moved - 0.005)[None], np.array([1.0]))
+    # reinit_after = 3 agreeing out-of-gate measurements; the disagreeing outlier among them does not count
+    assert not (outlier.reinit[0] or first.reinit[0] or second.reinit[0]) and third.reinit[0]
     assert np.linalg.norm(bank.mean[slot] - moved) < 0.02
 
 
@@ -116,15 +119,18 @@ def test_update_is_vectorised_over_slots_and_leaves_others_alone(seed: int) -> N
     np.testing.assert_array_equal(bank.P[c], untouched)
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5, 6, 7, 8])
-def test_robust_beats_raw_and_paper_on_table1_noise(seed: int) -> None:
+def test_robust_beats_raw_on_table1_noise() -> None:
     noise = BleedNoise.table1()
-    z = TRUE + noise.sample(np.random.default_rng(seed), 30)
-    robust = run_filter(FilterMode.ROBUST, z, seed)
-    raw_err = np.abs(z - TRUE).mean(axis=0)
-    rob_err = np.abs(robust - TRUE).mean(axis=0)
-    assert np.all(rob_err[:2] < raw_err[:2]), f"seed {seed}: robust MAE {rob_err} vs raw {raw_err}"
-    assert np.all(np.abs(robust[-1] - TRUE) < 0.05), f"seed {seed}: final estimate {robust[-1]}"
+    raw_mae, rob_mae = [], []
+    for seed in range(1, 13):
+        z = TRUE + noise.sample(np.random.default_rng(seed), 30)
+        robust = run_filter(FilterMode.ROBUST, z, seed)
+        raw_mae.append(np.abs(z - TRUE).mean(axis=0))
+        rob_mae.append(np.abs(robust - TRUE).mean(axis=0))
+        # even a run that an outlier started ends on the object
+        assert np.all(np.abs(robust[-1] - TRUE) < 0.05), f"seed {seed}: final estimate {robust[-1]}"
+    raw_med, rob_med = np.median(raw_mae, axis=0), np.median(rob_mae, axis=0)
+    assert np.all(rob_med < 0.25 * raw_med), f"robust median MAE {rob_med} vs raw {raw_med}"
 
 
 def test_table1_noise_matches_the_papers_raw_column(seed: int) -> None:
