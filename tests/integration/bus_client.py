@@ -11,8 +11,9 @@ import argparse
 import hashlib
 import sys
 import threading
+import time
 
-from shared.bus import Bus, codec_for
+from shared.bus import Bus, BusError, codec_for
 from shared.config import CommonSettings, ZenohSettings
 from shared.messages import Message
 from shared.topics import MAP_QUERY, TOPICS
@@ -56,7 +57,15 @@ def main() -> int:
         by_type = {type(m): m for m in examples()}
         for topic in TOPICS:
             bus.publisher(topic).put(by_type[topic.type])
-        print(f"REVISION {bus.query(MAP_QUERY).revision}", flush=True)
+        # The queryable's declaration may still be on its way through the router on a loaded machine.
+        deadline = time.monotonic() + 15
+        while True:
+            try:
+                print(f"REVISION {bus.query(MAP_QUERY).revision}", flush=True)
+                break
+            except BusError:
+                if time.monotonic() > deadline:
+                    raise
     return 0
 
 

@@ -39,17 +39,21 @@ def run_client(role: str, endpoint: str, expect: int = 0) -> subprocess.Popen[st
 
 def test_two_processes_exchange_every_message_type(router: str) -> None:
     sub = run_client("sub", router, expect=len(TOPICS))
+    pub = None
     try:
         assert sub.stdout is not None
         assert sub.stdout.readline().strip() == "READY"
         pub = run_client("pub", router)
-        pub_out, pub_err = pub.communicate(timeout=30)
+        pub_out, pub_err = pub.communicate(timeout=60)
         assert pub.returncode == 0, pub_err
         assert f"REVISION {map_snapshot().revision}" in pub_out
         sub_out, sub_err = sub.communicate(timeout=30)
         assert sub.returncode == 0, sub_err
     finally:
-        sub.kill()
+        for proc in (sub, pub):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.communicate()
     received = set(sub_out.split("\n")) - {""}
     by_type = {type(m): m for m in examples()}
     expected = {f"{t.type.__name__} {digest(by_type[t.type])}" for t in TOPICS}
