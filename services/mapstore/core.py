@@ -647,7 +647,8 @@ class MapCore:
         here = self._bank.mean[t.slot]
         best: _Track | None = None
         best_d = np.inf
-        for o in self._tracks.values():
+        movable = t.label not in s.static_labels  # a second shelf is another shelf, not the first one moved
+        for o in self._tracks.values() if movable else ():
             if o.id is None or o.label != t.label or o.state == "held" or o.key == t.key:
                 continue
             if o.state != "missing" and o.miss_streak < s.move_min_misses:
@@ -657,7 +658,7 @@ class MapCore:
                 best, best_d = o, d
         if best is not None:
             return self._take_over(best, t, now)
-        graves = [g for g in self._graveyard if g.obj.label == t.label and now - g.removed_ns <= window_ns]
+        graves = [g for g in self._graveyard if g.obj.label == t.label and now - g.removed_ns <= window_ns and movable]
         if graves:
             g = min(graves, key=lambda g: float(np.linalg.norm(np.asarray(g.obj.position) - here)))
             self._graveyard.remove(g)
@@ -709,6 +710,8 @@ class MapCore:
     def _merge_moved(self, old: _Track, now: int) -> list[MapEvent]:
         """``old`` is being missed where it should be seen: a same-label object first seen after ``old`` was last
         seen (within the window) is ``old``, moved. ``old`` keeps its id; the newer one is removed."""
+        if old.label in self.settings.static_labels:
+            return []
         window_ns = self.settings.moved_window_s * 1e9
         here = self._bank.mean[old.slot]
         cands = [

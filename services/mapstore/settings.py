@@ -8,6 +8,8 @@ from typing import Annotated
 import msgspec
 from msgspec import Meta, Struct
 
+from shared.vocabulary import FURNITURE_CLASSES
+
 PositiveFloat = Annotated[float, Meta(gt=0.0)]
 NonNegFloat = Annotated[float, Meta(ge=0.0)]
 Fraction = Annotated[float, Meta(ge=0.0, le=1.0)]
@@ -65,6 +67,7 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     occlusion_margin_m: NonNegFloat = 0.05  # surface point behind observed depth by more → occluded
     min_unoccluded_fraction: Fraction = 0.5  # of projected surface points, to count as visible
     moved_window_s: PositiveFloat = 120.0  # a same-label track (re)appearing within this is a move
+    static_labels: list[str] = msgspec.field(default_factory=lambda: list(FURNITURE_CLASSES))  # never "moved"
     move_min_misses: PositiveInt = 1  # visible misses of the old object that, with a newer same-label one, make a move
     move_event_min_m: PositiveFloat = 0.1  # position jump reported as object_moved instead of updated
     # --- publishing

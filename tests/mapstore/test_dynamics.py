@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from services.mapstore.association import Grid
 from services.mapstore.dynamics import VisibilityParams, coarse_depth, expected_visibility, probability, update_logodds
 from services.mapstore.synthetic import Box, Renderer, look_at
 from shared.geometry import invert, pose_from_list
+from shared.messages import Room
 
 PARAMS = VisibilityParams(
     min_range_m=0.2, max_range_m=6.0, image_margin_px=8.0, occlusion_margin_m=0.05, min_unoccluded_fraction=0.5
@@ -90,3 +92,30 @@ def test_logodds_hits_misses_and_cap() -> None:
     )
     np.testing.assert_allclose(lo, [0.85, -0.6, 2.5, 0.85])  # a hit outweighs a simultaneous miss
     assert float(probability(0.0)) == 0.5
+
+
+@pytest.mark.parametrize("furniture_is_static", [True, False])
+def test_a_second_piece_of_furniture_is_not_the_first_one_moved(
+    rooms: list[Room], rng: np.random.Generator, furniture_is_static: bool
+) -> None:
+    """Furniture is static: seeing another shelf where the first should be visible but is not makes two
+    shelves, not one shelf moved (which is what a movable label would get)."""
+    from services.mapstore.core import MapCore
+    from services.mapstore.settings import CoreSettings
+
+    settings = CoreSettings() if furniture_is_static else CoreSettings(static_labels=[])
+    core = MapCore(rooms, settings, rng)
+    renderer = Renderer()
+    shelf_a = Box("a", "shelf", (2.0, 1.0, 0.6), (0.8, 0.35, 1.2), "white")
+    shelf_b = Box("b", "shelf", (2.0, 3.0, 0.6), (0.8, 0.35, 1.2), "white")
+    events = []
+    for i in range(4):
+        T = look_at((0.3, 1.0, 1.4), shelf_a.centre)
+        events += core.apply_detections(renderer.render([shelf_a], T, rng, seq=i, stamp_ns=i * 10**8))
+    for i in range(4, 10):
+        T = look_at((0.3, 2.0, 1.4), (2.0, 2.0, 0.6))
+        events += core.apply_detections(renderer.render([shelf_b], T, rng, seq=i, stamp_ns=i * 10**8))
+    moved = "object_moved" in {e.kind for e in events}
+    assert moved is not furniture_is_static
+    shelves = [o for o in core.snapshot().objects if o.label == "shelf"]
+    assert any(abs(o.position[1] - 3.0) < 0.1 for o in shelves)
