@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import logging
 import tempfile
@@ -152,37 +153,35 @@ def quantize_int8(fp32_path: Path, out_path: Path, images: list[np.ndarray]) -> 
 
 ENTITY_SCORES = (0.3, 0.4, 0.5, 0.6, 0.7)
 OVERLAPS = (0.5, 0.8)
+RELATION_SCORES = (0.1, 0.3)
 
 
 def tune_thresholds(model_path: Path, root: Path, frames: int) -> tuple[Thresholds, dict[str, float]]:
-    """Grid-search entity_score x overlap for PQ + R@20 on ``frames`` frames of an export of the training
-    worlds (new seeds, never the held-out world); returns the best thresholds and their figures (blocks)."""
+    """Grid-search entity_score x overlap x relation_score for PQ + R@20 on ``frames`` frames of an export of
+    the training worlds (new seeds, never the held-out world); returns the best thresholds and their figures
+    (blocks: one inference per frame, then post-processing per grid point)."""
     model = SceneGraphModel.load(model_path)
     ds = PSGExport(root, model.class_names, model.predicate_names)
     picked = np.linspace(0, len(ds) - 1, min(frames, len(ds))).astype(int)
     sample = [ds.frame(int(i)) for i in picked]
     raws = [model.infer(f.rgb) for f in sample]
     best: tuple[float, Thresholds, dict[str, float]] | None = None
-    for score in ENTITY_SCORES:
-        for overlap in OVERLAPS:
-            th = msgspec.structs.replace(model.default_thresholds, entity_score=score, overlap=overlap)
-            ev = SceneGraphEvaluator(
-                model.class_names, model.predicate_names, set(model.thing_class_ids), ds.meta.camera
-            )
-            for frame, raw in zip(sample, raws, strict=True):
-                ev.add(frame, model.postprocess(raw, th))
-            summary = ev.summary()
-            objective = summary["pq"] + summary["rel_recall_at_20"]
-            log.info(
-                "entity_score %.1f overlap %.1f: pq %.3f R@20 %.3f",
-                score,
-                overlap,
-                summary["pq"],
-                summary["rel_recall_at_20"],
-            )
-            if best is None or objective > best[0]:
-                best = (objective, th, {"pq": summary["pq"], "rel_recall_at_20": summary["rel_recall_at_20"]})
-    assert best is not None
+    for score, overlap, rel_score in itertools.product(ENTITY_SCORES, OVERLAPS, RELATION_SCORES):
+        th = msgspec.structs.replace(
+            model.default_thresholds, entity_score=score, overlap=overlap, relation_score=rel_score
+        )
+        ev = SceneGraphEvaluator(model.class_names, model.predicate_names, set(model.thing_class_ids), ds.meta.camera)
+        for frame, raw in zip(sample, raws, strict=True):
+            ev.add(frame, model.postprocess(raw, th))
+        summary = ev.summary()
+        pq, r20 = summary["pq"], summary["rel_recall_at_20"]
+        log.info(
+            "entity_score %.1f overlap %.1f relation_score %.1f: pq %.3f R@20 %.3f", score, overlap, rel_score, pq, r20
+        )
+        if best is None or pq + r20 > best[0]:
+            best = (pq + r20, th, {"pq": pq, "rel_recall_at_20": r20})
+    if best is None:
+        raise ValueError("empty threshold grid")
     return best[1], best[2]
 
 
