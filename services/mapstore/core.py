@@ -176,6 +176,7 @@ class MapCore:
             image_margin_px=settings.image_margin_px,
             occlusion_margin_m=settings.occlusion_margin_m,
             min_unoccluded_fraction=settings.min_unoccluded_fraction,
+            min_apparent_fraction=settings.min_apparent_fraction,
         )
         self._geom = GeometryParams(on_tolerance_m=settings.on_tolerance_m, next_to_m=settings.next_to_m)
 

@@ -34,6 +34,7 @@ class VisibilityParams:
     image_margin_px: float
     occlusion_margin_m: float
     min_unoccluded_fraction: float
+    min_apparent_fraction: float = 0.0  # an object smaller than this share of the image width is not expected seen
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,7 @@ def expected_visibility(
             & (v < camera.height - m)
             & (z >= params.min_range_m)
             & (z <= params.max_range_m)
+            & (camera.fx * extent_max_m >= params.min_apparent_fraction * camera.width * z)
         )
     pu, pv, pz = project_points(camera, T_camera_map, points)
     with np.errstate(invalid="ignore"):

@@ -52,7 +52,7 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     splat_radius_m: PositiveFloat = 0.02  # world radius of one projected surface point
     # --- tracks and dynamics
     min_score: Fraction = 0.3  # entities below this score are ignored
-    max_range_m: PositiveFloat = 6.0  # detections and visibility beyond this depth are ignored
+    max_range_m: PositiveFloat = 4.0  # detections and visibility beyond this depth are ignored (perception's filter)
     min_range_m: NonNegFloat = 0.2
     confirm_observations: PositiveInt = 2  # hits that turn a tentative track into an object
     tentative_max_misses: PositiveInt = 2  # visible misses that drop a tentative track
@@ -66,6 +66,7 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     image_margin_px: NonNegFloat = 8.0  # a centroid this close to the border is not expected visible
     occlusion_margin_m: NonNegFloat = 0.05  # surface point behind observed depth by more → occluded
     min_unoccluded_fraction: Fraction = 0.5  # of projected surface points, to count as visible
+    min_apparent_fraction: Fraction = 0.05  # largest extent under this share of the image width: not expected seen
     moved_window_s: PositiveFloat = 120.0  # a same-label track (re)appearing within this is a move
     static_labels: list[str] = msgspec.field(default_factory=lambda: list(FURNITURE_CLASSES))  # never "moved"
     move_min_misses: PositiveInt = 1  # visible misses of the old object that, with a newer same-label one, make a move

@@ -17,7 +17,13 @@ PARAMS = VisibilityParams(
 TARGET = Box("b", "bottle", (2.0, 0.0, 0.6), (0.08, 0.08, 0.2))
 
 
-def _visibility(boxes: list[Box], eye: list[float], rng: np.random.Generator, track_at: tuple[float, float, float]):
+def _visibility(
+    boxes: list[Box],
+    eye: list[float],
+    rng: np.random.Generator,
+    track_at: tuple[float, float, float],
+    params: VisibilityParams = PARAMS,
+):
     """Visibility of a track at ``track_at`` (a 3x3x3 lattice of TARGET's size there) in a frame of ``boxes``."""
     r = Renderer()
     T = look_at(eye, [2.0, 0.0, 0.6])
@@ -34,7 +40,7 @@ def _visibility(boxes: list[Box], eye: list[float], rng: np.random.Generator, tr
         np.array([0.2]),
         coarse_depth(det.depth_coarse),
         grid,
-        PARAMS,
+        params,
     )
 
 
@@ -119,3 +125,14 @@ def test_a_second_piece_of_furniture_is_not_the_first_one_moved(
     assert moved is not furniture_is_static
     shelves = [o for o in core.snapshot().objects if o.label == "shelf"]
     assert any(abs(o.position[1] - 3.0) < 0.1 for o in shelves)
+
+
+def test_an_object_too_small_in_the_image_is_not_expected_to_be_seen(rng: np.random.Generator) -> None:
+    """A 0.2 m object 2 m away spans ~26 px of 320: expected seen at a 5 % threshold, not at 10 %."""
+    import dataclasses
+
+    near = dataclasses.replace(PARAMS, min_apparent_fraction=0.05)
+    assert _visibility([], [0.0, 0.0, 1.0], rng, TARGET.centre, near).in_view[0]
+    strict = dataclasses.replace(PARAMS, min_apparent_fraction=0.10)
+    v = _visibility([], [0.0, 0.0, 1.0], rng, TARGET.centre, strict)
+    assert not v.in_view[0] and not v.visible[0]
