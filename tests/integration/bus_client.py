@@ -44,12 +44,19 @@ def main() -> int:
                     if len(seen) >= args.expect:
                         done.set()
 
+            queried = threading.Event()
+
+            def answer(params: object) -> object:
+                queried.set()
+                return map_snapshot()
+
             for topic in TOPICS:
                 bus.subscribe(topic, on_message)
-            bus.serve(MAP_QUERY, lambda params: map_snapshot())
+            bus.serve(MAP_QUERY, answer)  # type: ignore[arg-type]
             bus.declare_alive("testsub")
             print("READY", flush=True)
-            return 0 if done.wait(20) else 1
+            # Stay until every message arrived and the publisher's query was answered.
+            return 0 if done.wait(30) and queried.wait(30) else 1
         missing = bus.wait_for_services({"testsub"}, timeout_s=10)
         if missing:
             print("no subscriber", file=sys.stderr)

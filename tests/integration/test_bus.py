@@ -51,9 +51,11 @@ def test_two_processes_exchange_every_message_type(router: str) -> None:
         assert sub.returncode == 0, sub_err
     finally:
         for proc in (sub, pub):
-            if proc is not None and proc.poll() is None:
+            if proc is None:
+                continue
+            if proc.poll() is None:
                 proc.kill()
-                proc.communicate()
+            proc.communicate()  # also closes the pipes of a process that has already exited
     received = set(sub_out.split("\n")) - {""}
     by_type = {type(m): m for m in examples()}
     expected = {f"{t.type.__name__} {digest(by_type[t.type])}" for t in TOPICS}

@@ -9,6 +9,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import pytest
+import zenoh
 
 from shared.bus import Bus
 from shared.config import CommonSettings, ZenohSettings
@@ -43,8 +44,13 @@ def wait_alive(bus: Bus, proc: object, robot: str = "r1") -> None:
     assert bus.wait_for_services({"perception"}, 30, robot=robot) == set(), proc.log()  # type: ignore[attr-defined]
 
 
+def put_blocking(bus: Bus, payload: bytes, robot: str | None = None) -> None:
+    """Put raw bytes on the frames key with congestion BLOCK: a test must not lose a sample to congestion."""
+    bus.session.put(bus.key(RGBD, robot), payload, congestion_control=zenoh.CongestionControl.BLOCK)
+
+
 def exchange(bus: Bus, frame: RGBDFrame, box: object, timeout_s: float = 10.0) -> Detections | None:
-    bus.publisher(RGBD).put(frame)
+    put_blocking(bus, msgspec.msgpack.encode(frame), frame.robot)
     return box.get(timeout=timeout_s)  # type: ignore[attr-defined,no-any-return]
 
 
@@ -112,9 +118,8 @@ def test_bad_frames_are_dropped_with_a_reason_and_the_service_goes_on(
     with bus_for(router) as bus:
         box = bus.inbox(DETECTIONS)
         wait_alive(bus, proc)
-        key = bus.key(RGBD)
         for i, (name, payload) in enumerate(bad.items()):
-            bus.session.put(key, payload)
+            put_blocking(bus, payload)
             deadline = time.monotonic() + 10
             while sum(dropped().values()) < i + 1 and time.monotonic() < deadline:
                 time.sleep(0.05)
