@@ -14,7 +14,7 @@ import zenoh
 
 from shared.bus import Bus, BusError, codec_for, open_session
 from shared.config import CommonSettings, ZenohSettings
-from shared.messages import ActionGoal, MapSnapshot, Message
+from shared.messages import ActionGoal, MapSnapshot, Message, RGBDFrame
 from shared.topics import ACTION_GOAL, MAP_QUERY, RGBD, TOPICS
 from tests.conftest import ROOT, free_port, wait_for_port
 from tests.integration.bus_client import digest
@@ -98,9 +98,10 @@ def test_latest_inbox_keeps_only_the_newest_frames(router: str) -> None:
     with Bus.open(client_settings(router)) as rx, Bus.open(client_settings(router)) as tx:
         box = rx.inbox(RGBD, capacity=1)
         time.sleep(0.2)
-        pub = tx.publisher(RGBD)
-        for seq in range(5):
-            pub.put(rgbd_frame(seq))
+        key = tx.key(RGBD)
+        for seq in range(5):  # congestion BLOCK: the test is about the inbox, so no frame may be lost on the way
+            frame = codec_for(RGBDFrame).encode(rgbd_frame(seq))
+            tx.session.put(key, frame, congestion_control=zenoh.CongestionControl.BLOCK)
         assert wait_until(lambda: rx.metrics.snapshot()["received"].get(RGBD.suffix, 0) == 5)
         frame = box.get(timeout=5)
         assert frame is not None and frame.seq == 4
