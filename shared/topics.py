@@ -34,13 +34,10 @@ class Delivery(Enum):
 
 
 @dataclass(frozen=True)
-class Topic(Generic[M]):
-    """A pub/sub key ``{prefix}/{robot}/<suffix>`` carrying one message type."""
+class _Keyed:
+    """Something addressed as ``{prefix}/{robot}/<suffix>``."""
 
     suffix: str
-    type: type[M]
-    delivery: Delivery
-    doc: str
 
     def key(self, robot: str, prefix: str = DEFAULT_PREFIX) -> str:
         check_chunk(robot, "robot id")
@@ -49,6 +46,15 @@ class Topic(Generic[M]):
     @property
     def pattern(self) -> str:
         return f"{DEFAULT_PREFIX}/{{robot}}/{self.suffix}"
+
+
+@dataclass(frozen=True)
+class Topic(_Keyed, Generic[M]):
+    """A pub/sub key ``{prefix}/{robot}/<suffix>`` carrying one message type."""
+
+    type: type[M]
+    delivery: Delivery
+    doc: str
 
 
 def check_chunk(value: str, what: str) -> None:
@@ -83,20 +89,11 @@ TOPICS: tuple[Topic[Message], ...] = (
 
 
 @dataclass(frozen=True)
-class Service(Generic[M]):
+class Service(_Keyed, Generic[M]):
     """A queryable ``{prefix}/{robot}/<suffix>`` answering with one message type."""
 
-    suffix: str
     reply_type: type[M]
     doc: str
-
-    def key(self, robot: str, prefix: str = DEFAULT_PREFIX) -> str:
-        check_chunk(robot, "robot id")
-        return f"{prefix}/{robot}/{self.suffix}"
-
-    @property
-    def pattern(self) -> str:
-        return f"{DEFAULT_PREFIX}/{{robot}}/{self.suffix}"
 
 
 MAP_QUERY = Service("map", MapSnapshot, "the current map; parameters room=, label=")

@@ -14,7 +14,6 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
 
 import msgspec
 import numpy as np
@@ -182,4 +181,4 @@ def world_rooms(world: str) -> list[Room]:
     """Rooms (and door connectivity) of a shipped world name or a world file path."""
     from shared.world import load_world
 
-    return load_world(Path(world) if world.endswith((".toml", ".json")) else world).rooms()
+    return load_world(world).rooms()
