@@ -13,14 +13,17 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from services.planner.explainer import Explainer, Failure
+import msgspec
+
+from services.planner.explainer import Explainer, Explanation, Failure
 from services.planner.mapview import MapView, Point2
 from services.planner.planning import TaskPlanner
 from services.planner.ports import MapSource, MapUnavailable, RobotLink
 from services.planner.request import PlanRequest
+from services.planner.search import search_places, search_steps
 from services.planner.skill_planner import SkillPlanner, SkillPlanningError
 from services.planner.tasks import TERMINAL, StepRecord, TaskBook, TaskRecord
 from shared.messages import ActionFeedback, ActionGoal, ActionResult, MapEvent, MapObject, RobotState
@@ -29,6 +32,7 @@ log = logging.getLogger("timesight.planner.executor")
 
 WATCHED_SKILLS = frozenset({"GOTO", "LOOK_AT", "PICK"})
 POSE_FAILURES = frozenset({"no_path", "out_of_reach", "user_not_reachable"})  # the base pose was the problem
+LOST_REASONS = frozenset({"target_vanished", "target_moved", "no_object_at_target"})  # the target is not there
 ARRIVED_M = 0.3  # a navigate goal counts as reached when the base is this close (restart check)
 HELD_NEAR_M = 1.5  # an object of the held label this close to the base is taken to be the held one
 
@@ -43,6 +47,7 @@ class ExecutorConfig:
     reconcile_s: float = 5.0  # after a restart, how long to wait for the robot to say where it is
     look_settle_s: float = 2.0  # after LOOK_AT, how long to wait for the map to update the object
     history_len: int = 2000  # map events kept for the explainer
+    search_places: int = 8  # support surfaces a search for a lost target looks at (0: never search)
 
 
 class _Stopped(Exception):
@@ -73,6 +78,7 @@ class Executor:
         user_xy: Point2 | None,
         config: ExecutorConfig,
         clock: Callable[[], int] = time.time_ns,
+        landmarks: Sequence[MapObject] = (),
     ) -> None:
         self.book = book
         self.planner = planner
@@ -83,6 +89,7 @@ class Executor:
         self.user_xy = user_xy
         self.config = config
         self._clock = clock
+        self.landmarks = {lm.id: lm for lm in landmarks}  # known furniture (world file) a search may visit
         self._cond = threading.Condition()
         self._queue: deque[str] = deque()
         self._results: dict[str, ActionResult] = {}
@@ -209,12 +216,17 @@ class Executor:
                 self.book.transition(task.id, "cancelled", "cancelled")
                 return
             pending = [s for s in task.current_steps() if s.status in ("pending", "active")]
+            if not pending and task.searching:
+                self._search_failed(task)
+                return
             if not pending:
                 self.book.transition(task.id, "succeeded", "all steps succeeded")
                 return
             step = pending[0]
             failure = self._resume_step(task, step) if step.status == "active" else self._run_step(task, step)
             if failure is None:
+                if task.searching and step.skill == "LOOK_AT":
+                    self._plan_if_found(task.id)
                 continue
             if failure.reason == "cancelled" and (self.book.get(task.id) or task).cancel_requested:
                 self.book.transition(task.id, "cancelled", "cancelled while a goal was running")
@@ -228,6 +240,8 @@ class Executor:
             view = self._view()
         except MapUnavailable as e:
             return self._fail_step(task, step, Failure("map_unavailable", str(e), step.to_step(), None, now))
+        if task.searching and step.target not in view.objects and step.target in self.landmarks:
+            view = _with_object(view, self.landmarks[step.target])
         state = self.robot_state()
         robot_xy = None if state is None else (state.T_map_base[3], state.T_map_base[7])
         self._sync_holding(view, state)
@@ -438,6 +452,7 @@ class Executor:
         look = frozenset(explanation.objects) if explanation.hint == "look_again" else frozenset()
         avoid = frozenset({step.target}) if explanation.hint == "other_support" and step is not None else frozenset()
         last = next((s.target for s in reversed(task.steps) if s.target in view.objects), None)
+        lost = failure.reason in LOST_REASONS
         request = PlanRequest(
             instruction=task.instruction,
             view=view,
@@ -448,11 +463,15 @@ class Executor:
             look_again=look,
             avoid=avoid,
             map_prompt=self._prompt(),
+            tracked=_tracked(task),
+            relax_place=lost,
         )
         outcome = self.planner.plan(request)
         if outcome.status == "ok" and outcome.plan is not None:
             self.book.add_plan(task_id, outcome.plan.steps)
             self.book.transition(task_id, "running", f"plan {task.plans + 1} after {failure.reason}")
+            return True
+        if outcome.status == "failed" and lost and not task.search_plans and self._start_search(task, failure, view):
             return True
         if outcome.status == "clarify":
             self.book.transition(task_id, "needs_clarification", outcome.question or "", question=outcome.question)
@@ -532,6 +551,69 @@ class Executor:
         why = "the robot reports no state" if state is None else "the robot's state does not show its effect"
         return self._fail_step(task, step, Failure("interrupted", why, step.to_step(), goal, self._clock()))
 
+    # ------------------------------------------------------------------------- search
+    def _start_search(self, task: TaskRecord, failure: Failure, view: MapView) -> bool:
+        """The target is gone and nothing in the map fits the instruction: look at the places it may be,
+        its last room first (services/planner/search.py). False when there is nowhere to look."""
+        if self.config.search_places <= 0:
+            return False
+        lost_id = failure.step.target if failure.step is not None else _tracked(task)
+        last_known = (e.payload for e in reversed(self.history()) if isinstance(e.payload, MapObject))
+        lost = view.objects.get(lost_id or "") or next((o for o in last_known if o.id == lost_id), None)
+        xy = (lost.position[0], lost.position[1]) if lost is not None else None
+        room = lost.room if lost is not None else None
+        places = search_places(view, list(self.landmarks.values()), xy, room, self.config.search_places)
+        if not places:
+            return False
+        what = view.name(lost) if lost is not None else "target"
+        self.book.add_plan(task.id, search_steps(places), search=True)
+        where = ", ".join(view.place_phrase(p.position, view.room_of(p)) for p in places)
+        self.book.transition(task.id, "running", f"plan {task.plans + 1}: searching for the {what} at {where}")
+        return True
+
+    def _plan_if_found(self, task_id: str) -> None:
+        """During a search, after each look: plan the instruction again; a plan ends the search."""
+        task = self.book.get(task_id)
+        if task is None:
+            return
+        try:
+            view = self._view()
+        except MapUnavailable:
+            return
+        state = self.robot_state()
+        self._sync_holding(view, state)
+        request = PlanRequest(
+            instruction=task.instruction,
+            view=view,
+            holding=self._holding,
+            robot_xy=None if state is None else (state.T_map_base[3], state.T_map_base[7]),
+            answers=tuple(task.answers),
+            map_prompt=self._prompt(),
+            tracked=_tracked(task),
+            relax_place=True,
+        )
+        outcome = self.planner.plan(request)
+        if outcome.status == "ok" and outcome.plan is not None:
+            self.book.log(task_id, "log", "search: the map now holds a match; planning the task again")
+            self.book.add_plan(task_id, outcome.plan.steps)
+
+    def _search_failed(self, task: TaskRecord) -> None:
+        looked = [s.target for s in task.current_steps() if s.skill == "LOOK_AT" and s.status == "succeeded"]
+        text = (
+            f"Looked for it at {len(looked)} places ({', '.join(looked)}) after it left the map, "
+            "and no object in the map fits the instruction."
+        )
+        explanation = Explanation(
+            reason="not_found",
+            text=text,
+            suggestion="Ask the user where it is now.",
+            hint="give_up",
+            objects=[],
+            stamp_ns=self._clock(),
+        )
+        self.book.add_explanation(task.id, explanation)
+        self._end(task, f"{task.instruction!r}: not found. {text}")
+
     # ----------------------------------------------------------------------- helpers
     def _view(self) -> MapView:
         return MapView(self.map_source.snapshot(), self.user_xy)
@@ -572,6 +654,16 @@ class Executor:
                 self._holding = same[0] if same else None
             else:
                 self._holding = held[0] if held else None
+
+
+def _tracked(task: TaskRecord) -> str | None:
+    """The object the task acts on: the target of its latest PICK step."""
+    return next((s.target for s in reversed(task.steps) if s.skill == "PICK"), None)
+
+
+def _with_object(view: MapView, obj: MapObject) -> MapView:
+    snapshot = msgspec.structs.replace(view.snapshot, objects=[*view.snapshot.objects, obj])
+    return MapView(snapshot, view.user_xy, view.now_ns)
 
 
 def _find(task: TaskRecord, step: StepRecord) -> StepRecord:

@@ -22,6 +22,11 @@ class PlanRequest:
     avoid: frozenset[str] = field(default_factory=frozenset)  # supports not to choose again (they failed)
     answers: tuple[str, ...] = ()  # the user's replies to the task's clarification questions, oldest first
     map_prompt: str | None = None  # the mapstore's own prompt text (GET /map?format=prompt), when it has one
+    # When replanning: the object the task was acting on (the same physical object even after it moved,
+    # so "the blue bottle from the kitchen" stays that bottle), and whether a place in the instruction
+    # ("from the kitchen") may be dropped because the object was seen to leave it.
+    tracked: str | None = None
+    relax_place: bool = False
 
     @property
     def start_room(self) -> str | None:

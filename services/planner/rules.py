@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 from services.planner.grounding import (
@@ -14,11 +14,13 @@ from services.planner.grounding import (
     Referent,
     ground,
     ground_support,
+    no_match_message,
     parse_referent,
 )
 from services.planner.mapview import MapView, is_furniture
 from services.planner.request import PlanRequest, Rejection
 from services.planner.skills import USER, Plan, Step
+from shared.messages import MapObject
 
 ClauseKind = Literal["deliver", "place", "pick", "goto", "look", "handover", "put_down"]
 
@@ -203,11 +205,35 @@ class RulesBackend:
         held = state.holding
         if held is not None and held in view.objects and _fits(ref, held, view):
             return held  # "bring me the cup" while holding a cup means that cup
-        obj = ground(ref, view, request.robot_xy, request.answers)
+        tracked = request.tracked
+        if (
+            tracked in view.objects
+            and view.objects[tracked].state != "missing"
+            and ref.label is not None
+            and _fits(ref, tracked, view)
+        ):
+            obj = view.objects[tracked]  # the object this task acts on, wherever it is now
+        else:
+            obj = self._ground(ref, request, view)
         if is_furniture(obj) and not allow_furniture:
             raise GroundingError(f"{view.describe(obj.id)} is furniture; the robot cannot carry it")
         state.last = obj.id
         return obj.id
+
+    def _ground(self, ref: Referent, request: PlanRequest, view: MapView) -> MapObject:
+        try:
+            return ground(ref, view, request.robot_xy, request.answers)
+        except AmbiguityError:
+            raise
+        except GroundingError:
+            if not request.relax_place or (ref.room is None and ref.support is None and ref.near is None):
+                raise
+        # the object left the place the instruction names: any object of its kind, nearest first
+        anywhere = replace(ref, room=None, support=None, near=None, definite=False)
+        obj = ground(anywhere, view, request.robot_xy, request.answers)
+        if obj.state == "missing":
+            raise GroundingError(f"{no_match_message(ref, view)}; the only {obj.label} like it is missing")
+        return obj
 
     def _pick(self, obj: str, state: _State, view: MapView) -> None:
         if state.holding == obj:

@@ -73,6 +73,11 @@ class TaskRecord(msgspec.Struct, kw_only=True):
     answers: list[str] = []  # the user's replies to ``question``, oldest first
     error: str | None = None
     cancel_requested: bool = False
+    search_plans: list[int] = []  # plans that look for a lost target (services/planner/search.py)
+
+    @property
+    def searching(self) -> bool:
+        return self.plans in self.search_plans
 
     def current_steps(self) -> list[StepRecord]:
         return [s for s in self.steps if s.plan == self.plans]
@@ -211,12 +216,16 @@ class TaskBook:
             self._cond.notify_all()
             return _copy(task)
 
-    def add_plan(self, task_id: str, steps: Iterable[Step]) -> TaskRecord:
+    def add_plan(self, task_id: str, steps: Iterable[Step], search: bool = False) -> TaskRecord:
+        """A new current plan (the pending steps of the old one are skipped); ``search``: it looks for a
+        lost target rather than carrying the instruction out."""
         steps = list(steps)
         with self._cond:
             task = self._tasks[task_id]
             task.plans += 1
             task.plan = steps
+            if search:
+                task.search_plans.append(task.plans)
             for s in task.steps:
                 if s.status == "pending":
                     s.status = "skipped"

@@ -117,6 +117,8 @@ def _ambiguities(plan: Plan, request: PlanRequest) -> list[Issue]:
         if any(len(found) <= 1 or not ref.definite for ref, found in zip(readings, found_per_reading, strict=True)):
             continue  # one reading names a single object: not ambiguous
         ref, found = readings[0], found_per_reading[0]
+        if request.tracked in used and request.tracked in {o.id for o in found}:
+            continue  # the object the task was already acting on
         if used & {o.id for o in found}:
             if request.holding in {o.id for o in found}:
                 continue  # the held one is the obvious referent

@@ -24,7 +24,7 @@ from services.planner.store import TaskStore
 from services.planner.tasks import TERMINAL, TaskBook, TaskRecord
 from shared.bus import Bus
 from shared.config import CommonSettings, ZenohSettings
-from shared.messages import MapEvent
+from shared.messages import MapEvent, MapSnapshot
 from shared.topics import ACTION_FEEDBACK, ACTION_RESULT, MAP_EVENTS, STATE
 from tests.planner.golden import scene, snapshot
 from tests.planner.map_server import GoldenMapServer
@@ -265,6 +265,68 @@ def test_the_pick_after_a_look_uses_the_position_the_look_refreshed(world: dict)
         assert task.state == "succeeded" and task.plans == 1, task
         pick = next(g for g in robot.goals if g.action == "pick")
         assert pick.target is not None and pick.target.x == pytest.approx(seen.position[0])
+    finally:
+        planner.close()
+        robot.close()
+
+
+def _without(snap: MapSnapshot, object_id: str) -> MapSnapshot:
+    objects = [o for o in snap.objects if o.id != object_id]
+    relations = [r for r in snap.relations if object_id not in (r.subject, r.object)]
+    return msgspec.structs.replace(snap, revision=snap.revision + 1, objects=objects, relations=relations)
+
+
+def test_a_vanished_target_is_searched_for_from_its_last_room_and_found_elsewhere(world: dict) -> None:  # type: ignore[type-arg]
+    robot = ScriptedRobot(world["robot_bus"], hold={"navigate", "look_at"})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    events = world["robot_bus"].publisher(MAP_EVENTS)
+    try:
+        task_id = planner.submit("bring me the blue bottle from the kitchen")
+        robot.wait_goals(1)
+        old = world["maps"].get()
+        bottle = next(o for o in old.objects if o.id == "bottle-1")
+        world["maps"].set(_without(old, "bottle-1"))  # someone took it; the map let it go
+        events.put(MapEvent(revision=old.revision + 1, kind="object_removed", payload=bottle, stamp_ns=old.stamp_ns))
+        robot.release()
+        looks = [g for g in robot.wait_goals(6) if g.action == "look_at"]
+        assert looks, robot.goals
+        task = planner.book.get(task_id)
+        assert task is not None and task.search_plans == [2], task
+        first_place = task.current_steps()[1].target
+        assert first_place in ("table-1", "counter-1"), task.current_steps()  # its last room first
+        # while the robot looks, the bottle turns up on the living-room shelf under a new id
+        now = world["maps"].get()
+        found = msgspec.structs.replace(bottle, id="bottle-9", position=[8.7, 2.4, 1.12], room="living")
+        world["maps"].set(msgspec.structs.replace(now, revision=now.revision + 1, objects=[*now.objects, found]))
+        task = planner.wait(task_id, ended)
+        assert task.state == "succeeded", task
+        assert task.plans == 3 and [s.skill for s in task.current_steps()][:2] == ["GOTO", "PICK"]
+        pick = next(g for g in robot.goals if g.action == "pick")
+        assert pick.target is not None and (pick.target.x, pick.target.y) == (8.7, 2.4)
+    finally:
+        planner.close()
+        robot.close()
+
+
+def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict) -> None:  # type: ignore[type-arg]
+    robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=2)
+    events = world["robot_bus"].publisher(MAP_EVENTS)
+    try:
+        task_id = planner.submit("bring me the blue bottle")
+        robot.wait_goals(1)
+        old = world["maps"].get()
+        bottle = next(o for o in old.objects if o.id == "bottle-1")
+        world["maps"].set(_without(old, "bottle-1"))
+        events.put(MapEvent(revision=old.revision + 1, kind="object_removed", payload=bottle, stamp_ns=old.stamp_ns))
+        robot.release()
+        task = planner.wait(task_id, ended)
+        assert task.state == "failed", task
+        assert task.explanations[-1].reason == "not_found"
+        assert "table-1" in task.explanations[-1].text and "counter-1" in task.explanations[-1].text
+        assert task.error is not None and "not found" in task.error
+        assert [g.action for g in robot.goals].count("look_at") == 2
     finally:
         planner.close()
         robot.close()

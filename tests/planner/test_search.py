@@ -1,0 +1,77 @@
+"""Where a search for a lost target looks, and how a replan refers to an object that moved (pure)."""
+
+from __future__ import annotations
+
+import msgspec
+import pytest
+
+from services.planner.grounding import GroundingError
+from services.planner.mapview import MapView
+from services.planner.request import PlanRequest
+from services.planner.rules import RulesBackend
+from services.planner.search import search_places, search_steps
+from services.planner.worldmap import map_from_world
+from shared.world import load_world
+from tests.planner.golden import snapshot
+
+
+def test_places_start_in_the_last_room_nearest_first_then_the_rest() -> None:
+    view = MapView(snapshot("apartment"))
+    places = search_places(view, [], (1.7, 2.1), "kitchen", limit=10)
+    assert [p.id for p in places[:2]] == ["table-1", "counter-1"]
+    assert {p.label for p in places} <= {"table", "counter", "shelf", "desk", "cabinet"}
+    rest = [view.room_of(p) for p in places[2:]]
+    assert "kitchen" not in rest and len(places) == 6
+    assert [s.skill for s in search_steps(places[:2])] == ["GOTO", "LOOK_AT", "GOTO", "LOOK_AT"]
+    assert len(search_places(view, [], None, None, limit=3)) == 3
+
+
+def test_world_landmarks_fill_in_furniture_the_map_has_not_seen_without_duplicates() -> None:
+    world_map = map_from_world(load_world("apartment"), 0)
+    landmarks = [o for o in world_map.objects if o.label in ("table", "counter", "shelf", "desk", "cabinet")]
+    by_id = {o.id: o for o in landmarks}
+    seen = [  # the map's own estimates of two kitchen pieces, 10 cm off, under the map's ids
+        msgspec.structs.replace(by_id[src], id=dst, position=[by_id[src].position[0] + 0.1, *by_id[src].position[1:]])
+        for src, dst in (("kitchen_table", "table-1"), ("kitchen_counter", "counter-1"))
+    ]
+    view = MapView(msgspec.structs.replace(world_map, objects=seen, relations=[]))
+    places = search_places(view, landmarks, (2.3, 1.5), "kitchen", limit=20)
+    ids = [p.id for p in places]
+    assert ids[:3] == ["table-1", "kitchen_shelf", "counter-1"]  # the kitchen, nearest first, the map's own ids
+    assert "kitchen_table" not in ids and "kitchen_counter" not in ids
+    assert len(ids) == len(landmarks)  # every other landmark once
+
+
+def _moved_bottle_view() -> MapView:
+    snap = snapshot("apartment")
+    objects = [
+        msgspec.structs.replace(o, position=[8.7, 2.4, 1.12], room="living") if o.id == "bottle-1" else o
+        for o in snap.objects
+    ]
+    return MapView(msgspec.structs.replace(snap, objects=objects, relations=[]))
+
+
+def test_the_tracked_object_stays_the_referent_after_it_moved_rooms() -> None:
+    view = _moved_bottle_view()
+    instruction = "bring me the blue bottle from the kitchen"
+    with pytest.raises(GroundingError):
+        RulesBackend().propose(PlanRequest(instruction, view), [])
+    plan = RulesBackend().propose(PlanRequest(instruction, view, tracked="bottle-1"), [])
+    assert plan.steps[1].skill == "PICK" and plan.steps[1].target == "bottle-1"
+
+
+def test_a_lost_target_may_be_replaced_by_any_present_match_when_the_place_is_relaxed() -> None:
+    snap = snapshot("apartment")
+    red = next(o for o in snap.objects if o.id == "bottle-2")
+    view = MapView(msgspec.structs.replace(snap, objects=[o for o in snap.objects if o.id != "bottle-1"]))
+    instruction = "bring me the red bottle from the kitchen"
+    with pytest.raises(GroundingError):
+        RulesBackend().propose(PlanRequest(instruction, view), [])
+    plan = RulesBackend().propose(PlanRequest(instruction, view, relax_place=True), [])
+    assert plan.steps[1].target == red.id
+    missing = msgspec.structs.replace(red, state="missing")
+    gone = MapView(
+        msgspec.structs.replace(snap, objects=[missing if o.id == red.id else o for o in snap.objects if o.id != "x"])
+    )
+    with pytest.raises(GroundingError, match="missing"):
+        RulesBackend().propose(PlanRequest(instruction, gone, relax_place=True), [])
