@@ -400,6 +400,8 @@ class Executor:
             return
         if watch.skill == "PICK" and self._state is not None and self._state.holding == obj.label:
             return  # our own grasp lifting it, before the map marks it held
+        if event.kind == "object_removed" and watch.skill == "PICK":
+            return  # at the object, the grasp itself is the better evidence: the robot answers no_object_at_target
         if event.kind == "object_removed":
             watch.alert = Failure("target_vanished", f"{obj.label} {obj.id} left the map", None, None, event.stamp_ns)
         elif event.kind in ("object_moved", "object_updated") and obj.state != "held":

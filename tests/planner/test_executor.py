@@ -330,3 +330,24 @@ def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict)
     finally:
         planner.close()
         robot.close()
+
+
+def test_a_removal_reported_during_the_pick_does_not_abort_the_grasp(world: dict) -> None:  # type: ignore[type-arg]
+    robot = ScriptedRobot(world["robot_bus"], hold={"pick"})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    events = world["robot_bus"].publisher(MAP_EVENTS)
+    try:
+        task_id = planner.submit("bring me the blue bottle")
+        pick = robot.wait_goals(2)[1]
+        assert pick.action == "pick"
+        old = world["maps"].get()
+        bottle = next(o for o in old.objects if o.id == "bottle-1")
+        events.put(MapEvent(revision=old.revision + 1, kind="object_removed", payload=bottle, stamp_ns=old.stamp_ns))
+        time.sleep(0.5)  # the controller has seen it
+        robot.release()
+        task = planner.wait(task_id, ended)
+        assert task.state == "succeeded" and task.plans == 1, task
+        assert pick.goal_id not in robot.cancels
+    finally:
+        planner.close()
+        robot.close()
