@@ -179,6 +179,10 @@ class MapCore:
             min_apparent_fraction=settings.min_apparent_fraction,
         )
         self._geom = GeometryParams(on_tolerance_m=settings.on_tolerance_m, next_to_m=settings.next_to_m)
+        # An event since the last export that :meth:`replay_updates` cannot redo from the journal alone (an
+        # object added, moved, removed, changing state or colour, any relation event): the journal must take a
+        # fresh :meth:`export_state` with it. Set here, cleared by whoever stored the export.
+        self.needs_snapshot = False
 
     # ------------------------------------------------------------------------- public reads
 
@@ -583,6 +587,46 @@ class MapCore:
         core._geometry_dirty = True
         return core
 
+    def replay_updates(self, events: Sequence[MapEvent]) -> None:
+        """Re-apply journalled events after :meth:`import_state`: the restore of a state older than the journal.
+
+        Only what :attr:`needs_snapshot` lets the journal hold without a fresh state: ``object_updated`` events
+        keeping the object's state and attributes. Each payload becomes its track's published record and sets
+        the track's filter (re-drawn at its position and std), surface points (shifted along), extent,
+        existence and timestamps, so the snapshot equals the one at the last event's revision. Raises
+        ValueError on a gap in revisions or an event it cannot redo.
+        """
+        by_id = {t.id: t for t in self._tracks.values() if t.id is not None}
+        for ev in sorted(events, key=lambda e: e.revision):
+            obj = ev.payload
+            if ev.revision != self.revision + 1:
+                raise ValueError(f"journal gap: event {ev.revision} after revision {self.revision}")
+            t = by_id.get(obj.id) if isinstance(obj, MapObject) and ev.kind == "object_updated" else None
+            pub = None if t is None else t.published
+            if (
+                t is None
+                or pub is None
+                or not isinstance(obj, MapObject)
+                or (obj.state, obj.attributes)
+                != (
+                    pub.state,
+                    pub.attributes,
+                )
+            ):
+                raise ValueError(f"event {ev.revision} ({ev.kind}) cannot be re-applied to the stored state")
+            position = np.asarray(obj.position, dtype=np.float64)
+            self._move_slot(t, position)
+            self._bank.reset(t.slot, position, np.asarray(obj.std, dtype=np.float64))
+            t.extent = np.asarray(obj.extent, dtype=np.float64)
+            p = min(max(obj.confidence, 1e-3), 1.0 - 1e-3)
+            t.logodds = min(math.log(p / (1.0 - p)), self.settings.logodds_max)
+            t.last_seen_ns = obj.last_seen_ns
+            t.hits = obj.observations
+            t.published = obj
+            self.revision = ev.revision
+            self._last_stamp_ns = max(self._last_stamp_ns, ev.stamp_ns)
+        self._geometry_dirty = True
+
     # ------------------------------------------------------------------------- internals: tracks
 
     def _ensure_point_capacity(self) -> None:
@@ -809,8 +853,12 @@ class MapCore:
             )
         ):
             self._geometry_dirty = True
+        # an update keeping state and attributes is redone exactly from its payload (replay_updates)
+        replayable = (
+            kind == "object_updated" and pub is not None and (obj.state, obj.attributes) == (pub.state, pub.attributes)
+        )
         t.published = obj
-        return self._emit(kind, obj, now, from_position, from_room)
+        return self._emit(kind, obj, now, from_position, from_room, replayable)
 
     def _changed_many(self, tracks: list[_Track]) -> NDArray[np.bool_]:
         """Vectorised :meth:`_changed` over tracks (True where never published or the state differs)."""
@@ -860,8 +908,11 @@ class MapCore:
         now: int,
         from_position: list[float] | None = None,
         from_room: str | None = None,
+        replayable: bool = False,
     ) -> list[MapEvent]:
         self.revision += 1
+        if not replayable:
+            self.needs_snapshot = True
         if isinstance(payload, MapObject):
             self._relations_dirty = True
             if kind != "object_updated":

@@ -2,8 +2,11 @@
 
 One worker thread applies Detections and RobotState in arrival order under a lock; each batch of
 events is committed to the journal before it is published on Zenoh or handed to HTTP/SSE clients, so
-an acknowledged revision always survives a crash. Readers get an immutable snapshot (and its JSON)
-cached per revision, so serving ``GET /map`` costs no work on the mapping path.
+an acknowledged revision always survives a crash. The core's full state goes with a batch only when
+the batch holds an event the journal cannot redo (MapCore.needs_snapshot), or every
+``snapshot_every_revisions`` revisions / ``snapshot_interval_s`` seconds; a restore loads it and
+re-applies the journalled events after it. Readers never take the mapping lock: after each batch the
+worker swaps in the new immutable snapshot, and its JSON is encoded once per revision, on first read.
 """
 
 from __future__ import annotations
@@ -37,16 +40,34 @@ class CachedSnapshot:
 
 
 class MapRunner:
-    """Owns the core and the journal of one robot's map; thread-safe."""
+    """Owns the core and the journal of one robot's map; thread-safe.
 
-    def __init__(self, rooms: list[Room], core_settings: CoreSettings, store: MapStore, seed: int = 0) -> None:
+    ``snapshot_every_revisions`` and ``snapshot_interval_s`` bound how many journalled events a restore
+    re-applies on top of the stored state (both at most; a structural event stores the state at once).
+    """
+
+    def __init__(
+        self,
+        rooms: list[Room],
+        core_settings: CoreSettings,
+        store: MapStore,
+        seed: int = 0,
+        snapshot_every_revisions: int = 200,
+        snapshot_interval_s: float = 5.0,
+    ) -> None:
         self.rooms = rooms
         self.core_settings = core_settings
         self.store = store
         self.seed = seed
+        self.snapshot_every_revisions = snapshot_every_revisions
+        self.snapshot_interval_s = snapshot_interval_s
         self._lock = threading.RLock()
+        self._state_revision: int | None = None  # revision of the stored core state (None: none stored)
+        self._state_at = time.monotonic()
         self.core = self._restore()
-        self._cache: CachedSnapshot | None = None
+        self._snapshot = self.core.snapshot()  # swapped whole by the worker; readers take no lock
+        self._encoded: CachedSnapshot = CachedSnapshot(self._snapshot, msgspec.json.encode(self._snapshot))
+        self._encode_lock = threading.Lock()
         self._listeners: list[EventListener] = []
         self._inbox: queue.Queue[Detections | RobotState | None] = queue.Queue()
         self._worker: threading.Thread | None = None
@@ -63,7 +84,13 @@ class MapRunner:
             return MapCore(self.rooms, self.core_settings, rng)
         revision, state = saved
         core = MapCore.import_state(state, self.rooms, self.core_settings, rng)
-        log.info("restored the map at revision %d (%d objects)", revision, len(core.snapshot().objects))
+        later = self.store.events_after(revision, limit=1 << 62)
+        core.replay_updates(later)
+        self._state_revision = revision
+        log.info(
+            "restored the map at revision %d (%d objects; state of revision %d + %d journalled events)",
+            core.revision, len(core.snapshot().objects), revision, len(later),
+        )  # fmt: skip
         return core
 
     # ------------------------------------------------------------------------- wiring
@@ -79,10 +106,15 @@ class MapRunner:
         self._worker.start()
 
     def stop(self) -> None:
+        """Stop the worker and store the core's state, so the next start re-applies nothing."""
         if self._worker is not None:
             self._inbox.put(None)
             self._worker.join(timeout=5)
             self._worker = None
+        with self._lock:
+            if self._state_revision is not None and self._state_revision != self.core.revision:
+                self.store.commit([], self.core.revision, self.core.export_state())
+                self._state_revision = self.core.revision
 
     def add_listener(self, listener: EventListener) -> None:
         """``listener(events)`` runs on the worker thread after each committed batch; it must not block."""
@@ -117,11 +149,24 @@ class MapRunner:
         return events
 
     def _commit(self, events: list[MapEvent], force: bool = False) -> None:
-        """With the lock held: journal, then publish, then tell listeners."""
+        """With the lock held: journal (with the core state when due or ``force``), publish, tell listeners."""
         if not events and not force:
             return
-        self.store.commit(events, self.core.revision, self.core.export_state())
-        self._cache = None
+        core = self.core
+        now = time.monotonic()
+        due = (
+            force
+            or core.needs_snapshot
+            or self._state_revision is None
+            or core.revision - self._state_revision >= self.snapshot_every_revisions
+            or now - self._state_at >= self.snapshot_interval_s
+        )
+        state = core.export_state() if due else None
+        self.store.commit(events, core.revision, state)
+        if state is not None:
+            core.needs_snapshot = False
+            self._state_revision, self._state_at = core.revision, now
+        self._snapshot = core.snapshot()  # before announcing: whoever hears of a revision can read it
         if self._publish is not None:
             for e in events:
                 self._publish(e)
@@ -131,14 +176,19 @@ class MapRunner:
     # ------------------------------------------------------------------------- reads
 
     def cached(self) -> CachedSnapshot:
-        with self._lock:
-            if self._cache is None or self._cache.snapshot.revision != self.core.revision:
-                snap = self.core.snapshot()
-                self._cache = CachedSnapshot(snap, msgspec.json.encode(snap))
-            return self._cache
+        """The latest committed snapshot and its JSON (encoded once per revision; never waits for mapping)."""
+        snap = self._snapshot
+        encoded = self._encoded
+        if encoded.snapshot is not snap:
+            with self._encode_lock:
+                snap, encoded = self._snapshot, self._encoded  # the newest, should another reader have won
+                if encoded.snapshot is not snap:
+                    encoded = self._encoded = CachedSnapshot(snap, msgspec.json.encode(snap))
+        return encoded
 
     def snapshot(self) -> MapSnapshot:
-        return self.cached().snapshot
+        """The latest committed snapshot (never waits for mapping)."""
+        return self._snapshot
 
     def query(self, params: Mapping[str, str]) -> MapSnapshot:
         """The MAP_QUERY answer: the snapshot, optionally narrowed by ``room=`` and ``label=``."""

@@ -6,7 +6,7 @@
 | publishes | `timesight/{robot}/map/events` (MapEvent, after each is journalled) |
 | serves | queryable `timesight/{robot}/map` (MapSnapshot; `room=`, `label=`), HTTP on `http_host:http_port` |
 | token | `timesight/{robot}/alive/mapstore` once the map is restored and subscriptions are up |
-| settings | `[mapstore]` TOML or `TIMESIGHT_MAPSTORE__*`: world, database, http_host, http_port, admin_token, core.* |
+| settings | `[mapstore]` TOML or `TIMESIGHT_MAPSTORE__*`: world, database, http_*, admin_token, snapshot_*, core.* |
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import contextlib
 import logging
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import msgspec
 
@@ -36,6 +36,10 @@ class MapstoreSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, 
     http_port: int = 8077
     admin_token: str = ""  # bearer token of the admin endpoints; empty disables them
     seed: int = 0  # particle filter randomness
+    # the core state is journalled at least every so many revisions and seconds (and with every event the
+    # journal cannot redo); in between only events, which a restore re-applies on top of the state
+    snapshot_every_revisions: Annotated[int, msgspec.Meta(gt=0)] = 200
+    snapshot_interval_s: Annotated[float, msgspec.Meta(gt=0)] = 5.0
     core: CoreSettings = msgspec.field(default_factory=CoreSettings)
 
 
@@ -76,7 +80,14 @@ def serve(settings: MapstoreSettings) -> int:
     db_path = Path(settings.database or f"var/mapstore-{settings.robot}.sqlite")
     store = MapStore(db_path, settings.robot, settings.synchronous)
     try:
-        runner = MapRunner(world_rooms(settings.world), settings.core, store, settings.seed)
+        runner = MapRunner(
+            world_rooms(settings.world),
+            settings.core,
+            store,
+            settings.seed,
+            settings.snapshot_every_revisions,
+            settings.snapshot_interval_s,
+        )
         with Bus.open(settings) as bus:
             registry = CollectorRegistry()
             register_bus(bus.metrics, registry)

@@ -1,10 +1,12 @@
-"""SQLite persistence of one robot's map: a journal of MapEvents and the core's state at that revision.
+"""SQLite persistence of one robot's map: a journal of MapEvents and snapshots of the core's state.
 
-Write-ahead: every batch of events is committed together with the core state that produced them, in
-one transaction, *before* the events are published or served. So whatever a client has seen (an
-acknowledged revision) is on disk, and a restart, even after ``kill -9``, resumes at exactly that
-revision. The database is in WAL mode; ``synchronous=NORMAL`` survives process crashes (FULL also
-survives power loss, at a higher cost per commit).
+Write-ahead: every batch of events is committed, in one transaction, *before* the events are published
+or served, so whatever a client has seen (an acknowledged revision) is on disk and a restart, even
+after ``kill -9``, resumes at exactly that revision. A batch may carry the core state at its revision
+(a snapshot) or not; restoring loads the latest snapshot and re-applies the journalled events after it
+(:meth:`services.mapstore.core.MapCore.replay_updates`), so the journal keeps every event after the
+latest snapshot. The database is in WAL mode; ``synchronous=NORMAL`` survives process crashes (FULL
+also survives power loss, at a higher cost per commit).
 
 A file that is not SQLite, is another program's database, belongs to another robot or comes from a
 newer version is refused with :class:`StoreError` and never modified.
@@ -96,17 +98,25 @@ class MapStore:
 
     # ----------------------------------------------------------------------------- writes
 
-    def commit(self, events: Sequence[MapEvent], revision: int, core_state: bytes) -> None:
-        """Journal ``events`` and the core state at ``revision`` after them, atomically (blocks for the commit)."""
+    def commit(self, events: Sequence[MapEvent], revision: int, core_state: bytes | None) -> None:
+        """Journal ``events`` and, unless None, the core state at ``revision`` after them, atomically.
+
+        Blocks for the commit. Without a state, the events after the latest snapshot must be re-applicable.
+        """
         rows = [(e.revision, e.stamp_ns, e.kind, self._encoder.encode(e)) for e in events]
         with self._lock:
             db = self._db
             db.execute("BEGIN IMMEDIATE")
             try:
                 db.executemany("INSERT INTO events VALUES (?, ?, ?, ?)", rows)
-                db.execute("INSERT OR REPLACE INTO state VALUES (1, ?, ?)", (revision, core_state))
+                if core_state is not None:
+                    db.execute("INSERT OR REPLACE INTO state VALUES (1, ?, ?)", (revision, core_state))
                 if self.keep_events and revision % 1000 == 0:
-                    db.execute("DELETE FROM events WHERE revision <= ?", (revision - self.keep_events,))
+                    # never the events after the latest snapshot: a restore re-applies them
+                    db.execute(
+                        "DELETE FROM events WHERE revision <= MIN(?, COALESCE((SELECT revision FROM state), 0))",
+                        (revision - self.keep_events,),
+                    )
                 db.execute("COMMIT")
             except BaseException:
                 db.execute("ROLLBACK")
@@ -123,7 +133,10 @@ class MapStore:
     # ------------------------------------------------------------------------------ reads
 
     def latest_state(self) -> tuple[int, bytes] | None:
-        """(revision, core state) of the last committed revision, or None for an empty map."""
+        """(revision, core state) of the latest snapshot, or None for an empty map.
+
+        Events journalled after that revision (:meth:`events_after`) bring it to the last committed one.
+        """
         with self._lock:
             row = self._db.execute("SELECT revision, core FROM state WHERE id = 1").fetchone()
         return None if row is None else (int(row[0]), bytes(row[1]))

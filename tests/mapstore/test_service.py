@@ -245,8 +245,16 @@ def test_restart_and_kill_9_lose_nothing_acknowledged(router: str, spawn: object
     ms3.wait_ready()
     restored = ms3.get("/map").json()
     assert restored["revision"] >= last
-    replayed = read_sse(ms3.url + "/events?since=0", {}, want=last)
-    assert [e["id"] for e in replayed] == list(range(1, last + 1))
+    replayed = read_sse(ms3.url + "/events?since=0", {}, want=restored["revision"])
+    assert [e["id"] for e in replayed] == list(range(1, restored["revision"] + 1))
+    # the restored map is exactly the journal's events applied in order (state + events after it)
+    objects: dict[str, dict] = {}
+    for e in replayed:
+        if e["event"] == "object_removed":
+            objects.pop(e["data"]["payload"]["id"], None)
+        elif e["event"].startswith("object_"):
+            objects[e["data"]["payload"]["id"]] = e["data"]["payload"]
+    assert sorted(restored["objects"], key=lambda o: o["id"]) == sorted(objects.values(), key=lambda o: o["id"])
 
 
 def test_a_foreign_database_file_is_refused_and_left_alone(router: str, spawn: object, tmp_path: Path) -> None:

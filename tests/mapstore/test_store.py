@@ -32,6 +32,30 @@ def test_commit_restore_and_replay(tmp_path: Path) -> None:
     again.close()
 
 
+def test_events_without_a_state_follow_the_latest_state(tmp_path: Path) -> None:
+    path = tmp_path / "map.sqlite"
+    store = MapStore(path, "r1")
+    store.commit(events(1, 3), 3, b"state-at-3")
+    store.commit(events(4, 2), 5, None)  # events only: a restore re-applies them on top of revision 3
+    store.commit(events(6, 1), 6, None)
+    store.close()
+    again = MapStore(path, "r1")
+    assert again.latest_state() == (3, b"state-at-3")
+    assert again.events_after(3) == events(4, 3)
+    again.close()
+
+
+def test_trimming_keeps_every_event_after_the_latest_state(tmp_path: Path) -> None:
+    store = MapStore(tmp_path / "map.sqlite", "r1", keep_events=10)
+    store.commit(events(1, 5), 5, b"state-at-5")
+    store.commit(events(6, 995), 1000, None)  # a trimming revision, 995 events after the state
+    assert store.latest_state() == (5, b"state-at-5")
+    assert [e.revision for e in store.events_after(5)] == list(range(6, 1001))
+    store.commit(events(1001, 1000), 2000, b"state-at-2000")
+    assert store.oldest_revision() == 1991  # with a fresh state, the old events go
+    store.close()
+
+
 def test_a_failed_commit_leaves_nothing_behind(tmp_path: Path) -> None:
     store = MapStore(tmp_path / "map.sqlite", "r1")
     store.commit(events(1, 2), 2, b"two")
