@@ -10,6 +10,7 @@ centres, a predicted mask is the union of splatted projected points.
 from __future__ import annotations
 
 import functools
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -68,22 +69,34 @@ def rle_to_grid(rle: RLEMask, grid: Grid) -> B:
 
 
 def rles_to_grid(rles: Sequence[RLEMask], grid: Grid) -> B:
-    """:func:`rle_to_grid` of several same-size masks at once: (M, cells) bool, one binary search in all.
+    """:func:`rle_to_grid` of several same-size masks at once: (M, cells) bool.
 
-    The masks' runs are laid end to end (mask i's pixels offset by i·H·W); every mask starts with a run of
-    zeros, so a sample is inside a mask where its run index, counted from the mask's first run, is odd.
+    The masks' runs are laid end to end (mask i's pixels offset by i·H·W; every mask starts with a run of
+    zeros, so its odd runs are the ones). Each run of ones covers the sorted cell-centre samples between
+    two binary searches, marked as +1/−1 in a difference array and closed by one cumulative sum: the cost
+    grows with the number of runs, not with masks × cells.
     """
-    if not rles:
+    m = len(rles)
+    if not m:
         return np.zeros((0, grid.cells), dtype=bool)
     size = rles[0].height * rles[0].width
     if any(r.height * r.width != size or r.width != rles[0].width for r in rles):
         raise ValueError("masks of one frame must all have the image size")
-    counts = [np.asarray(r.counts, dtype=np.int64) for r in rles]
-    first_run = np.cumsum([0] + [c.size for c in counts[:-1]])
-    ends = np.cumsum(np.concatenate(counts))
-    samples = _samples(grid, rles[0].width)[None, :] + (np.arange(len(rles)) * size)[:, None]
-    run = np.searchsorted(ends, samples.ravel(), side="right").reshape(len(rles), -1)
-    out: B = ((run - first_run[:, None]) % 2) == 1
+    samples = _samples(grid, rles[0].width)
+    lens = np.fromiter((len(r.counts) for r in rles), dtype=np.int64, count=m)
+    counts = np.fromiter(itertools.chain.from_iterable(r.counts for r in rles), dtype=np.int64, count=int(lens.sum()))
+    ends = np.cumsum(counts)
+    owner = np.repeat(np.arange(m), lens)
+    ones = ((np.arange(counts.size) - (np.cumsum(lens) - lens)[owner]) % 2) == 1
+    mask_of = owner[ones]
+    run_end = ends[ones] - mask_of * size  # pixel after the run, in its own mask
+    first = np.searchsorted(samples, run_end - counts[ones])
+    after = np.searchsorted(samples, run_end)
+    width = grid.cells + 1
+    diff = np.bincount(mask_of * width + first, minlength=m * width) - np.bincount(
+        mask_of * width + after, minlength=m * width
+    )
+    out: B = np.cumsum(diff.reshape(m, width), axis=1)[:, :-1] > 0
     return out
 
 

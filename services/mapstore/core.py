@@ -163,6 +163,8 @@ class MapCore:
         self._relations_dirty = False  # an object event since the last relation refresh
         self._geometry_dirty = False  # an object moved, changed size or state: geometric relations are stale
         self._geometry: set[RelKey] = set()
+        self._geometry_generation = 0  # bumped whenever the geometric relation set changes
+        self._relation_inputs: tuple[object, ...] = ()  # what the relation set was last computed from
         self._graveyard: list[_Grave] = []
         self._assoc = AssociationParams(
             iou_min=settings.iou_min,
@@ -237,7 +239,7 @@ class MapCore:
             pred = predicted_masks(det.camera, T_cam_map, pts, valid, grid, s.splat_radius_m)
             iou = iou_matrix(pred, det_masks)
             dist = np.linalg.norm(self._bank.mean[slots][:, None, :] - centroids[None, :, :], axis=2)
-            same = np.asarray([[t.label == e.label for e, _ in ents] for t in cand], dtype=bool)
+            same = np.asarray([t.label for t in cand])[:, None] == np.asarray([e.label for e, _ in ents])[None, :]
             # confirmed tracks win ties, but only for detections their filter would accept (a moved
             # object's detection goes to the tentative track at its new place, not to the old track)
             sig = measurement_sigma(np.asarray([d for _, d in ents]), s.meas_sigma_base_m, s.meas_sigma_per_m2)
@@ -376,10 +378,9 @@ class MapCore:
                 continue
             key = (a.id, r.predicate, b.id)
             reported[key] = max(reported.get(key, 0.0), r.score)
-        seen_ids = sorted({t.id for t in entity_track.values() if t.id is not None and t.key in self._tracks})
-        seen_pairs = {(a, b) for a in seen_ids for b in seen_ids if a != b}
+        seen_ids = {t.id for t in entity_track.values() if t.id is not None and t.key in self._tracks}
         active_before = set(self._evidence.active)
-        self._evidence.observe(seen_pairs, reported)
+        self._evidence.observe_ids(seen_ids, reported)
         if self._evidence.active != active_before:
             self._relations_dirty = True
         events += self._refresh_relations(now)
@@ -407,15 +408,12 @@ class MapCore:
     def _usable_entities(self, det: Detections, T_cam_map: F64) -> list[tuple[Entity, float]]:
         """Thing-class entities above the score, within range, with their camera depth (m)."""
         s = self.settings
-        out: list[tuple[Entity, float]] = []
-        for e in det.entities:
-            if e.label not in _THINGS or e.score < s.min_score:
-                continue
-            c = T_cam_map[:3, :3] @ np.asarray(e.centroid) + T_cam_map[:3, 3]
-            depth = float(c[2])
-            if s.min_range_m <= depth <= s.max_range_m:
-                out.append((e, depth))
-        return out
+        kept = [e for e in det.entities if e.label in _THINGS and e.score >= s.min_score]
+        if not kept:
+            return []
+        c = np.asarray([e.centroid for e in kept], dtype=np.float64)
+        depth = (c @ T_cam_map[2, :3] + T_cam_map[2, 3]).tolist()
+        return [(e, z) for e, z in zip(kept, depth, strict=True) if s.min_range_m <= z <= s.max_range_m]
 
     # ------------------------------------------------------------------------- robot state
 
@@ -929,21 +927,20 @@ class MapCore:
         ]
 
     def _refresh_relations(self, now: int) -> list[MapEvent]:
-        """Recompute the relation set (model ∪ geometry ∪ rooms) from published objects; emit the difference."""
+        """Recompute the relation set (model ∪ geometry ∪ rooms) from published objects; emit the difference.
+
+        The set is a function of the geometric relations, the model evidence's keys and active set, and the
+        published objects' ids and rooms: when none of those changed since the last refresh, neither did it.
+        """
         if not self._relations_dirty:
             return []
         self._relations_dirty = False
         s = self.settings
         objs = [t.published for t in self._tracks.values() if t.published is not None and t.id is not None]
-        ids = {o.id for o in objs}
-        want: dict[RelKey, float] = {}
-        for key in self._evidence.active:
-            if key[0] in ids and key[2] in ids:
-                want[key] = round(self._evidence.evidence.get(key, s.relation_add), 3)
         if self._geometry_dirty:
             self._geometry_dirty = False
             placed = [o for o in objs if o.state != "held"]
-            self._geometry = (
+            geometry = (
                 geometric_relations(
                     [o.id for o in placed],
                     np.asarray([o.position for o in placed], dtype=np.float64),
@@ -954,6 +951,23 @@ class MapCore:
                 if len(placed) >= 2
                 else set()
             )
+            if geometry != self._geometry:
+                self._geometry = geometry
+                self._geometry_generation += 1
+        inputs = (
+            self._geometry_generation,
+            frozenset(self._evidence.evidence),
+            frozenset(self._evidence.active),
+            tuple(sorted((o.id, o.room or "") for o in objs)),
+        )
+        if inputs == self._relation_inputs:
+            return []
+        self._relation_inputs = inputs
+        ids = {o.id for o in objs}
+        want: dict[RelKey, float] = {}
+        for key in self._evidence.active:
+            if key[0] in ids and key[2] in ids:
+                want[key] = round(self._evidence.evidence.get(key, s.relation_add), 3)
         if self._geometry:
             for key in without_pairs(self._geometry, self._evidence.pairs()):
                 if key[0] in ids and key[2] in ids:
@@ -962,9 +976,9 @@ class MapCore:
             if o.room is not None:
                 want[(o.id, IN_ROOM, o.room)] = 1.0
         events: list[MapEvent] = []
-        for key in sorted(set(self._relations) - set(want)):
+        for key in sorted(self._relations.keys() - want.keys()):
             events += self._emit("relation_removed", self._relations.pop(key), now)
-        for key in sorted(set(want) - set(self._relations)):
+        for key in sorted(want.keys() - self._relations.keys()):
             rel = MapRelation(subject=key[0], predicate=key[1], object=key[2], confidence=want[key])
             self._relations[key] = rel
             events += self._emit("relation_added", rel, now)

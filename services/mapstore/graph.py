@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import heapq
 import logging
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -144,10 +144,18 @@ class RelationEvidence:
         self.active: set[RelKey] = set()
 
     def observe(self, seen_pairs: set[tuple[str, str]], reported: Mapping[RelKey, float]) -> None:
+        """One frame: ``seen_pairs`` (subject, object) had both ends observed; ``reported`` the model's scores."""
+        self._observe(lambda s, o: (s, o) in seen_pairs, reported)
+
+    def observe_ids(self, seen_ids: set[str], reported: Mapping[RelKey, float]) -> None:
+        """:meth:`observe` where every ordered pair of distinct ``seen_ids`` was seen (no pair set built)."""
+        self._observe(lambda s, o: s != o and s in seen_ids and o in seen_ids, reported)
+
+    def _observe(self, seen: Callable[[str, str], bool], reported: Mapping[RelKey, float]) -> None:
         a = self.params.alpha
-        for key in set(self.evidence) | set(reported):
+        for key in self.evidence.keys() | reported.keys():
             s, _, o = key
-            if (s, o) not in seen_pairs and key not in reported:
+            if key not in reported and not seen(s, o):
                 continue
             e = self.evidence.get(key, 0.0)
             e = (1.0 - a) * e + a * reported.get(key, 0.0)
