@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "mapstore": ("services.mapstore.service", "particle filters, semantic map, HTTP API"),
     "planner": ("services.planner.service", "LLM task planning and execution"),
     "sim": ("services.robotsim.service", "simulated robot firmware bridge"),
+    "ros-bridge": ("services.rosbridge.service", "a ROS 2 robot (rmw_zenoh or zenoh-bridge-ros2dds) as robot bridge"),
     "demo": ("services.demo", "start the whole stack and run a sample task"),
     "health": ("services.health", "exit 0 when a service's liveliness token is up"),
 }

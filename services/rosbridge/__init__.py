@@ -1,0 +1,1 @@
+"""``timesight ros-bridge``: a ROS 2 robot's camera, depth, intrinsics and tf in; RGBDFrame and RobotState out."""
