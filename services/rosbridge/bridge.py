@@ -125,6 +125,7 @@ class RosBridge:
         try:
             for stream, key in self.keys.items():
                 callback = self._callback(stream)
+                sub: Any
                 if stream == "tf_static":
                     sub = zenoh.ext.declare_advanced_subscriber(
                         bus.session, key, callback, history=zenoh.ext.HistoryConfig(detect_late_publishers=True)
@@ -211,7 +212,7 @@ class RosBridge:
         for b in bad:
             self._drop(topic, b.cause, b.detail)
         for t in good:
-            self.tf.set(t.parent, t.child, t.T_parent_child, t.stamp_ns, static)
+            self.tf.set_transform(t.parent, t.child, t.T_parent_child, t.stamp_ns, static)
 
     def _camera_info(self, payload: bytes) -> None:
         self.camera = camera_from_info(self.decoder.decode(payload, CAMERA_INFO))

@@ -74,7 +74,7 @@ class TransformBuffer:
         self._edges: dict[str, Edge] = {}
         self._lock = threading.Lock()
 
-    def set(self, parent: str, child: str, T_parent_child: F64, stamp_ns: int, static: bool) -> bool:
+    def set_transform(self, parent: str, child: str, T_parent_child: F64, stamp_ns: int, static: bool) -> bool:
         """Store one edge; returns False when it was ignored.
 
         Ignored: a dynamic edge older than the stored one (out of order), or a dynamic edge for a child
@@ -104,7 +104,8 @@ class TransformBuffer:
                 if frame not in known:
                     raise TransformError(f"unknown frame {frame!r} (known: {', '.join(sorted(known)) or 'none yet'})")
             up_source = self._chain(source)  # frame -> (T_frame_source, dynamic stamps on the way)
-            T_anc_target, stamps, frame = np.eye(4), [], target
+            T_anc_target, frame = np.eye(4), target
+            stamps: list[int] = []
             for _ in range(len(self._edges) + 1):
                 if frame in up_source:
                     T_anc_source, source_stamps = up_source[frame]
@@ -121,7 +122,8 @@ class TransformBuffer:
     def _chain(self, frame: str) -> dict[str, tuple[F64, tuple[int, ...]]]:
         """Every ancestor of ``frame`` (itself included) with ``T_ancestor_frame``; caller holds the lock."""
         out: dict[str, tuple[F64, tuple[int, ...]]] = {frame: (np.eye(4), ())}
-        T, stamps = np.eye(4), ()
+        T = np.eye(4)
+        stamps: tuple[int, ...] = ()
         while (edge := self._edges.get(frame)) is not None:
             T = edge.T_parent_child @ T
             stamps = stamps if edge.static else (*stamps, edge.stamp_ns)

@@ -34,10 +34,10 @@ def test_transform_from_ros_matches_scipy_and_refuses_bad_values() -> None:
 
 def buffer() -> TransformBuffer:
     tf = TransformBuffer()
-    tf.set("map", "odom", transform_from_ros(*A), 100, static=False)
-    tf.set("odom", "base_link", transform_from_ros(*B), 100, static=False)
-    tf.set("/base_link", "camera", transform_from_ros(*C), 0, static=True)  # a leading slash is accepted
-    tf.set("base_link", "arm", transform_from_ros((0.2, 0, 0.3), (0, 0, 0, 1)), 0, static=True)
+    tf.set_transform("map", "odom", transform_from_ros(*A), 100, static=False)
+    tf.set_transform("odom", "base_link", transform_from_ros(*B), 100, static=False)
+    tf.set_transform("/base_link", "camera", transform_from_ros(*C), 0, static=True)  # a leading slash is accepted
+    tf.set_transform("base_link", "arm", transform_from_ros((0.2, 0, 0.3), (0, 0, 0, 1)), 0, static=True)
     return tf
 
 
@@ -59,12 +59,12 @@ def test_inverse_and_sibling_lookups() -> None:
 def test_latest_dynamic_edge_wins_and_static_edges_stay() -> None:
     tf = buffer()
     moved = transform_from_ros((3.0, 0, 0), (0, 0, 0, 1))
-    assert tf.set("map", "odom", moved, 200, static=False)
-    assert not tf.set("map", "odom", transform_from_ros(*A), 150, static=False)  # out of order: ignored
+    assert tf.set_transform("map", "odom", moved, 200, static=False)
+    assert not tf.set_transform("map", "odom", transform_from_ros(*A), 150, static=False)  # out of order: ignored
     assert np.allclose(tf.lookup("map", "odom").T, moved)
-    assert not tf.set("base_link", "camera", np.eye(4), 300, static=False)  # a static edge is not overridden
+    assert not tf.set_transform("base_link", "camera", np.eye(4), 300, static=False)  # a static edge is not overridden
     assert np.allclose(tf.lookup("base_link", "camera").T, pose(*C), atol=1e-12)
-    assert tf.set("base_link", "camera", np.eye(4), 0, static=True)  # but a new static one replaces it
+    assert tf.set_transform("base_link", "camera", np.eye(4), 0, static=True)  # but a new static one replaces it
     assert np.allclose(tf.lookup("base_link", "camera").T, np.eye(4))
 
 
@@ -72,10 +72,10 @@ def test_unknown_and_disconnected_frames_raise() -> None:
     tf = buffer()
     with pytest.raises(TransformError, match="unknown frame 'nowhere'"):
         tf.lookup("map", "nowhere")
-    tf.set("world", "other", np.eye(4), 0, static=True)
+    tf.set_transform("world", "other", np.eye(4), 0, static=True)
     with pytest.raises(TransformError, match="not connected"):
         tf.lookup("map", "other")
     with pytest.raises(TransformError, match="none yet"):
         TransformBuffer().lookup("map", "base_link")
     with pytest.raises(ValueError):
-        tf.set("a", "a", np.eye(4), 0, static=True)
+        tf.set_transform("a", "a", np.eye(4), 0, static=True)
