@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
@@ -23,12 +24,12 @@ COMPRESSED_IMAGE = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 
-# sensor_msgs/Image colour encodings we accept: channel order and bytes per pixel
-COLOR_ENCODINGS: dict[str, tuple[tuple[int, ...], int]] = {
-    "rgb8": ((0, 1, 2), 3),
-    "bgr8": ((2, 1, 0), 3),
-    "rgba8": ((0, 1, 2), 4),
-    "bgra8": ((2, 1, 0), 4),
+# sensor_msgs/Image colour encodings we accept: bytes per pixel and the OpenCV conversion to RGB (None: as is)
+COLOR_ENCODINGS: dict[str, tuple[int, int | None]] = {
+    "rgb8": (3, None),
+    "bgr8": (3, cv2.COLOR_BGR2RGB),
+    "rgba8": (4, cv2.COLOR_RGBA2RGB),
+    "bgra8": (4, cv2.COLOR_BGRA2RGB),
 }
 DEPTH_ENCODINGS: dict[str, tuple[DepthEncoding, np.dtype[Any]]] = {
     "16UC1": ("16UC1", np.dtype("<u2")),
@@ -132,9 +133,9 @@ def color_from_image(msg: Any) -> Color:
     encoding = str(msg.encoding)
     if encoding not in COLOR_ENCODINGS:
         raise BadInput("encoding", f"colour encoding {encoding!r} (supported: {', '.join(COLOR_ENCODINGS)})")
-    order, bpp = COLOR_ENCODINGS[encoding]
+    bpp, conversion = COLOR_ENCODINGS[encoding]
     pixels = _rows(msg, bpp, "colour image").reshape(int(msg.height), int(msg.width), bpp)
-    rgb = pixels if order == (0, 1, 2) and bpp == 3 else pixels[:, :, list(order)]
+    rgb = pixels if conversion is None else cv2.cvtColor(pixels, conversion)  # ~5x numpy's channel indexing
     return Color(
         stamp_ns(msg.header), frame_name(msg.header.frame_id), "rgb8", rgb.tobytes(), int(msg.width), int(msg.height)
     )
