@@ -44,7 +44,7 @@ def main(args: argparse.Namespace) -> int:
     try:  # here, not at the top: every timesight command imports this module, and rosbags is an extra
         from services.rosbridge.bridge import RosBridge
     except ModuleNotFoundError as e:
-        if e.name != "rosbags":
+        if (e.name or "").partition(".")[0] != "rosbags":
             raise
         print("timesight ros-bridge: needs rosbags: pip install 'timesight[ros]' (or -e '.[ros]')", file=sys.stderr)
         return 2
