@@ -8,7 +8,9 @@ WORKDIR /app
 
 # Dependencies in their own layer: they change far less often than the code.
 COPY pyproject.toml constraints.txt ./
-RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml','rb'))['project']['dependencies']))" \
+# The runtime dependencies and the `ros` extra (rosbags, for `timesight ros-bridge`), not the dev/train ones.
+RUN python -c "import tomllib; p = tomllib.load(open('pyproject.toml','rb'))['project']; \
+print('\n'.join(p['dependencies'] + p['optional-dependencies']['ros']))" \
         > requirements.txt \
     && pip install -c constraints.txt -r requirements.txt
 

@@ -56,7 +56,7 @@ class CommonSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=Tr
 S = TypeVar("S", bound=CommonSettings)
 
 _COMMON_FIELDS = {f.name for f in msgspec.structs.fields(CommonSettings)}
-SERVICE_SECTIONS = ("ROUTER", "PERCEPTION", "MAPSTORE", "PLANNER", "SIM", "DEMO", "HEALTH")
+SERVICE_SECTIONS = ("ROUTER", "PERCEPTION", "MAPSTORE", "PLANNER", "SIM", "DEMO", "HEALTH", "ROSBRIDGE")
 # Variables of the tooling, not of a service: the config file path and the opt-in real-LLM test (make test-llm).
 NON_SETTINGS_ENV = {"TIMESIGHT_CONFIG", "TIMESIGHT_LLM_URL", "TIMESIGHT_LLM_MODEL"}
 

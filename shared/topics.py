@@ -98,7 +98,7 @@ class Service(_Keyed, Generic[M]):
 
 MAP_QUERY = Service("map", MapSnapshot, "the current map; parameters room=, label=")
 
-SERVICE_NAMES = ("router", "perception", "mapstore", "planner", "sim")
+SERVICE_NAMES = ("router", "perception", "mapstore", "planner", "sim", "rosbridge")
 
 
 def alive_key(robot: str, service: str, prefix: str = DEFAULT_PREFIX) -> str:
