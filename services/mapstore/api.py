@@ -88,19 +88,21 @@ def create_app(
             raise HTTPException(403, "wrong bearer token")
 
     # ---------------------------------------------------------------------------- map
+    # The reads are coroutines: they only take the runner's latest committed snapshot, which never waits for
+    # the mapping thread, so they need no thread-pool hop (one less thread contending for the GIL).
 
     @app.get("/map", responses={**_schema("MapSnapshot"), 200: {
         "content": {"application/json": {"schema": {"$ref": "#/components/schemas/MapSnapshot"}},
                     "text/plain": {"schema": {"type": "string"}}}}})  # fmt: skip
-    def get_map(format: Literal["json", "prompt"] = "json") -> Response:
+    async def get_map(format: Literal["json", "prompt"] = "json") -> Response:
         """The whole map; ``format=prompt`` is the compact text an LLM planner puts in its prompt."""
         cached = runner.cached()
         if format == "prompt":
-            return PlainTextResponse(render_map(cached.snapshot))
+            return PlainTextResponse(await asyncio.to_thread(render_map, cached.snapshot))
         return Response(cached.json, media_type="application/json")
 
     @app.get("/objects", responses=_list_schema("MapObject"))
-    def get_objects(
+    async def get_objects(
         label: str | None = None,
         attribute: Annotated[list[str] | None, Query(description="name:value, e.g. colour:blue")] = None,
         room: str | None = None,
@@ -122,14 +124,14 @@ def create_app(
         return MsgspecJSON(out)
 
     @app.get("/objects/{object_id}", responses={**_schema("MapObject"), 404: {"description": "no such object"}})
-    def get_object(object_id: str) -> Response:
+    async def get_object(object_id: str) -> Response:
         for o in runner.snapshot().objects:
             if o.id == object_id:
                 return MsgspecJSON(o)
         raise HTTPException(404, f"no object {object_id!r} in the map")
 
     @app.get("/rooms", responses=_list_schema("Room"))
-    def get_rooms() -> Response:
+    async def get_rooms() -> Response:
         return MsgspecJSON(runner.snapshot().rooms)
 
     @app.get("/rooms/{a}/path/{b}", responses={**_schema("RoomPath"), 404: {"description": "unknown room or no path"}})
@@ -145,7 +147,9 @@ def create_app(
         return MsgspecJSON(RoomPath(path))
 
     @app.get("/relations", responses=_list_schema("MapRelation"))
-    def get_relations(subject: str | None = None, predicate: str | None = None, object: str | None = None) -> Response:
+    async def get_relations(
+        subject: str | None = None, predicate: str | None = None, object: str | None = None
+    ) -> Response:
         rels: list[MapRelation] = [
             r
             for r in runner.snapshot().relations
@@ -156,7 +160,7 @@ def create_app(
         return MsgspecJSON(rels)
 
     @app.get("/robot", responses={**_schema("RobotPose"), 404: {"description": "no RobotState received yet"}})
-    def get_robot() -> Response:
+    async def get_robot() -> Response:
         state = runner.robot_state
         if state is None:
             raise HTTPException(404, "no RobotState received yet")
@@ -206,7 +210,7 @@ def create_app(
     # ------------------------------------------------------------------------- health
 
     @app.get("/healthz", responses=_schema("Health"))
-    def healthz() -> Response:
+    async def healthz() -> Response:
         return MsgspecJSON(health())
 
     def health() -> Health:
@@ -229,7 +233,7 @@ def create_app(
     def admin_reset() -> Response:
         """Forget every object (bearer token)."""
         runner.reset()
-        return healthz()
+        return MsgspecJSON(health())
 
     @app.post("/admin/world", dependencies=[Depends(require_admin)], responses=_schema("Health"))
     def admin_world(world: Annotated[str, Query(min_length=1, description="shipped world name or file")]) -> Response:
@@ -241,7 +245,7 @@ def create_app(
         except (ValueError, FileNotFoundError) as e:
             raise HTTPException(422, f"cannot load world {world!r}: {e}") from e
         runner.reset(rooms)
-        return healthz()
+        return MsgspecJSON(health())
 
     @app.delete("/objects/{object_id}", dependencies=[Depends(require_admin)], responses=_list_schema("MapEvent"))
     def delete_object(object_id: str) -> Response:
