@@ -25,7 +25,15 @@ from services.mapstore.association import (
     project_points,
     rles_to_grid,
 )
-from services.mapstore.dynamics import VisibilityParams, coarse_depth, expected_visibility, probability, update_logodds
+from services.mapstore.dynamics import (
+    VisibilityParams,
+    apparent_fraction,
+    coarse_depth,
+    expected_visibility,
+    miss_weight,
+    probability,
+    update_logodds,
+)
 from services.mapstore.graph import (
     IN_ROOM,
     EvidenceParams,
@@ -79,6 +87,8 @@ class _Track:
     hits: int = 1
     tentative_misses: int = 0
     miss_streak: int = 0  # consecutive frames expected visible but not detected
+    miss_at_ns: int = -1  # sensor stamp of the last miss counted against existence (-1: none yet)
+    miss_cam: F64 | None = None  # camera position (map frame) at that miss
     colours: dict[str, float] = field(default_factory=dict)
     agreed: bool = False  # the last measurement agreed with the filter (a tentative track confirms only then)
     held_from: list[float] | None = None
@@ -106,6 +116,8 @@ class _TrackState(msgspec.Struct, frozen=True):
     held_from_room: str | None
     published: MapObject | None
     agreed: bool = False
+    miss_at_ns: int = -1
+    miss_cam: list[float] | None = None
 
 
 class _Grave(msgspec.Struct, frozen=True):
@@ -320,12 +332,19 @@ class MapCore:
                 det.camera, T_cam_map, self._bank.mean[slots], pts, valid, ext, depth, grid, self._vis
             )
             hit = np.asarray([t.key in matched_track for t in live], dtype=bool)
+            counted = self._counted_misses(live, vis.visible & ~hit, T_map_cam[:3, 3], now)
+            weight = np.ones(len(live))
+            if counted.any():
+                depth_c = self._bank.mean[slots] @ T_cam_map[2, :3] + T_cam_map[2, 3]
+                weight = miss_weight(
+                    apparent_fraction(det.camera, depth_c, ext), s.min_apparent_fraction, s.miss_full_apparent_fraction
+                )
             lo = update_logodds(
                 np.asarray([t.logodds for t in live]),
                 hit,
-                vis.visible,
+                counted,
                 s.logodds_hit,
-                s.logodds_miss,
+                s.logodds_miss * weight,
                 s.logodds_max,
             )
             for k, t in enumerate(live):
@@ -385,6 +404,26 @@ class MapCore:
             self._relations_dirty = True
         events += self._refresh_relations(now)
         return events
+
+    def _counted_misses(self, live: list[_Track], missed: NDArray[np.bool_], cam: F64, now: int) -> NDArray[np.bool_]:
+        """Which visible misses count against existence: every one of a tentative track (a spurious detection
+        goes fast), but for an object at most one per ``miss_interval_s`` of sensor time, unless the camera moved
+        ``miss_viewpoint_m`` or turned ``miss_viewpoint_deg`` around the object since the last counted one."""
+        s = self.settings
+        out = np.zeros(len(live), dtype=bool)
+        cos_min = math.cos(math.radians(s.miss_viewpoint_deg))
+        for k in np.flatnonzero(missed):
+            t = live[int(k)]
+            if t.id is not None and t.miss_cam is not None and now - t.miss_at_ns < s.miss_interval_s * 1e9:
+                here = self._bank.mean[t.slot]
+                a, b = cam - here, t.miss_cam - here
+                na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+                same_place = float(np.linalg.norm(cam - t.miss_cam)) < s.miss_viewpoint_m
+                if same_place and (na < 1e-6 or nb < 1e-6 or float(a @ b) >= cos_min * na * nb):
+                    continue  # the same view moments later: the detector's failure repeating
+            out[k] = True
+            t.miss_at_ns, t.miss_cam = now, cam.copy()
+        return out
 
     def _near_view(self, tracks: list[_Track], det: Detections, T_cam_map: F64) -> NDArray[np.bool_]:
         """Tracks whose centroid projects within 1.5 image sizes of the image, in front and within range."""
@@ -515,6 +554,8 @@ class MapCore:
                     held_from_room=t.held_from_room,
                     published=t.published,
                     agreed=t.agreed,
+                    miss_at_ns=t.miss_at_ns,
+                    miss_cam=None if t.miss_cam is None else t.miss_cam.tolist(),
                 )
             )
         state = _CoreState(
@@ -577,6 +618,8 @@ class MapCore:
                 held_from_room=ts.held_from_room,
                 published=ts.published,
                 agreed=ts.agreed,
+                miss_at_ns=ts.miss_at_ns,
+                miss_cam=None if ts.miss_cam is None else np.asarray(ts.miss_cam, dtype=np.float64),
             )
         core._evidence.evidence = {(s, p, o): v for s, p, o, v in state.evidence}
         core._evidence.active = {(s, p, o) for s, p, o in state.active}
@@ -683,7 +726,8 @@ class MapCore:
         """A tentative track becomes an object, or is recognised as one that moved here.
 
         It is a moved object when a same-label object is ``missing``, or was expected visible and missed in
-        the last ``move_min_misses`` frames, or was removed within the window.
+        the last ``move_min_misses`` frames, or was removed within the window, and their colours agree
+        (:func:`_same_colour`).
         """
         s = self.settings
         window_ns = s.moved_window_s * 1e9
@@ -691,8 +735,11 @@ class MapCore:
         best: _Track | None = None
         best_d = np.inf
         movable = t.label not in s.static_labels  # a second shelf is another shelf, not the first one moved
+        colour = _colour(t)
         for o in self._tracks.values() if movable else ():
             if o.id is None or o.label != t.label or o.state == "held" or o.key == t.key:
+                continue
+            if not _same_colour(_colour(o), colour):
                 continue
             if o.state != "missing" and o.miss_streak < s.move_min_misses:
                 continue
@@ -701,7 +748,14 @@ class MapCore:
                 best, best_d = o, d
         if best is not None:
             return self._take_over(best, t, now)
-        graves = [g for g in self._graveyard if g.obj.label == t.label and now - g.removed_ns <= window_ns and movable]
+        graves = [
+            g
+            for g in self._graveyard
+            if g.obj.label == t.label
+            and now - g.removed_ns <= window_ns
+            and movable
+            and _same_colour(g.obj.attributes.get("colour"), colour)
+        ]
         if graves:
             g = min(graves, key=lambda g: float(np.linalg.norm(np.asarray(g.obj.position) - here)))
             self._graveyard.remove(g)
@@ -751,12 +805,14 @@ class MapCore:
         return events
 
     def _merge_moved(self, old: _Track, now: int) -> list[MapEvent]:
-        """``old`` is being missed where it should be seen: a same-label object first seen after ``old`` was last
-        seen (within the window) is ``old``, moved. ``old`` keeps its id; the newer one is removed."""
+        """``old`` is being missed where it should be seen: a same-label object of an agreeing colour first seen
+        after ``old`` was last seen (within the window) is ``old``, moved. ``old`` keeps its id; the newer one is
+        removed."""
         if old.label in self.settings.static_labels:
             return []
         window_ns = self.settings.moved_window_s * 1e9
         here = self._bank.mean[old.slot]
+        colour = _colour(old)
         cands = [
             t
             for t in self._tracks.values()
@@ -766,6 +822,7 @@ class MapCore:
             and t.state == "present"
             and t.first_seen_ns >= old.last_seen_ns
             and now - t.first_seen_ns <= window_ns
+            and _same_colour(_colour(t), colour)
         ]
         if not cands:
             return []
@@ -991,6 +1048,12 @@ def _colour(t: _Track) -> str | None:
         return None
     best = max(t.colours.values())
     return min(c for c, v in t.colours.items() if v == best)
+
+
+def _same_colour(a: str | None, b: str | None) -> bool:
+    """Re-identification needs attribute agreement: two colours with evidence must be the same; an object
+    whose colour was never seen agrees with any."""
+    return a is None or b is None or a == b
 
 
 def replay(events: Sequence[MapEvent]) -> tuple[dict[str, MapObject], dict[RelKey, MapRelation]]:

@@ -95,9 +95,26 @@ def expected_visibility(
     return Visibility(in_view=in_view, visible=visible, occluded=in_view & ~visible)
 
 
-def update_logodds(logodds: F64, hit: B, miss: B, hit_step: float, miss_step: float, max_logodds: float) -> F64:
-    """Existence log-odds after one frame: +hit_step where detected, −miss_step where visible but missed."""
+def update_logodds(logodds: F64, hit: B, miss: B, hit_step: float, miss_step: float | F64, max_logodds: float) -> F64:
+    """Existence log-odds after one frame: +hit_step where detected, −miss_step (scalar or per track) where a
+    counted miss."""
     out: F64 = np.minimum(logodds + hit_step * hit - miss_step * (miss & ~hit), max_logodds)
+    return out
+
+
+def apparent_fraction(camera: CameraInfo, depth_m: F64, extent_max_m: F64) -> F64:
+    """Largest extent (m) as a share of the image width at camera depth ``depth_m`` (m); 0 behind the camera."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out: F64 = np.where(depth_m > 1e-6, camera.fx * extent_max_m / (camera.width * depth_m), 0.0)
+    return out
+
+
+def miss_weight(apparent: F64, min_fraction: float, full_fraction: float) -> F64:
+    """Weight of a miss, 0..1: the expected detection probability relative to a large object, rising linearly
+    from ``min_fraction`` of apparent size (never expected seen) to ``full_fraction`` (seen as well as any)."""
+    if full_fraction <= min_fraction:
+        return np.ones_like(apparent)
+    out: F64 = np.clip((apparent - min_fraction) / (full_fraction - min_fraction), 0.0, 1.0)
     return out
 
 

@@ -67,6 +67,13 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     occlusion_margin_m: NonNegFloat = 0.05  # surface point behind observed depth by more → occluded
     min_unoccluded_fraction: Fraction = 0.5  # of projected surface points, to count as visible
     min_apparent_fraction: Fraction = 0.05  # largest extent under this share of the image width: not expected seen
+    # Negative evidence from a detector with weak, correlated recall (docs/TRACKING.md, "Misses"): frames
+    # from one viewpoint moments apart fail together, so they count as one miss, not one per frame.
+    miss_interval_s: NonNegFloat = 1.0  # a confirmed object loses at most one miss per this much sensor time ...
+    miss_viewpoint_m: PositiveFloat = 0.3  # ... unless the camera moved this far since its last counted miss
+    miss_viewpoint_deg: PositiveFloat = 15.0  # ... or sees it from a direction this different (at the object)
+    miss_full_apparent_fraction: Fraction = 0.08  # a miss weighs logodds_miss from this apparent size (largest
+    # extent / image width) up, linearly less down to min_apparent_fraction: small objects are missed more
     moved_window_s: PositiveFloat = 120.0  # a same-label track (re)appearing within this is a move
     static_labels: list[str] = msgspec.field(default_factory=lambda: list(FURNITURE_CLASSES))  # never "moved"
     move_min_misses: PositiveInt = 1  # visible misses of the old object that, with a newer same-label one, make a move

@@ -20,6 +20,7 @@ CUP = Box("cup", "cup", (1.7, 2.1, 0.85), (0.08, 0.08, 0.1), "white")
 EYE = (0.4, 0.8, 1.5)
 AT = (2.0, 2.0, 0.7)
 STEP_NS = 200_000_000
+SECOND_NS = 1_000_000_000
 
 
 class Scene:
@@ -30,12 +31,19 @@ class Scene:
         self.rng = np.random.default_rng(seed)
         self.renderer = Renderer()
         self.k = 0
+        self.stamp_ns = 0
         self.events: list[MapEvent] = []
 
-    def frame(self, boxes: Sequence[Box], relations: Sequence[tuple[str, str, str, float]] = ()) -> list[MapEvent]:
+    def frame(
+        self, boxes: Sequence[Box], relations: Sequence[tuple[str, str, str, float]] = (), step_ns: int = STEP_NS
+    ) -> list[MapEvent]:
+        """One frame ``step_ns`` of sensor time after the previous one (misses closer than
+        ``miss_interval_s`` from the same view count once)."""
         sway = 0.15 * np.sin(0.7 * self.k)
         T = look_at([EYE[0], EYE[1] + sway, EYE[2]], AT)
-        det = self.renderer.render(boxes, T, self.rng, seq=self.k, stamp_ns=self.k * STEP_NS, relations=relations)
+        if self.k:
+            self.stamp_ns += step_ns
+        det = self.renderer.render(boxes, T, self.rng, seq=self.k, stamp_ns=self.stamp_ns, relations=relations)
         return self.feed(det)
 
     def feed(self, det: Detections) -> list[MapEvent]:
@@ -46,8 +54,9 @@ class Scene:
 
     def state(self, xy: tuple[float, float], yaw: float, holding: str | None) -> list[MapEvent]:
         T = make_transform(rot_z(yaw), [xy[0], xy[1], 0.0])
+        self.stamp_ns += STEP_NS
         ev = self.core.apply_state(
-            RobotState(robot="r1", stamp_ns=self.k * STEP_NS, T_map_base=pose_to_list(T), holding=holding)
+            RobotState(robot="r1", stamp_ns=self.stamp_ns, T_map_base=pose_to_list(T), holding=holding)
         )
         self.k += 1
         self.events += ev
@@ -108,7 +117,9 @@ def test_vanished_object_is_removed_but_an_occluded_one_is_kept(rooms: list[Room
     person = Box("person", None, (1.3, 1.75, 0.9), (0.3, 0.3, 1.8))  # between the camera and the cup only
     removed_at = None
     for k in range(25):
-        ev = sc.frame([TABLE, CUP, person])  # the bottle is gone; the cup is hidden behind the person
+        # the bottle is gone; the cup is hidden behind the person. A frame a second: every miss of the bottle
+        # is evidence (frames moments apart from one view would count as one miss per miss_interval_s)
+        ev = sc.frame([TABLE, CUP, person], step_ns=SECOND_NS)
         if removed_at is None and any(e.kind == "object_removed" and e.payload.id == "bottle-1" for e in ev):  # type: ignore[union-attr]
             removed_at = k
     assert removed_at is not None and removed_at <= 10
@@ -240,8 +251,8 @@ def test_a_removed_object_seen_again_elsewhere_comes_back_under_its_id(rooms: li
     for _ in range(5):
         sc.frame([TABLE, BOTTLE, CUP])
     old = sc.obj("bottle")
-    for _ in range(12):  # a person took it away: its place is seen empty until it is removed
-        sc.frame([TABLE, CUP])
+    for _ in range(12):  # a person took it away: its place is seen empty, once a second, until it is removed
+        sc.frame([TABLE, CUP], step_ns=SECOND_NS)
     assert "bottle" not in [o.label for o in sc.core.snapshot().objects]
     back = replace(BOTTLE, centre=(1.6, 1.75, 0.9))  # ... and put it back somewhere else on the table
     for _ in range(3):
@@ -252,3 +263,135 @@ def test_a_removed_object_seen_again_elsewhere_comes_back_under_its_id(rooms: li
     kinds = [e.kind for e in sc.events if isinstance(e.payload, type(b)) and e.payload.id == old.id]
     assert "object_removed" in kinds and kinds[-1] in ("object_moved", "object_updated")
     assert "object_moved" in kinds[kinds.index("object_removed") :]
+
+
+# ----------------------------------------------------------------------------- weak, intermittent recall
+
+HZ10_NS = 100_000_000
+
+
+class StillCamera:
+    """Frames at 10 Hz from one camera pose (or explicit poses), stamped in sensor time."""
+
+    def __init__(self, core: MapCore, seed: int) -> None:
+        self.core = core
+        self.rng = np.random.default_rng(seed)
+        self.renderer = Renderer()
+        self.k = 0
+        self.events: list[MapEvent] = []
+
+    def frame(self, boxes: Sequence[Box], eye: Sequence[float] = EYE, step_ns: int = HZ10_NS) -> list[MapEvent]:
+        det = self.renderer.render(boxes, look_at(eye, AT), self.rng, seq=self.k, stamp_ns=self.k * step_ns)
+        self.k += 1
+        ev = self.core.apply_detections(det)
+        self.events += ev
+        return ev
+
+    def ids(self, label: str) -> dict[str, str]:
+        return {o.id: o.state for o in self.core.snapshot().objects if o.label == label}
+
+
+def still(rooms: list[Room], seed: int, **kw: object) -> StillCamera:
+    return StillCamera(MapCore(rooms, CoreSettings(**kw), np.random.default_rng(seed)), seed)  # type: ignore[arg-type]
+
+
+def test_an_object_missed_for_30_frames_from_a_still_camera_stays_present(rooms: list[Room], seed: int) -> None:
+    sc = still(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP])
+    assert sc.ids("bottle") == {"bottle-1": "present"}
+    for _ in range(30):  # 3 s at 10 Hz: the detector keeps missing the bottle in the same view
+        sc.frame([TABLE, CUP])
+    assert sc.ids("bottle") == {"bottle-1": "present"}
+
+
+def test_misses_over_several_seconds_from_a_still_camera_remove_it(rooms: list[Room], seed: int) -> None:
+    sc = still(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP])
+    removed_at = None
+    for k in range(150):  # 15 s
+        ev = sc.frame([TABLE, CUP])
+        if any(e.kind == "object_removed" and e.payload.id == "bottle-1" for e in ev):  # type: ignore[union-attr]
+            removed_at = k
+            break
+    # one counted miss a second: missing after 6 and removed after 8 of them (the weight of a miss falls
+    # with the apparent size; this bottle is 7 % of the image width)
+    assert removed_at is not None and 50 <= removed_at <= 130, removed_at
+    assert sc.ids("bottle") == {}
+
+
+def test_misses_from_changing_viewpoints_remove_it_within_seconds(rooms: list[Room], seed: int) -> None:
+    sc = still(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP])
+    removed_at = None
+    for k in range(40):  # the robot walks along the kitchen: a new viewpoint every frame
+        eye = (EYE[0], EYE[1] - 0.5 + 0.35 * (k % 6), EYE[2])
+        ev = sc.frame([TABLE, CUP], eye=eye)
+        if any(e.kind == "object_removed" and e.payload.id == "bottle-1" for e in ev):  # type: ignore[union-attr]
+            removed_at = k
+            break
+    assert removed_at is not None and removed_at <= 20, removed_at
+
+
+def test_a_red_bottle_elsewhere_does_not_take_over_a_missing_blue_bottle(rooms: list[Room], seed: int) -> None:
+    sc = still(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP])
+    red = Box("red", "bottle", (1.6, 1.75, 0.9), (0.07, 0.07, 0.2), "red")
+    for _ in range(6):  # the blue bottle is missed where it stands; a red one is seen elsewhere
+        sc.frame([TABLE, red, CUP])
+    ids = sc.ids("bottle")
+    assert set(ids) == {"bottle-1", "bottle-2"}, ids
+    b2 = next(o for o in sc.core.snapshot().objects if o.id == "bottle-2")
+    assert b2.attributes == {"colour": "red"} and np.linalg.norm(np.asarray(b2.position) - red.centre) < 0.05
+    assert not any(e.kind == "object_moved" for e in sc.events)
+
+
+def test_a_blue_bottle_elsewhere_takes_over_the_missing_blue_bottle(rooms: list[Room], seed: int) -> None:
+    sc = still(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP])
+    blue = replace(BOTTLE, centre=(1.6, 1.75, 0.9))
+    for _ in range(6):
+        sc.frame([TABLE, blue, CUP])
+    b = [o for o in sc.core.snapshot().objects if o.label == "bottle"]
+    assert [o.id for o in b] == ["bottle-1"] and np.linalg.norm(np.asarray(b[0].position) - blue.centre) < 0.05
+    assert any(e.kind == "object_moved" and e.payload.id == "bottle-1" for e in sc.events)  # type: ignore[union-attr]
+
+
+def test_a_removed_blue_bottle_comes_back_only_as_a_blue_bottle(rooms: list[Room], seed: int) -> None:
+    sc = Scene(MapCore(rooms, CoreSettings(), np.random.default_rng(seed)), seed)
+    for _ in range(5):
+        sc.frame([TABLE, BOTTLE, CUP])
+    for _ in range(12):  # taken away: its place seen empty, once a second, until it is removed
+        sc.frame([TABLE, CUP], step_ns=SECOND_NS)
+    assert "bottle" not in [o.label for o in sc.core.snapshot().objects]
+    red = Box("red", "bottle", (1.6, 1.75, 0.9), (0.07, 0.07, 0.2), "red")
+    for _ in range(3):
+        sc.frame([TABLE, red, CUP])
+    assert [o.id for o in sc.core.snapshot().objects if o.label == "bottle"] == ["bottle-2"]  # not a resurrection
+    blue = replace(BOTTLE, centre=(2.5, 2.2, 0.9))
+    for _ in range(3):
+        sc.frame([TABLE, red, blue, CUP])
+    assert sorted(o.id for o in sc.core.snapshot().objects if o.label == "bottle") == ["bottle-1", "bottle-2"]
+    back = next(o for o in sc.core.snapshot().objects if o.id == "bottle-1")
+    assert back.attributes == {"colour": "blue"} and np.linalg.norm(np.asarray(back.position) - blue.centre) < 0.05
+
+
+def test_a_red_bottle_seen_first_does_not_absorb_the_blue_one_when_its_place_is_seen_empty(
+    rooms: list[Room], seed: int
+) -> None:
+    sc = still(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP])
+    person = Box("person", None, (1.3, 1.4, 0.9), (0.3, 0.3, 1.8))  # hides the blue bottle only
+    red = Box("red", "bottle", (1.5, 2.3, 0.9), (0.07, 0.07, 0.2), "red")
+    for _ in range(4):  # while the blue one is hidden, a red one appears: a second bottle
+        sc.frame([TABLE, person, red, CUP])
+    assert sc.ids("bottle") == {"bottle-1": "present", "bottle-2": "present"}
+    for _ in range(4):  # the person leaves and the blue one's place is seen empty: it did not become the red one
+        sc.frame([TABLE, red, CUP])
+    assert set(sc.ids("bottle")) == {"bottle-1", "bottle-2"}
+    assert not any(e.kind in ("object_moved", "object_removed") for e in sc.events)

@@ -6,10 +6,18 @@ import numpy as np
 import pytest
 
 from services.mapstore.association import Grid
-from services.mapstore.dynamics import VisibilityParams, coarse_depth, expected_visibility, probability, update_logodds
+from services.mapstore.dynamics import (
+    VisibilityParams,
+    apparent_fraction,
+    coarse_depth,
+    expected_visibility,
+    miss_weight,
+    probability,
+    update_logodds,
+)
 from services.mapstore.synthetic import Box, Renderer, look_at
 from shared.geometry import invert, pose_from_list
-from shared.messages import Room
+from shared.messages import CameraInfo, Room
 
 PARAMS = VisibilityParams(
     min_range_m=0.2, max_range_m=6.0, image_margin_px=8.0, occlusion_margin_m=0.05, min_unoccluded_fraction=0.5
@@ -136,3 +144,13 @@ def test_an_object_too_small_in_the_image_is_not_expected_to_be_seen(rng: np.ran
     strict = dataclasses.replace(PARAMS, min_apparent_fraction=0.10)
     v = _visibility([], [0.0, 0.0, 1.0], rng, TARGET.centre, strict)
     assert not v.in_view[0] and not v.visible[0]
+
+
+def test_a_miss_weighs_less_the_smaller_the_object_looks() -> None:
+    cam = CameraInfo(width=640, height=480, fx=640.0, fy=640.0, cx=319.5, cy=239.5)
+    # a 0.2 m bottle at 1, 2, 3 m and behind the camera; full weight from 8 %, none under 5 % of the width
+    a = apparent_fraction(cam, np.array([1.0, 2.0, 3.0, -1.0]), np.full(4, 0.2))
+    np.testing.assert_allclose(a, [0.2, 0.1, 0.2 / 3, 0.0])
+    w = miss_weight(a, 0.05, 0.08)
+    np.testing.assert_allclose(w, [1.0, 1.0, (0.2 / 3 - 0.05) / 0.03, 0.0])
+    np.testing.assert_array_equal(miss_weight(a, 0.05, 0.05), np.ones(4))  # disabled
