@@ -102,6 +102,7 @@ class Executor:
         self._watch: _Watch | None = None
         self._approached: dict[str, list[float]] = {}
         self._avoid: dict[str, list[Point2]] = {}  # target id -> base positions that failed for it (this task)
+        self._started_map_ns: dict[str, int] = {}  # task id -> map time of its first step (objects seen later are new)
         self._holding: str | None = None  # map id of the object in the gripper, as last known
         self._state_seq = 0  # RobotStates received
         self._holding_seq = -1  # _state_seq when _holding was last set by a step's effect
@@ -231,6 +232,9 @@ class Executor:
             if failure.reason == "cancelled" and (self.book.get(task.id) or task).cancel_requested:
                 self.book.transition(task.id, "cancelled", "cancelled while a goal was running")
                 return
+            if task.searching and failure.reason != "cancelled":
+                self._skip_place(task.id, step, failure.reason)
+                continue  # one place out of reach (or gone from the map) does not end the search
             if not self._replan(task.id, failure):
                 return
 
@@ -240,6 +244,7 @@ class Executor:
             view = self._view()
         except MapUnavailable as e:
             return self._fail_step(task, step, Failure("map_unavailable", str(e), step.to_step(), None, now))
+        self._started_map_ns.setdefault(task.id, view.now_ns)
         if task.searching and step.target not in view.objects and step.target in self.landmarks:
             view = _with_object(view, self.landmarks[step.target])
         state = self.robot_state()
@@ -466,7 +471,7 @@ class Executor:
             avoid=avoid,
             map_prompt=self._prompt(),
             tracked=_tracked(task),
-            relax_place=lost,
+            new_since_ns=self._started_map_ns.get(task_id) if lost else None,
         )
         outcome = self.planner.plan(request)
         if outcome.status == "ok" and outcome.plan is not None:
@@ -592,12 +597,21 @@ class Executor:
             answers=tuple(task.answers),
             map_prompt=self._prompt(),
             tracked=_tracked(task),
-            relax_place=True,
+            new_since_ns=self._started_map_ns.get(task_id),
         )
         outcome = self.planner.plan(request)
         if outcome.status == "ok" and outcome.plan is not None:
             self.book.log(task_id, "log", "search: the map now holds a match; planning the task again")
             self.book.add_plan(task_id, outcome.plan.steps)
+
+    def _skip_place(self, task_id: str, step: StepRecord, reason: str) -> None:
+        def skip(t: TaskRecord) -> str:
+            for s in t.current_steps():
+                if s.target == step.target and s.status == "pending":
+                    s.status = "skipped"
+            return f"search: skipping {step.target} ({reason})"
+
+        self.book.update(task_id, skip)
 
     def _search_failed(self, task: TaskRecord) -> None:
         looked = [s.target for s in task.current_steps() if s.skill == "LOOK_AT" and s.status == "succeeded"]

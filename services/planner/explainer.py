@@ -78,8 +78,8 @@ class RulesExplainer:
         self, failure: Failure, view: MapView, history: Sequence[MapEvent], objects: list[str]
     ) -> tuple[str, str, Hint] | None:
         """A move or disappearance of an involved object explains most failures by itself."""
-        if failure.reason in ("cancelled", "invalid_goal"):
-            return None
+        if failure.reason in ("cancelled", "invalid_goal", "no_approach", "user_unknown"):
+            return None  # the robot's own answer (or the geometry) explains these; a move would not
         for event in reversed(history):
             if not isinstance(event.payload, MapObject) or event.payload.id not in objects:
                 continue

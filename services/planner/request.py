@@ -23,10 +23,11 @@ class PlanRequest:
     answers: tuple[str, ...] = ()  # the user's replies to the task's clarification questions, oldest first
     map_prompt: str | None = None  # the mapstore's own prompt text (GET /map?format=prompt), when it has one
     # When replanning: the object the task was acting on (the same physical object even after it moved,
-    # so "the blue bottle from the kitchen" stays that bottle), and whether a place in the instruction
-    # ("from the kitchen") may be dropped because the object was seen to leave it.
+    # so "the blue bottle from the kitchen" stays that bottle, even if its colour reads differently now);
+    # and, once it left its place, the map time from which a newly seen object of its kind may be it
+    # (the place in the instruction, "from the kitchen", is then dropped for such objects only).
     tracked: str | None = None
-    relax_place: bool = False
+    new_since_ns: int | None = None
 
     @property
     def start_room(self) -> str | None:

@@ -14,6 +14,7 @@ from services.planner.grounding import (
     Referent,
     ground,
     ground_support,
+    matches,
     no_match_message,
     parse_referent,
 )
@@ -209,8 +210,7 @@ class RulesBackend:
         if (
             tracked in view.objects
             and view.objects[tracked].state != "missing"
-            and ref.label is not None
-            and _fits(ref, tracked, view)
+            and view.objects[tracked].label == ref.label
         ):
             obj = view.objects[tracked]  # the object this task acts on, wherever it is now
         else:
@@ -226,14 +226,17 @@ class RulesBackend:
         except AmbiguityError:
             raise
         except GroundingError:
-            if not request.relax_place or (ref.room is None and ref.support is None and ref.near is None):
+            since = request.new_since_ns
+            if since is None or (ref.room is None and ref.support is None and ref.near is None):
                 raise
-        # the object left the place the instruction names: any object of its kind, nearest first
-        anywhere = replace(ref, room=None, support=None, near=None, definite=False)
-        obj = ground(anywhere, view, request.robot_xy, request.answers)
-        if obj.state == "missing":
-            raise GroundingError(f"{no_match_message(ref, view)}; the only {obj.label} like it is missing")
-        return obj
+        # The object left the place the instruction names: one of its kind that the map first saw after
+        # that may be it (one it knew before is another object), nearest first.
+        anywhere = replace(ref, room=None, support=None, near=None)
+        new = [o for o in matches(anywhere, view) if o.state != "missing" and o.first_seen_ns >= since]
+        if not new:
+            raise GroundingError(f"{no_match_message(ref, view)}, and no such object has appeared since it was lost")
+        xy = request.robot_xy
+        return min(new, key=lambda o: (0.0 if xy is None else math.dist(o.position[:2], xy), o.id))
 
     def _pick(self, obj: str, state: _State, view: MapView) -> None:
         if state.holding == obj:

@@ -42,8 +42,9 @@ class Geometry:
 class SkillPlanner:
     """Computes goals from the latest map at dispatch time, so a refreshed belief is used.
 
-    ``static_boxes`` are extra (M, 4) ``[xmin, ymin, xmax, ymax]`` obstacles the map may not
-    hold (furniture from a world file).
+    ``static_boxes`` are (M, 4) ``[xmin, ymin, xmax, ymax]`` furniture footprints from a world file.
+    When given they are the obstacles approach poses keep clear of; the map's own furniture is used
+    only without them (a detector's furniture boxes can be far too large and wall off free floor).
     """
 
     def __init__(self, geometry: Geometry, static_boxes: F64 | None = None) -> None:
@@ -113,14 +114,15 @@ class SkillPlanner:
         return view.user_xy
 
     def _boxes(self, view: MapView, exclude: str | None = None) -> F64:
+        if len(self.static_boxes):
+            return self.static_boxes
         rows = [
             [f.position[0] - f.extent[0] / 2, f.position[1] - f.extent[1] / 2,
              f.position[0] + f.extent[0] / 2, f.position[1] + f.extent[1] / 2]
             for f in view.furniture()
             if f.id != exclude
         ]  # fmt: skip
-        mapped = np.asarray(rows, dtype=np.float64).reshape(-1, 4)
-        return np.concatenate([mapped, self.static_boxes]) if len(self.static_boxes) else mapped
+        return np.asarray(rows, dtype=np.float64).reshape(-1, 4)
 
     def _polygon(self, view: MapView, room: str | None) -> list[list[float]] | None:
         return view.rooms[room].polygon if room in view.rooms else None

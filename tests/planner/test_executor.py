@@ -296,7 +296,9 @@ def test_a_vanished_target_is_searched_for_from_its_last_room_and_found_elsewher
         assert first_place in ("table-1", "counter-1"), task.current_steps()  # its last room first
         # while the robot looks, the bottle turns up on the living-room shelf under a new id
         now = world["maps"].get()
-        found = msgspec.structs.replace(bottle, id="bottle-9", position=[8.7, 2.4, 1.12], room="living")
+        found = msgspec.structs.replace(  # first seen now: new to the map since the task started
+            bottle, id="bottle-9", position=[8.7, 2.4, 1.12], room="living", first_seen_ns=now.stamp_ns
+        )
         world["maps"].set(msgspec.structs.replace(now, revision=now.revision + 1, objects=[*now.objects, found]))
         task = planner.wait(task_id, ended)
         assert task.state == "succeeded", task
@@ -309,24 +311,28 @@ def test_a_vanished_target_is_searched_for_from_its_last_room_and_found_elsewher
 
 
 def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict) -> None:  # type: ignore[type-arg]
-    robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
+    # the first GOTO is held (then cancelled); the search's first GOTO finds no path: that place is skipped
+    robot = ScriptedRobot(world["robot_bus"], hold={"navigate"}, fail={"navigate": ["no_path"]})
     planner = Planner(world["router"], world["maps"].url, world["db"])
     planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=2)
     events = world["robot_bus"].publisher(MAP_EVENTS)
     try:
         task_id = planner.submit("bring me the blue bottle")
-        robot.wait_goals(1)
+        first = robot.wait_goals(1)[0]
         old = world["maps"].get()
         bottle = next(o for o in old.objects if o.id == "bottle-1")
         world["maps"].set(_without(old, "bottle-1"))
         events.put(MapEvent(revision=old.revision + 1, kind="object_removed", payload=bottle, stamp_ns=old.stamp_ns))
-        robot.release()
+        deadline = time.monotonic() + 10
+        while first.goal_id not in robot.cancels and time.monotonic() < deadline:
+            time.sleep(0.05)  # the held GOTO is cancelled, not failed by the scripted no_path
         task = planner.wait(task_id, ended)
         assert task.state == "failed", task
         assert task.explanations[-1].reason == "not_found"
-        assert "table-1" in task.explanations[-1].text and "counter-1" in task.explanations[-1].text
+        assert "1 places (counter-1)" in task.explanations[-1].text, task.explanations[-1]
         assert task.error is not None and "not found" in task.error
-        assert [g.action for g in robot.goals].count("look_at") == 2
+        assert [g.action for g in robot.goals].count("look_at") == 1
+        assert any("search: skipping table-1 (no_path)" in e.message for e in planner.book.events(task_id))
     finally:
         planner.close()
         robot.close()

@@ -60,18 +60,34 @@ def test_the_tracked_object_stays_the_referent_after_it_moved_rooms() -> None:
     assert plan.steps[1].skill == "PICK" and plan.steps[1].target == "bottle-1"
 
 
-def test_a_lost_target_may_be_replaced_by_any_present_match_when_the_place_is_relaxed() -> None:
+def test_a_lost_target_may_be_replaced_only_by_a_match_first_seen_since_the_task_started() -> None:
     snap = snapshot("apartment")
-    red = next(o for o in snap.objects if o.id == "bottle-2")
+    red = next(o for o in snap.objects if o.id == "bottle-2")  # living room; the instruction says kitchen
     view = MapView(msgspec.structs.replace(snap, objects=[o for o in snap.objects if o.id != "bottle-1"]))
     instruction = "bring me the red bottle from the kitchen"
     with pytest.raises(GroundingError):
         RulesBackend().propose(PlanRequest(instruction, view), [])
-    plan = RulesBackend().propose(PlanRequest(instruction, view, relax_place=True), [])
+    # known before the task started: another bottle, not the one that left the kitchen
+    with pytest.raises(GroundingError, match="no such object has appeared"):
+        RulesBackend().propose(PlanRequest(instruction, view, new_since_ns=red.first_seen_ns + 1), [])
+    plan = RulesBackend().propose(PlanRequest(instruction, view, new_since_ns=red.first_seen_ns), [])
     assert plan.steps[1].target == red.id
     missing = msgspec.structs.replace(red, state="missing")
-    gone = MapView(
-        msgspec.structs.replace(snap, objects=[missing if o.id == red.id else o for o in snap.objects if o.id != "x"])
+    gone = MapView(msgspec.structs.replace(snap, objects=[missing if o.id == red.id else o for o in snap.objects]))
+    with pytest.raises(GroundingError):
+        RulesBackend().propose(PlanRequest(instruction, gone, new_since_ns=0), [])
+
+
+def test_the_tracked_object_is_kept_even_when_its_colour_reads_differently() -> None:
+    snap = snapshot("apartment")
+    objects = [
+        msgspec.structs.replace(o, attributes={"colour": "purple"}, room="living", position=[8.7, 2.4, 1.12])
+        if o.id == "bottle-1"
+        else o
+        for o in snap.objects
+    ]
+    view = MapView(msgspec.structs.replace(snap, objects=objects, relations=[]))
+    plan = RulesBackend().propose(
+        PlanRequest("bring me the blue bottle from the kitchen", view, tracked="bottle-1"), []
     )
-    with pytest.raises(GroundingError, match="missing"):
-        RulesBackend().propose(PlanRequest(instruction, gone, relax_place=True), [])
+    assert plan.steps[1].target == "bottle-1"
