@@ -8,7 +8,9 @@ of a room with 100 objects at 10 Hz (fresh stamps) and, at the same time, runs c
 against GET /map, GET /objects?label=... and, as the baseline in the same run, GET /healthz (the
 cheapest route: what FastAPI + uvicorn + the network cost alone). Detections -> MapEvent latency is the
 arrival time of each MapEvent minus the stamp of the frame that caused it (both on this host's clock).
-The journal's cost per revision is measured in-process on a real SQLite file.
+The journal's cost per revision is measured in-process on a real SQLite file: ``journal_ms_per_revision``
+is a batch with the core state (written with structural events and every 200 revisions / 5 s),
+``journal_events_only_ms`` a batch of events alone (the steady stream of object updates in between).
 """
 
 from __future__ import annotations
