@@ -377,7 +377,12 @@ class MapCore:
                 t.state = "missing"
                 events += self._publish(t, now)
                 events += self._merge_moved(t, now)
-            elif t.state == "present" and t.miss_streak >= s.move_min_misses and t.key not in matched_track:
+            elif (
+                t.state == "present"
+                and t.miss_streak >= s.move_min_misses
+                and now - t.miss_at_ns <= s.move_recent_s * 1e9
+                and t.key not in matched_track
+            ):
                 events += self._merge_moved(t, now)
             elif t.state == "missing" and t.key in matched_track and p >= s.missing_below:
                 t.state = "present"
@@ -730,6 +735,9 @@ class MapCore:
         (:func:`_same_colour`).
         """
         s = self.settings
+        known = self._coinciding(t)
+        if known is not None and (known.label == t.label or known.hits >= t.hits):
+            return self._absorb(known, t, now)
         window_ns = s.moved_window_s * 1e9
         here = self._bank.mean[t.slot]
         best: _Track | None = None
@@ -741,8 +749,10 @@ class MapCore:
                 continue
             if not _same_colour(_colour(o), colour):
                 continue
-            if o.state != "missing" and o.miss_streak < s.move_min_misses:
-                continue
+            if o.state != "missing" and (
+                o.miss_streak < s.move_min_misses or now - o.miss_at_ns > s.move_recent_s * 1e9
+            ):
+                continue  # still present and not just looked for in vain: the new one is another object
             d = float(np.linalg.norm(self._bank.mean[o.slot] - here))
             if d < best_d:
                 best, best_d = o, d
@@ -772,6 +782,41 @@ class MapCore:
         t.id = f"{t.label}-{n}"
         t.state = "present"
         return self._publish(t, now)
+
+    def _coinciding(self, t: _Track) -> _Track | None:
+        """A confirmed object whose box overlaps tentative ``t``'s by ``duplicate_iou`` (3D IoU of the
+        axis-aligned boxes): the same label first, then the one seen most."""
+        lo, hi = self._bank.mean[t.slot] - t.extent / 2, self._bank.mean[t.slot] + t.extent / 2
+        vol = float(np.prod(t.extent))
+        best: tuple[bool, int] | None = None
+        out: _Track | None = None
+        for o in self._tracks.values():
+            if o.id is None or o.key == t.key or o.state == "held":
+                continue
+            c = self._bank.mean[o.slot]
+            inter = np.clip(np.minimum(hi, c + o.extent / 2) - np.maximum(lo, c - o.extent / 2), 0.0, None)
+            both = float(np.prod(inter))
+            union = vol + float(np.prod(o.extent)) - both
+            if union <= 0 or both / union < self.settings.duplicate_iou:
+                continue
+            rank = (o.label == t.label, o.hits)
+            if best is None or rank > best:
+                best, out = rank, o
+        return out
+
+    def _absorb(self, known: _Track, t: _Track, now: int) -> list[MapEvent]:
+        """``t`` is ``known`` seen again as a second track (a split mask, a missed association) or under
+        another class (a mug read as a bottle): ``known`` keeps its id and gets the sighting, ``t`` goes."""
+        known.hits += t.hits if known.label == t.label else 0
+        known.last_seen_ns = max(known.last_seen_ns, t.last_seen_ns)
+        self._drop(t)
+        log.debug("a new %s coincides with %s: the same object", t.label, known.id)
+        if known.label == t.label and known.state == "missing":
+            known.state = "present"
+            known.miss_streak = 0
+            known.logodds = max(known.logodds, self.settings.logodds_init)
+            return self._publish(known, now)
+        return []
 
     def _take_over(self, old: _Track, new: _Track, now: int) -> list[MapEvent]:
         """``old`` (missing, same label) moved to where ``new`` is: ``old`` keeps its id and takes ``new``'s filter."""

@@ -76,6 +76,8 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     # extent / image width) up, linearly less down to min_apparent_fraction: small objects are missed more
     moved_window_s: PositiveFloat = 120.0  # a same-label track (re)appearing within this is a move
     static_labels: list[str] = msgspec.field(default_factory=lambda: list(FURNITURE_CLASSES))  # never "moved"
+    move_recent_s: PositiveFloat = 5.0  # ... and a present old object's last counted miss is at most this old
+    duplicate_iou: Fraction = 0.25  # a new track whose box overlaps a known object's this much is that object
     move_min_misses: PositiveInt = 1  # visible misses of the old object that, with a newer same-label one, make a move
     move_event_min_m: PositiveFloat = 0.1  # position jump reported as object_moved instead of updated
     # --- publishing

@@ -395,3 +395,46 @@ def test_a_red_bottle_seen_first_does_not_absorb_the_blue_one_when_its_place_is_
         sc.frame([TABLE, red, CUP])
     assert set(sc.ids("bottle")) == {"bottle-1", "bottle-2"}
     assert not any(e.kind in ("object_moved", "object_removed") for e in sc.events)
+
+
+def test_a_second_track_on_the_same_bottle_is_absorbed_not_a_second_bottle(rooms: list[Room], seed: int) -> None:
+    sc = still(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP])
+    upper = replace(BOTTLE, id="upper", centre=(2.2, 2.0, 0.98))  # the same bottle, its top segmented apart
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, upper, CUP])
+    assert sc.ids("bottle") == {"bottle-1": "present"}
+    two = replace(BOTTLE, id="two", centre=(2.2, 2.25, 0.9))  # a real second bottle 25 cm away
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, two, CUP])
+    assert set(sc.ids("bottle")) == {"bottle-1", "bottle-2"}
+
+
+def test_an_object_read_as_another_class_does_not_become_a_second_object(rooms: list[Room], seed: int) -> None:
+    sc = still(rooms, seed)
+    for _ in range(8):
+        sc.frame([TABLE, BOTTLE, CUP])
+    as_mug = replace(BOTTLE, id="as_mug", label="mug")
+    for k in range(8):  # the detector now and then calls the bottle a mug
+        sc.frame([TABLE, as_mug if k % 2 else BOTTLE, CUP])
+    labels = sorted(o.label for o in sc.core.snapshot().objects)
+    assert labels == ["bottle", "cup", "table"], labels
+
+
+def test_a_present_object_missed_long_ago_is_not_taken_over_by_a_new_one_elsewhere(
+    rooms: list[Room], seed: int
+) -> None:
+    sc = still(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP])
+    sc.frame([TABLE, CUP])  # one miss where it stands
+    screen = Box("screen", None, (1.3, 1.4, 1.2), (0.12, 0.12, 0.2))  # then hidden (no hit, no miss) ...
+    for _ in range(60):  # ... for 6 s
+        sc.frame([TABLE, BOTTLE, CUP, screen])
+    assert sc.ids("bottle") == {"bottle-1": "present"}
+    far = replace(BOTTLE, id="far", centre=(1.6, 1.75, 0.9))
+    for _ in range(6):  # a second blue bottle appears: that old miss does not make it a move
+        sc.frame([TABLE, BOTTLE, far, CUP, screen])
+    assert set(sc.ids("bottle")) == {"bottle-1", "bottle-2"}
+    assert not any(e.kind == "object_moved" for e in sc.events)
