@@ -784,8 +784,11 @@ class MapCore:
         return self._publish(t, now)
 
     def _coinciding(self, t: _Track) -> _Track | None:
-        """A confirmed object whose box overlaps tentative ``t``'s by ``duplicate_iou`` (3D IoU of the
-        axis-aligned boxes): the same label first, then the one seen most."""
+        """A confirmed object that tentative ``t`` is part of or coincides with (axis-aligned boxes): of the
+        same label when they share ``duplicate_overlap`` of the smaller box (a bottle's cap segmented apart),
+        of another label at a 3D IoU of ``misread_iou`` (an apple in a bowl is not the bowl misread); the same
+        label first, then the one seen most."""
+        s = self.settings
         lo, hi = self._bank.mean[t.slot] - t.extent / 2, self._bank.mean[t.slot] + t.extent / 2
         vol = float(np.prod(t.extent))
         best: tuple[bool, int] | None = None
@@ -796,8 +799,11 @@ class MapCore:
             c = self._bank.mean[o.slot]
             inter = np.clip(np.minimum(hi, c + o.extent / 2) - np.maximum(lo, c - o.extent / 2), 0.0, None)
             both = float(np.prod(inter))
-            union = vol + float(np.prod(o.extent)) - both
-            if union <= 0 or both / union < self.settings.duplicate_iou:
+            other = float(np.prod(o.extent))
+            if o.label == t.label:
+                if both < s.duplicate_overlap * min(vol, other) or both <= 0:
+                    continue
+            elif both < s.misread_iou * (vol + other - both) or both <= 0:
                 continue
             rank = (o.label == t.label, o.hits)
             if best is None or rank > best:

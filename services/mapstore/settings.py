@@ -77,7 +77,8 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     moved_window_s: PositiveFloat = 120.0  # a same-label track (re)appearing within this is a move
     static_labels: list[str] = msgspec.field(default_factory=lambda: list(FURNITURE_CLASSES))  # never "moved"
     move_recent_s: PositiveFloat = 5.0  # ... and a present old object's last counted miss is at most this old
-    duplicate_iou: Fraction = 0.25  # a new track whose box overlaps a known object's this much is that object
+    duplicate_overlap: Fraction = 0.3  # a new track sharing this share of the smaller box with a same-label object
+    misread_iou: Fraction = 0.4  # ... or this 3D IoU with an object of another label, is that object
     move_min_misses: PositiveInt = 1  # visible misses of the old object that, with a newer same-label one, make a move
     move_event_min_m: PositiveFloat = 0.1  # position jump reported as object_moved instead of updated
     # --- publishing
