@@ -48,6 +48,7 @@ class ExecutorConfig:
     look_settle_s: float = 2.0  # after LOOK_AT, how long to wait for the map to update the object
     history_len: int = 2000  # map events kept for the explainer
     search_places: int = 8  # support surfaces a search for a lost target looks at (0: never search)
+    map_wait_s: float = 30.0  # how long a step waits for an unreachable map (a mapstore restarting) before failing
 
 
 class _Stopped(Exception):
@@ -632,7 +633,19 @@ class Executor:
 
     # ----------------------------------------------------------------------- helpers
     def _view(self) -> MapView:
-        return MapView(self.map_source.snapshot(), self.user_xy)
+        """The current map; while the map store does not answer (restarting), retry for ``map_wait_s``."""
+        deadline = time.monotonic() + self.config.map_wait_s
+        warned = False
+        while True:
+            try:
+                return MapView(self.map_source.snapshot(), self.user_xy)
+            except MapUnavailable as e:
+                if time.monotonic() >= deadline or self._stop.is_set():
+                    raise
+                if not warned:
+                    log.warning("map unavailable (%s); retrying for up to %.0f s", e, self.config.map_wait_s)
+                    warned = True
+                self._stop.wait(1.0)
 
     def _prompt(self) -> str | None:
         try:

@@ -109,6 +109,7 @@ def build_core(settings: PlannerSettings, map_source: Any, robot: Any) -> Planne
         result_grace_s=settings.result_grace_s,
         look_settle_s=settings.look_settle_s,
         search_places=settings.search_places,
+        map_wait_s=settings.map_wait_s,
     )
     landmarks = [o for o in map_from_world(world, 0).objects if is_furniture(o)] if world is not None else []
     executor = Executor(book, planner, skills, explainer, map_source, robot, user_xy, config, landmarks=landmarks)
