@@ -872,7 +872,7 @@ class MapCore:
             and t.label == old.label
             and t.state == "present"
             and t.first_seen_ns >= old.last_seen_ns
-            and now - t.first_seen_ns <= window_ns
+            and now - t.first_seen_ns <= min(window_ns, self.settings.move_recent_s * 1e9)
             and _same_colour(_colour(t), colour)
         ]
         if not cands:

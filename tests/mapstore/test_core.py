@@ -438,3 +438,18 @@ def test_a_present_object_missed_long_ago_is_not_taken_over_by_a_new_one_elsewhe
         sc.frame([TABLE, BOTTLE, far, CUP, screen])
     assert set(sc.ids("bottle")) == {"bottle-1", "bottle-2"}
     assert not any(e.kind == "object_moved" for e in sc.events)
+
+
+def test_a_missed_object_is_not_merged_into_one_known_for_a_while_elsewhere(rooms: list[Room], seed: int) -> None:
+    sc = still(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP])
+    screen = Box("screen", None, (1.3, 1.4, 1.2), (0.12, 0.12, 0.2))
+    far = replace(BOTTLE, id="far", centre=(1.6, 1.75, 0.9))
+    for _ in range(70):  # bottle-1 hidden; a second blue bottle seen for 7 s (as in another room)
+        sc.frame([TABLE, BOTTLE, far, CUP, screen])
+    assert set(sc.ids("bottle")) == {"bottle-1", "bottle-2"}
+    for _ in range(20):  # bottle-1's place is seen empty: bottle-2, known for 7 s, is another bottle
+        sc.frame([TABLE, far, CUP])
+    assert "bottle-2" in sc.ids("bottle")
+    assert not any(e.kind == "object_moved" for e in sc.events)
