@@ -3,8 +3,10 @@
 Starts a router, the simulated robot (``--world``), perception with the shipped model, the mapstore and
 the planner; waits for every liveliness token; drives the robot to look at each table, counter, shelf
 and desk so the map fills up; then hands ``--instruction`` to the planner and follows it (steps,
-replans, explanations) to the end. Exits 0 when the task succeeds, 1 with the explanation otherwise.
-Ctrl-C stops every child process; none is left behind.
+replans, explanations) to the end. As the robot sets off, a person moves the target along its table
+or shelf (``--no-move`` to leave it; ``--scenario busy`` for people moving things all along), so the
+map has to notice and the planner to replan. Exits 0 when the task succeeds, 1 with the explanation
+otherwise. Ctrl-C stops every child process; none is left behind.
 """
 
 from __future__ import annotations
@@ -20,7 +22,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import httpx
+import numpy as np
 
+from services.robotsim.bridge import SIM_CONTROL
 from services.supervisor import Supervisor, free_port, wait_for_port
 from shared.bus import Bus, Inbox
 from shared.config import CommonSettings, ZenohSettings
@@ -30,6 +34,7 @@ from shared.topics import ACTION_GOAL, ACTION_RESULT
 from shared.world import World, load_world
 
 SERVICES = ("sim", "perception", "mapstore", "planner")
+SCENARIOS = Path(__file__).resolve().parent / "robotsim" / "scenarios"
 SURVEYED = ("table", "counter", "shelf", "desk", "cabinet")
 log = logging.getLogger("timesight.demo")
 
@@ -45,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--status-only", action="store_true", help="start the stack and report, without a task")
     parser.add_argument("--timeout", type=float, default=90.0, help="seconds to wait for the services")
     parser.add_argument("--task-timeout", type=float, default=600.0, help="seconds to let the task run")
+    parser.add_argument("--no-move", action="store_true", help="nobody moves the target while the task runs")
+    parser.add_argument(
+        "--scenario", help="people in the simulator: calm, busy, moving_target (services/robotsim/scenarios/)"
+    )
 
 
 @dataclass(frozen=True)
@@ -88,6 +97,7 @@ class Robot:
     """Sends ActionGoals and waits for their results (the demo's own little action client)."""
 
     def __init__(self, bus: Bus) -> None:
+        self.bus = bus
         self.goals = bus.publisher(ACTION_GOAL)
         self.results: Inbox[ActionResult] = bus.inbox(ACTION_RESULT)
 
@@ -116,7 +126,8 @@ def main(args: argparse.Namespace) -> int:
         sup.start("router", ["router", "--listen", endpoint])
         if not wait_for_port(port, 30):
             return fail(f"the router did not start; see {log_dir / 'router.log'}")
-        sup.start("sim", ["sim", *common, "--world", args.world, "--seed", str(args.seed),
+        scenario = ["--config", str(SCENARIOS / f"{args.scenario}.toml")] if args.scenario else []
+        sup.start("sim", ["sim", *common, *scenario, "--world", args.world, "--seed", str(args.seed),
                           "--time-scale", str(args.time_scale)])  # fmt: skip
         sup.start("perception", ["perception", *common])
         sup.start("mapstore", ["mapstore", *common, "--world", args.world, "--port", str(map_port),
@@ -164,10 +175,63 @@ def run_demo(args: argparse.Namespace, world: World, robot: Robot, map_url: str,
     if r.status_code != 202:
         return fail(f"the planner refused the instruction ({r.status_code}): {r.text}")
     task_id = r.json()["id"]
-    return follow(http, planner_url, task_id, args.task_timeout, stop)
+    person = None if args.no_move else Person(robot.bus, world, http, map_url)
+    return follow(http, planner_url, task_id, args.task_timeout, stop, person)
 
 
-def follow(http: httpx.Client, planner_url: str, task_id: str, timeout_s: float, stop: object) -> int:
+class Person:
+    """Someone who moves the task's target along its table or shelf just as the robot sets off."""
+
+    def __init__(self, bus: Bus, world: World, http: httpx.Client, map_url: str) -> None:
+        self.bus, self.world, self.http, self.map_url = bus, world, http, map_url
+        self.done = False
+
+    def act(self, task: dict[str, object]) -> None:
+        steps = task["steps"]
+        if self.done or not isinstance(steps, list) or not any(s["status"] == "active" for s in steps):
+            return
+        self.done = True
+        pick = next((s for s in steps if s["skill"] == "PICK"), None)
+        if pick is None:
+            return
+        mapped = self.http.get(f"{self.map_url}/objects/{pick['target']}")
+        if mapped.status_code != 200:
+            return
+        obj = mapped.json()
+        truth = self.bus.query(SIM_CONTROL, {"op": "truth"}, timeout_s=10)
+        near = [o for o in truth.objects if o.label == obj["label"] and not o.held]
+        if not near:
+            return
+        target = min(near, key=lambda o: math.dist(o.position[:2], obj["position"][:2]))
+        spot = self._spot(target.position)
+        if spot is None:
+            return
+        self.bus.query(SIM_CONTROL, {"op": "move", "id": target.id, "x": f"{spot[0]:.3f}", "y": f"{spot[1]:.3f}",
+                                     "z": f"{spot[2]:.3f}"}, timeout_s=10)  # fmt: skip
+        say(f"    (a person moves the {obj['label']} {math.dist(spot[:2], target.position[:2]):.2f} m along its "
+            f"{self.world.furniture_by_id()[spot[3]].label})")  # fmt: skip
+
+    def _spot(self, position: list[float]) -> tuple[float, float, float, str] | None:
+        """The free point of the object's own support farthest from it (at most 0.5 m, 8 cm in from the edge)."""
+        xy = np.asarray(position[:2])
+        under = [s for s in self.world.supports() if bool(s.contains(xy)) and abs(s.centre[2] - position[2]) < 0.3]
+        if not under:
+            return None
+        sup = min(under, key=lambda s: abs(s.centre[2] - position[2]))
+        u, v = np.meshgrid(np.linspace(-sup.half[0] + 0.08, sup.half[0] - 0.08, 15),
+                           np.linspace(-sup.half[1] + 0.08, sup.half[1] - 0.08, 7))  # fmt: skip
+        cand = sup.to_map(np.stack([u.ravel(), v.ravel()], -1))
+        d = np.linalg.norm(cand - xy, axis=1)
+        ok = d <= 0.5
+        if not ok.any():
+            return None
+        k = int(np.argmax(np.where(ok, d, -1.0)))
+        return float(cand[k, 0]), float(cand[k, 1]), float(sup.centre[2]), sup.furniture
+
+
+def follow(
+    http: httpx.Client, planner_url: str, task_id: str, timeout_s: float, stop: object, person: Person | None = None
+) -> int:
     """Print the task's progress until it ends; 0 when it succeeded."""
     seen_steps: set[tuple[int, int, str]] = set()
     explained = 0
@@ -175,6 +239,8 @@ def follow(http: httpx.Client, planner_url: str, task_id: str, timeout_s: float,
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and not stop.is_set():  # type: ignore[attr-defined]
         task = http.get(f"{planner_url}/tasks/{task_id}").json()
+        if person is not None:
+            person.act(task)
         if task["state"] != state:
             state = task["state"]
             say(f"  task {state}" + (f" (plan {task['plans']})" if task.get("plans", 1) > 1 else ""))
