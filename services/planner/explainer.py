@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
@@ -88,11 +89,16 @@ class RulesExplainer:
             if event.kind == "object_moved" and event.from_position is not None and obj.state != "held":
                 src = view.place_phrase(event.from_position, event.from_room)
                 dst = view.place_phrase(obj.position, obj.room)
-                return (
-                    f"The {name} was moved from {src} to {dst} {_ago(view, event.stamp_ns)}.",
-                    f"Replan with its new position on {dst}.",
-                    "replan",
-                )
+                ago = _ago(view, event.stamp_ns)
+                if src == dst:
+                    shift = math.dist(event.from_position[:2], obj.position[:2])
+                    return (
+                        f"The {name} was moved {shift:.2f} m along {dst} {ago}.",
+                        "Replan with its new position.",
+                        "replan",
+                    )
+                return (f"The {name} was moved from {src} to {dst} {ago}.", f"Replan with its new position on {dst}.",
+                        "replan")  # fmt: skip
             if event.kind == "object_removed" or (event.kind == "object_updated" and obj.state == "missing"):
                 where = view.place_phrase(obj.position, obj.room)
                 return (

@@ -62,6 +62,16 @@ def test_a_move_in_the_history_explains_a_failed_pick_with_from_and_to_places() 
     assert e.hint == "replan" and e.objects == ["bottle-1"]
 
 
+def test_a_move_along_the_same_support_says_how_far() -> None:
+    v = view("apartment")
+    bottle = v.objects["bottle-1"]
+    moved = msgspec.structs.replace(bottle, position=[bottle.position[0] + 0.3, *bottle.position[1:]])
+    event = MapEvent(revision=101, kind="object_moved", payload=moved, stamp_ns=v.now_ns,
+                     from_position=bottle.position, from_room="kitchen")  # fmt: skip
+    e = RulesExplainer().explain(failure("target_moved"), v, [event], None)
+    assert e.text == "The blue bottle was moved 0.30 m along the kitchen table 0 s ago.", e.text
+
+
 def test_a_removed_object_suggests_looking_for_another() -> None:
     v = view("apartment")
     event = MapEvent(revision=101, kind="object_removed", payload=v.objects["bottle-1"], stamp_ns=v.now_ns)
