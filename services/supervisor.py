@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -17,10 +18,27 @@ from typing import IO
 log = logging.getLogger("timesight.supervisor")
 
 
-def free_port(host: str = "127.0.0.1") -> int:
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
+# Ports handed out for services to bind later come from below Linux's ephemeral range (32768-60999): a
+# port the kernel picked for ``bind(0)`` is the kind every Zenoh peer listening on ``tcp/...:0`` also gets,
+# and one of them could take it before the service binds (seen as "address already in use").
+_PORTS = random.Random()
+_GIVEN: set[int] = set()  # never hand out the same port twice in one process
+
+
+def free_port(host: str = "127.0.0.1", low: int = 20000, high: int = 32000) -> int:
+    """A TCP port on ``host`` that is free now, outside the ephemeral range."""
+    for _ in range(200):
+        port = _PORTS.randrange(low, high)
+        if port in _GIVEN:
+            continue
+        with socket.socket() as s:
+            try:
+                s.bind((host, port))
+            except OSError:
+                continue
+            _GIVEN.add(port)
+            return port
+    raise OSError(f"no free port in {low}-{high} on {host}")
 
 
 def wait_for_port(port: int, timeout_s: float, host: str = "127.0.0.1") -> bool:

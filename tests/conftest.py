@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from services.supervisor import free_port as supervisor_free_port
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -27,9 +29,8 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A free loopback port outside the ephemeral range (see services.supervisor.free_port)."""
+    return supervisor_free_port()
 
 
 def wait_for_port(port: int, timeout_s: float = 10.0) -> None:
