@@ -2,10 +2,11 @@
 
 When a task's target vanished (or was not where the map said) and no object in the map fits the
 instruction any more, the executor runs a *search plan*: GOTO + LOOK_AT of the support surfaces
-(tables, counters, shelves, desks, cabinets), those of the room the object was last believed in
-first, then the other rooms, each group nearest first. After every LOOK_AT it tries to plan the
-instruction again; the search ends as soon as the map holds a matching object, or when every place
-has been looked at (the task then fails and says where it looked).
+(tables, counters, shelves, desks, cabinets: the world file's when the planner has one, else the
+map's), those of the room the object was last believed in first, then the other rooms, each group
+nearest first. After every LOOK_AT it tries to plan the instruction again; the search ends as soon
+as the map holds a matching object, or when every place has been looked at (the task then fails and
+says where it looked).
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ from services.planner.skills import Step
 from shared.messages import MapObject
 
 SEARCHED_LABELS = frozenset({"table", "counter", "shelf", "desk", "cabinet"})  # where people put things
-SAME_PLACE_M = 0.5  # a map furniture item this close to a landmark of the same label is that landmark
 
 
 def search_places(
@@ -28,12 +28,13 @@ def search_places(
     last_room: str | None,
     limit: int,
 ) -> list[MapObject]:
-    """Up to ``limit`` support surfaces to look at: the map's own furniture and the known ``landmarks``
-    (furniture of the world file, when the planner has one) without duplicates; ``last_room`` first."""
-    places = [f for f in view.furniture() if f.label in SEARCHED_LABELS]
-    for lm in landmarks:
-        if lm.label in SEARCHED_LABELS and not any(_same(lm, f) for f in places):
-            places.append(lm)
+    """Up to ``limit`` support surfaces to look at, ``last_room`` first: the known ``landmarks``
+    (furniture of the world file, when the planner has one), else the map's own furniture (a weak
+    detector's furniture includes shelves that are not there, and each would cost a look)."""
+    if any(lm.label in SEARCHED_LABELS for lm in landmarks):
+        places = [lm for lm in landmarks if lm.label in SEARCHED_LABELS]
+    else:
+        places = [f for f in view.furniture() if f.label in SEARCHED_LABELS]
     origin = last_xy
 
     def order(f: MapObject) -> tuple[int, float, str]:
@@ -50,7 +51,3 @@ def search_steps(places: Iterable[MapObject]) -> list[Step]:
     for f in places:
         steps += [Step(skill="GOTO", target=f.id), Step(skill="LOOK_AT", target=f.id)]
     return steps
-
-
-def _same(a: MapObject, b: MapObject) -> bool:
-    return a.id == b.id or (a.label == b.label and math.dist(a.position[:2], b.position[:2]) <= SAME_PLACE_M)

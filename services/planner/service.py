@@ -15,14 +15,13 @@ from services.planner.clients import HttpMapClient, ZenohRobotLink
 from services.planner.executor import Executor, ExecutorConfig
 from services.planner.explainer import Explainer, RulesExplainer
 from services.planner.llm import ChatClient, LLMExplainer, OpenAIBackend
-from services.planner.mapview import is_furniture
 from services.planner.planning import Backend, TaskPlanner, Uncertainty
 from services.planner.rules import RulesBackend
 from services.planner.settings import BackendKind, PlannerSettings
 from services.planner.skill_planner import Geometry, SkillPlanner
 from services.planner.store import TaskStore
 from services.planner.tasks import TaskBook
-from services.planner.worldmap import furniture_boxes, map_from_world
+from services.planner.worldmap import furniture_boxes, landmarks
 from services.planner.worldmap import user_xy as world_user_xy
 from services.runtime import add_common_arguments, run_service, settings_from_args
 from shared.bus import Bus
@@ -111,8 +110,8 @@ def build_core(settings: PlannerSettings, map_source: Any, robot: Any) -> Planne
         search_places=settings.search_places,
         map_wait_s=settings.map_wait_s,
     )
-    landmarks = [o for o in map_from_world(world, 0).objects if is_furniture(o)] if world is not None else []
-    executor = Executor(book, planner, skills, explainer, map_source, robot, user_xy, config, landmarks=landmarks)
+    visit = landmarks(world) if world is not None else []
+    executor = Executor(book, planner, skills, explainer, map_source, robot, user_xy, config, landmarks=visit)
     return PlannerCore(book, executor, planner, map_source, user_xy, settings.token)
 
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import msgspec
 import numpy as np
 
 from services.planner.approach import F64
@@ -78,3 +79,17 @@ def _object(
         observations=1,
         attributes={"colour": colour},
     )
+
+
+LOOK_HEIGHT_M = 1.0  # a search looks at a support's top surface, at most this high (shelves: their middle)
+
+
+def landmarks(world: World) -> list[MapObject]:
+    """The world's furniture as map objects for a search to visit, each positioned where a look should
+    aim: the top surface (capped at ``LOOK_HEIGHT_M``) above the footprint's centre."""
+    out = []
+    furniture = map_from_world(world, 0).objects[: len(world.furniture)]  # furniture comes first
+    for obj, f in zip(furniture, world.furniture, strict=True):
+        top = max((sup.centre[2] for sup in f.supports()), default=f.size[2])
+        out.append(msgspec.structs.replace(obj, position=[obj.position[0], obj.position[1], min(top, LOOK_HEIGHT_M)]))
+    return out

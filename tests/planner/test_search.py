@@ -26,20 +26,14 @@ def test_places_start_in_the_last_room_nearest_first_then_the_rest() -> None:
     assert len(search_places(view, [], None, None, limit=3)) == 3
 
 
-def test_world_landmarks_fill_in_furniture_the_map_has_not_seen_without_duplicates() -> None:
+def test_with_world_landmarks_only_they_are_searched_not_the_maps_furniture() -> None:
     world_map = map_from_world(load_world("apartment"), 0)
     landmarks = [o for o in world_map.objects if o.label in ("table", "counter", "shelf", "desk", "cabinet")]
-    by_id = {o.id: o for o in landmarks}
-    seen = [  # the map's own estimates of two kitchen pieces, 10 cm off, under the map's ids
-        msgspec.structs.replace(by_id[src], id=dst, position=[by_id[src].position[0] + 0.1, *by_id[src].position[1:]])
-        for src, dst in (("kitchen_table", "table-1"), ("kitchen_counter", "counter-1"))
-    ]
-    view = MapView(msgspec.structs.replace(world_map, objects=seen, relations=[]))
+    view = MapView(snapshot("apartment"))  # its own tables and shelves (ids table-1, shelf-1, ...)
     places = search_places(view, landmarks, (2.3, 1.5), "kitchen", limit=20)
     ids = [p.id for p in places]
-    assert ids[:3] == ["table-1", "kitchen_shelf", "counter-1"]  # the kitchen, nearest first, the map's own ids
-    assert "kitchen_table" not in ids and "kitchen_counter" not in ids
-    assert len(ids) == len(landmarks)  # every other landmark once
+    assert ids[:3] == ["kitchen_table", "kitchen_shelf", "kitchen_counter"]  # the kitchen, nearest first
+    assert sorted(ids) == sorted(lm.id for lm in landmarks)
 
 
 def _moved_bottle_view() -> MapView:
