@@ -387,6 +387,10 @@ class MapCore:
             elif t.state == "missing" and t.key in matched_track and p >= s.missing_below:
                 t.state = "present"
                 events += self._publish(t, now)
+        for tk in sorted(touched):
+            t = self._tracks.get(tk)
+            if t is not None and t.id is not None and t.state != "held":
+                events += self._merge_duplicate(t, now)
         confirmed = [self._tracks[tk] for tk in sorted(touched) if tk in self._tracks and self._tracks[tk].id]
         for t, changed in zip(confirmed, self._changed_many(confirmed), strict=True):
             if changed:
@@ -400,6 +404,8 @@ class MapCore:
             a, b = entity_track.get(r.subject), entity_track.get(r.object)
             if a is None or b is None or a.id is None or b.id is None or a.id == b.id:
                 continue
+            if a.key not in self._tracks or b.key not in self._tracks:
+                continue  # merged into another object this frame
             key = (a.id, r.predicate, b.id)
             reported[key] = max(reported.get(key, 0.0), r.score)
         seen_ids = {t.id for t in entity_track.values() if t.id is not None and t.key in self._tracks}
@@ -783,7 +789,7 @@ class MapCore:
         t.state = "present"
         return self._publish(t, now)
 
-    def _coinciding(self, t: _Track) -> _Track | None:
+    def _coinciding(self, t: _Track, same_label_only: bool = False) -> _Track | None:
         """A confirmed object that tentative ``t`` is part of or coincides with (axis-aligned boxes): of the
         same label when they share ``duplicate_overlap`` of the smaller box (a bottle's cap segmented apart),
         of another label at a 3D IoU of ``misread_iou`` (an apple in a bowl is not the bowl misread); the same
@@ -794,7 +800,7 @@ class MapCore:
         best: tuple[bool, int] | None = None
         out: _Track | None = None
         for o in self._tracks.values():
-            if o.id is None or o.key == t.key or o.state == "held":
+            if o.id is None or o.key == t.key or o.state == "held" or (same_label_only and o.label != t.label):
                 continue
             c = self._bank.mean[o.slot]
             inter = np.clip(np.minimum(hi, c + o.extent / 2) - np.maximum(lo, c - o.extent / 2), 0.0, None)
@@ -809,6 +815,29 @@ class MapCore:
             if best is None or rank > best:
                 best, out = rank, o
         return out
+
+    def _merge_duplicate(self, t: _Track, now: int) -> list[MapEvent]:
+        """Two confirmed objects of ``t``'s label whose boxes came to coincide (their filters converged on
+        the same thing) are one: the one first seen keeps its id, the other is removed."""
+        other = self._coinciding(t, same_label_only=True)
+        if other is None:
+            return []
+        keep, gone = (other, t) if other.first_seen_ns <= t.first_seen_ns else (t, other)
+        events: list[MapEvent] = []
+        if gone.published is not None:
+            events += self._emit("object_removed", gone.published, now)
+        if gone.id is not None and keep.id is not None:
+            self._evidence.rename(gone.id, keep.id)
+        keep.hits += gone.hits
+        keep.last_seen_ns = max(keep.last_seen_ns, gone.last_seen_ns)
+        log.info("%s and %s are one %s: keeping %s", keep.id, gone.id, keep.label, keep.id)
+        self._drop(gone)
+        if keep.state == "missing":
+            keep.state = "present"
+            keep.logodds = max(keep.logodds, self.settings.logodds_init)
+            events += self._publish(keep, now)
+        self._relations_dirty = True
+        return events
 
     def _absorb(self, known: _Track, t: _Track, now: int) -> list[MapEvent]:
         """``t`` is ``known`` seen again as a second track (a split mask, a missed association) or under

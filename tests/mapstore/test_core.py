@@ -453,3 +453,19 @@ def test_a_missed_object_is_not_merged_into_one_known_for_a_while_elsewhere(room
         sc.frame([TABLE, far, CUP])
     assert "bottle-2" in sc.ids("bottle")
     assert not any(e.kind == "object_moved" for e in sc.events)
+
+
+def test_two_bottle_objects_that_converge_on_one_bottle_become_one(rooms: list[Room], seed: int) -> None:
+    sc = still(rooms, seed)
+    twin = replace(BOTTLE, id="twin", centre=(2.2, 2.2, 0.9))  # 20 cm apart: two bottles
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, twin, CUP])
+    assert set(sc.ids("bottle")) == {"bottle-1", "bottle-2"}
+    for k in range(12):  # the twin's detections drift onto the first bottle: its filter follows
+        sc.frame([TABLE, BOTTLE, replace(twin, centre=(2.2, 2.2 - 0.02 * (k + 1), 0.92)), CUP])
+    for _ in range(4):
+        sc.frame([TABLE, BOTTLE, CUP])
+    ids = sc.ids("bottle")
+    assert len(ids) == 1, ids
+    removed = [e.payload.id for e in sc.events if e.kind == "object_removed"]  # type: ignore[union-attr]
+    assert removed and set(removed) <= {"bottle-1", "bottle-2"} and set(ids) | set(removed) == {"bottle-1", "bottle-2"}
