@@ -791,7 +791,8 @@ class MapCore:
 
     def _coinciding(self, t: _Track, same_label_only: bool = False) -> _Track | None:
         """A confirmed object that tentative ``t`` is part of or coincides with (axis-aligned boxes): of the
-        same label when they share ``duplicate_overlap`` of the smaller box (a bottle's cap segmented apart),
+        same label when they share ``duplicate_overlap`` of the smaller box or one is a flat piece resting on
+        the other's top or bottom over the same footprint (:func:`_a_part`: a bottle's cap segmented apart),
         of another label at a 3D IoU of ``misread_iou`` (an apple in a bowl is not the bowl misread); the same
         label first, then the one seen most."""
         s = self.settings
@@ -807,7 +808,9 @@ class MapCore:
             both = float(np.prod(inter))
             other = float(np.prod(o.extent))
             if o.label == t.label:
-                if both < s.duplicate_overlap * min(vol, other) or both <= 0:
+                if (both <= 0 or both < s.duplicate_overlap * min(vol, other)) and not _a_part(
+                    lo, hi, c - o.extent / 2, c + o.extent / 2
+                ):
                     continue
             elif both < s.misread_iou * (vol + other - both) or both <= 0:
                 continue
@@ -1120,6 +1123,28 @@ class MapCore:
             self._relations[key] = rel
             events += self._emit("relation_added", rel, now)
         return events
+
+
+PART_HEIGHT_RATIO = 0.5  # a same-label box at most this tall relative to the other can be a piece of it
+PART_GAP_M = 0.03  # ... when their boxes are at most this far apart vertically
+PART_FOOTPRINT = 0.3  # ... and share this fraction of the smaller footprint
+
+
+def _a_part(lo_a: F64, hi_a: F64, lo_b: F64, hi_b: F64) -> bool:
+    """Whether one box looks like a piece of the other: much shorter, touching it vertically, over the same
+    footprint (two stacked books of similar height are not)."""
+    ha, hb = float(hi_a[2] - lo_a[2]), float(hi_b[2] - lo_b[2])
+    if min(ha, hb) > PART_HEIGHT_RATIO * max(ha, hb):
+        return False
+    gap = max(float(lo_a[2] - hi_b[2]), float(lo_b[2] - hi_a[2]), 0.0)
+    if gap > PART_GAP_M:
+        return False
+    wx = min(hi_a[0], hi_b[0]) - max(lo_a[0], lo_b[0])
+    wy = min(hi_a[1], hi_b[1]) - max(lo_a[1], lo_b[1])
+    if wx <= 0 or wy <= 0:
+        return False
+    smaller = min((hi_a[0] - lo_a[0]) * (hi_a[1] - lo_a[1]), (hi_b[0] - lo_b[0]) * (hi_b[1] - lo_b[1]))
+    return bool(wx * wy >= PART_FOOTPRINT * smaller)
 
 
 def _colour(t: _Track) -> str | None:

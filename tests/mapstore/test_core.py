@@ -469,3 +469,20 @@ def test_two_bottle_objects_that_converge_on_one_bottle_become_one(rooms: list[R
     assert len(ids) == 1, ids
     removed = [e.payload.id for e in sc.events if e.kind == "object_removed"]  # type: ignore[union-attr]
     assert removed and set(removed) <= {"bottle-1", "bottle-2"} and set(ids) | set(removed) == {"bottle-1", "bottle-2"}
+
+
+def test_a_bottle_cap_segmented_apart_is_not_a_second_bottle_but_a_stacked_book_is(
+    rooms: list[Room], seed: int
+) -> None:
+    sc = still(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP])
+    cap = Box("cap", "bottle", (2.2, 1.98, 1.02), (0.05, 0.05, 0.05), "blue")  # on top, 2 cm off-centre
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, cap, CUP])
+    assert sc.ids("bottle") == {"bottle-1": "present"}
+    book = Box("book", "book", (1.5, 1.8, 0.82), (0.16, 0.23, 0.04), "red")
+    top = Box("top", "book", (1.5, 1.8, 0.86), (0.16, 0.23, 0.04), "blue")  # a second book on the first
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP, book, top])
+    assert len(sc.ids("book")) == 2, sc.ids("book")
