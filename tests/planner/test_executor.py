@@ -22,9 +22,9 @@ from services.planner.rules import RulesBackend
 from services.planner.skill_planner import Geometry, SkillPlanner
 from services.planner.store import TaskStore
 from services.planner.tasks import TERMINAL, TaskBook, TaskRecord
-from shared.bus import Bus
+from shared.bus import Bus, TypedPublisher
 from shared.config import CommonSettings, ZenohSettings
-from shared.messages import MapEvent, MapSnapshot
+from shared.messages import MapEvent, MapObject
 from shared.topics import ACTION_FEEDBACK, ACTION_RESULT, MAP_EVENTS, STATE
 from tests.planner.golden import scene, snapshot
 from tests.planner.map_server import GoldenMapServer
@@ -270,10 +270,15 @@ def test_the_pick_after_a_look_uses_the_position_the_look_refreshed(world: dict)
         robot.close()
 
 
-def _without(snap: MapSnapshot, object_id: str) -> MapSnapshot:
+def take_away(world: dict, events: TypedPublisher[MapEvent], object_id: str) -> MapObject:  # type: ignore[type-arg]
+    """Someone took ``object_id``: the map lets it go (snapshot without it, and an ``object_removed`` event)."""
+    snap = world["maps"].get()
+    obj = next(o for o in snap.objects if o.id == object_id)
     objects = [o for o in snap.objects if o.id != object_id]
     relations = [r for r in snap.relations if object_id not in (r.subject, r.object)]
-    return msgspec.structs.replace(snap, revision=snap.revision + 1, objects=objects, relations=relations)
+    world["maps"].set(msgspec.structs.replace(snap, revision=snap.revision + 1, objects=objects, relations=relations))
+    events.put(MapEvent(revision=snap.revision + 1, kind="object_removed", payload=obj, stamp_ns=snap.stamp_ns))
+    return obj
 
 
 def test_a_vanished_target_is_searched_for_from_its_last_room_and_found_elsewhere(world: dict) -> None:  # type: ignore[type-arg]
@@ -283,10 +288,7 @@ def test_a_vanished_target_is_searched_for_from_its_last_room_and_found_elsewher
     try:
         task_id = planner.submit("bring me the blue bottle from the kitchen")
         robot.wait_goals(1)
-        old = world["maps"].get()
-        bottle = next(o for o in old.objects if o.id == "bottle-1")
-        world["maps"].set(_without(old, "bottle-1"))  # someone took it; the map let it go
-        events.put(MapEvent(revision=old.revision + 1, kind="object_removed", payload=bottle, stamp_ns=old.stamp_ns))
+        bottle = take_away(world, events, "bottle-1")
         robot.release()
         looks = [g for g in robot.wait_goals(6) if g.action == "look_at"]
         assert looks, robot.goals
@@ -319,10 +321,7 @@ def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict)
     try:
         task_id = planner.submit("bring me the blue bottle")
         first = robot.wait_goals(1)[0]
-        old = world["maps"].get()
-        bottle = next(o for o in old.objects if o.id == "bottle-1")
-        world["maps"].set(_without(old, "bottle-1"))
-        events.put(MapEvent(revision=old.revision + 1, kind="object_removed", payload=bottle, stamp_ns=old.stamp_ns))
+        take_away(world, events, "bottle-1")
         deadline = time.monotonic() + 10
         while first.goal_id not in robot.cancels and time.monotonic() < deadline:
             time.sleep(0.05)  # the held GOTO is cancelled, not failed by the scripted no_path
