@@ -104,6 +104,8 @@ class Executor:
         self._approached: dict[str, list[float]] = {}
         self._avoid: dict[str, list[Point2]] = {}  # target id -> base positions that failed for it (this task)
         self._started_map_ns: dict[str, int] = {}  # task id -> map time of its first step (objects seen later are new)
+        # task id -> object id -> (position, last_seen_ns) where a PICK right after a LOOK_AT found nothing
+        self._absent: dict[str, dict[str, tuple[list[float], int]]] = {}
         self._holding: str | None = None  # map id of the object in the gripper, as last known
         self._state_seq = 0  # RobotStates received
         self._holding_seq = -1  # _state_seq when _holding was last set by a step's effect
@@ -446,6 +448,7 @@ class Executor:
         explanation = self.explainer.explain(failure, view, self.history(), self.robot_state())
         self.book.add_explanation(task_id, explanation)
         self._remember_failed_pose(task, failure)
+        self._remember_absent(task, failure, view)
         if explanation.hint == "give_up":
             self._end(task, explanation.text)
             return False
@@ -457,7 +460,13 @@ class Executor:
         state = self.robot_state()
         self._sync_holding(view, state)
         feedback = tuple(f"{e.text} {e.suggestion}" for e in task.explanations)
-        look = frozenset(explanation.objects) if explanation.hint == "look_again" else frozenset()
+        full = view
+        view, prompt = self._believed(task_id, view)
+        look = (
+            frozenset(o for o in explanation.objects if o in view.objects)
+            if explanation.hint == "look_again"
+            else frozenset()
+        )
         avoid = frozenset({step.target}) if explanation.hint == "other_support" and step is not None else frozenset()
         last = next((s.target for s in reversed(task.steps) if s.target in view.objects), None)
         lost = failure.reason in LOST_REASONS
@@ -470,7 +479,7 @@ class Executor:
             feedback=feedback,
             look_again=look,
             avoid=avoid,
-            map_prompt=self._prompt(),
+            map_prompt=prompt,
             tracked=_tracked(task),
             new_since_ns=self._started_map_ns.get(task_id) if lost else None,
         )
@@ -479,7 +488,7 @@ class Executor:
             self.book.add_plan(task_id, outcome.plan.steps)
             self.book.transition(task_id, "running", f"plan {task.plans + 1} after {failure.reason}")
             return True
-        if outcome.status == "failed" and lost and not task.search_plans and self._start_search(task, failure, view):
+        if outcome.status == "failed" and lost and not task.search_plans and self._start_search(task, failure, full):
             return True
         if outcome.status == "clarify":
             self.book.transition(task_id, "needs_clarification", outcome.question or "", question=outcome.question)
@@ -526,6 +535,40 @@ class Executor:
         if gotos and gotos[-1].goal is not None and gotos[-1].goal.target is not None:
             t = gotos[-1].goal.target
             self._avoid.setdefault(target, []).append((t.x, t.y))
+
+    def _remember_absent(self, task: TaskRecord, failure: Failure, view: MapView) -> None:
+        """A PICK that found nothing right after a LOOK_AT of the same object is the robot's own evidence
+        that the object is not where the map still puts it (the map sheds a confirmed object only after
+        several misses). Until the map moves it or sees it again, replanning treats it as gone."""
+        if failure.reason != "no_object_at_target" or failure.step is None or failure.step.skill != "PICK":
+            return
+        steps = task.current_steps()
+        at = next((i for i, s in enumerate(steps) if s.status == "failed" and s.target == failure.step.target), None)
+        before = steps[at - 1] if at else None  # the step before the failed PICK in this plan
+        looked = before is not None and before.skill == "LOOK_AT" and before.status == "succeeded"
+        obj = view.objects.get(failure.step.target)
+        if not looked or obj is None:
+            return
+        self._absent.setdefault(task.id, {})[obj.id] = (list(obj.position), obj.last_seen_ns)
+        self.book.log(task.id, "log", f"{obj.id} was not there after a look: planning without it until the map "
+                      "sees it again")  # fmt: skip
+
+    def _believed(self, task_id: str, view: MapView) -> tuple[MapView, str | None]:
+        """The map as this task should plan on it: without the objects a grasp found absent (while the map
+        has neither seen nor moved them since), and the mapstore's prompt text only when nothing was left
+        out of it."""
+        gone = set()
+        for oid, (position, seen_ns) in self._absent.get(task_id, {}).items():
+            obj = view.objects.get(oid)
+            if (
+                obj is not None
+                and obj.last_seen_ns <= seen_ns
+                and math.dist(obj.position, position) <= self.config.moved_tolerance_m
+            ):
+                gone.add(oid)
+        if not gone:
+            return view, self._prompt()
+        return _without(view, gone), None
 
     def _end(self, task: TaskRecord, error: str) -> None:
         task = self.book.get(task.id) or task
@@ -590,13 +633,14 @@ class Executor:
             return
         state = self.robot_state()
         self._sync_holding(view, state)
+        view, prompt = self._believed(task_id, view)
         request = PlanRequest(
             instruction=task.instruction,
             view=view,
             holding=self._holding,
             robot_xy=None if state is None else (state.T_map_base[3], state.T_map_base[7]),
             answers=tuple(task.answers),
-            map_prompt=self._prompt(),
+            map_prompt=prompt,
             tracked=_tracked(task),
             new_since_ns=self._started_map_ns.get(task_id),
         )
@@ -692,6 +736,16 @@ def _tracked(task: TaskRecord) -> str | None:
 
 def _with_object(view: MapView, obj: MapObject) -> MapView:
     snapshot = msgspec.structs.replace(view.snapshot, objects=[*view.snapshot.objects, obj])
+    return MapView(snapshot, view.user_xy, view.now_ns)
+
+
+def _without(view: MapView, ids: set[str]) -> MapView:
+    snapshot = view.snapshot
+    snapshot = msgspec.structs.replace(
+        snapshot,
+        objects=[o for o in snapshot.objects if o.id not in ids],
+        relations=[r for r in snapshot.relations if r.subject not in ids and r.object not in ids],
+    )
     return MapView(snapshot, view.user_xy, view.now_ns)
 
 

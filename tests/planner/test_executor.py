@@ -312,6 +312,37 @@ def test_a_vanished_target_is_searched_for_from_its_last_room_and_found_elsewher
         robot.close()
 
 
+def test_an_empty_grasp_after_a_look_plans_without_the_object_until_the_map_sees_it_again(world: dict) -> None:  # type: ignore[type-arg]
+    # the map keeps the bottle on the counter (a slow map); the robot's grasp twice finds nothing there
+    robot = ScriptedRobot(world["robot_bus"], fail={"pick": ["no_object_at_target", "no_object_at_target"]})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    try:
+        task_id = planner.submit("bring me the blue bottle from the kitchen")
+        task = planner.wait(task_id, lambda t: bool(t.search_plans) or t.state in TERMINAL)
+        # plan 2 looked and grasped again; plan 3 does not try the counter a third time: it searches
+        assert task.search_plans == [3], task
+        assert [s.skill for s in task.steps if s.plan == 2] == ["GOTO", "LOOK_AT", "PICK", "GOTO", "HANDOVER"]
+        assert {s.skill for s in task.current_steps()} == {"GOTO", "LOOK_AT"}, task.current_steps()
+        assert "bottle-1" not in {s.target for s in task.current_steps()}
+        # the map then re-identifies it on the living-room shelf: the task picks it there
+        now = world["maps"].get()
+        bottle = next(o for o in now.objects if o.id == "bottle-1")
+        moved = msgspec.structs.replace(
+            bottle, position=[8.7, 2.4, 1.12], room="living", last_seen_ns=now.stamp_ns + 1_000_000_000
+        )
+        objects = [moved if o.id == "bottle-1" else o for o in now.objects]
+        world["maps"].set(msgspec.structs.replace(now, revision=now.revision + 1, objects=objects))
+        task = planner.wait(task_id, ended)
+        assert task.state == "succeeded", task
+        picks = [g for g in robot.goals if g.action == "pick"]
+        assert len(picks) == 3 and picks[-1].target is not None
+        assert (picks[-1].target.x, picks[-1].target.y) == (8.7, 2.4)
+        assert any("was not there after a look" in e.message for e in planner.book.events(task_id))
+    finally:
+        planner.close()
+        robot.close()
+
+
 def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict) -> None:  # type: ignore[type-arg]
     # the first GOTO is held (then cancelled); the search's first GOTO finds no path: that place is skipped
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate"}, fail={"navigate": ["no_path"]})
