@@ -285,14 +285,34 @@ def narrow(label: str | None, found: list[MapObject], answers: Sequence[str], vi
     return found
 
 
+WELL_SEEN_SHARE = 0.25  # a match seen less than this share as often as the best-seen one is not a rival
+
+
+def well_seen(found: list[MapObject]) -> list[MapObject]:
+    """The matches of "the X" that are real rivals: a duplicate or a misread seen a few times does
+    not make the object the map has seen dozens of times ambiguous (a weak detector makes such
+    phantoms); two objects seen about as often still are."""
+    most = max(o.observations for o in found)
+    return [o for o in found if o.observations >= WELL_SEEN_SHARE * most]
+
+
+def candidates(ref: Referent, found: list[MapObject], answers: Sequence[str], view: MapView) -> list[MapObject]:
+    """The matches ``found`` of ``ref`` that remain after the user's answers and, for "the X", after
+    dropping matches that are no real rival of the best-seen one."""
+    if len(found) > 1 and answers:
+        found = narrow(ref.label, found, answers, view)
+    if len(found) > 1 and ref.definite:
+        found = well_seen(found)
+    return found
+
+
 def ground(ref: Referent, view: MapView, robot_xy: Point2 | None = None, answers: Sequence[str] = ()) -> MapObject:
     """The one object a referent names (``answers``: the user's replies to earlier questions);
     raises GroundingError (no match) or AmbiguityError."""
     found = matches(ref, view)
     if not found:
         raise GroundingError(no_match_message(ref, view))
-    if len(found) > 1 and answers:
-        found = narrow(ref.label, found, answers, view)
+    found = candidates(ref, found, answers, view)
     if len(found) == 1:
         return found[0]
     if not ref.definite:

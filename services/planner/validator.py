@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from services.planner.grounding import matches, narrow
+from services.planner.grounding import candidates, matches
 from services.planner.mapview import MapView, is_furniture, is_graspable
 from services.planner.request import PlanRequest
 from services.planner.rules import referents
@@ -112,7 +112,7 @@ def _ambiguities(plan: Plan, request: PlanRequest) -> list[Issue]:
     out: list[Issue] = []
     for readings in referents(request.instruction, request.view):
         found_per_reading = [
-            narrow(ref.label, matches(ref, request.view), request.answers, request.view) for ref in readings
+            candidates(ref, matches(ref, request.view), request.answers, request.view) for ref in readings
         ]
         if any(len(found) <= 1 or not ref.definite for ref, found in zip(readings, found_per_reading, strict=True)):
             continue  # one reading names a single object: not ambiguous

@@ -227,3 +227,19 @@ def test_support_phrases_fall_back_to_geometry_when_the_map_has_no_on_relations(
     plan = RulesBackend().propose(PlanRequest("bring me the bottle on the shelf", plain), [])
     assert plan.steps[1].target == "bottle-2"
     assert plain.describe("cup-2") == "the blue cup on the kitchen counter"
+
+
+def test_a_rarely_seen_duplicate_does_not_make_the_well_seen_object_ambiguous() -> None:
+    v = view("apartment")
+    book = next(o for o in v.snapshot.objects if o.id == "book-2")  # the red book
+    ghost = msgspec.structs.replace(
+        book, id="book-9", position=[book.position[0] + 0.6, book.position[1], 0.4], observations=book.observations // 5
+    )
+    rival = msgspec.structs.replace(ghost, observations=book.observations // 2)
+    planner = TaskPlanner(RulesBackend())
+    for other, expected in ((ghost, "ok"), (rival, "clarify")):
+        snap = msgspec.structs.replace(v.snapshot, objects=[*v.snapshot.objects, other])
+        outcome = planner.plan(PlanRequest("bring me the red book", MapView(snap, v.user_xy)))
+        assert outcome.status == expected, (other.observations, book.observations, outcome)
+        if expected == "ok":
+            assert outcome.plan is not None and outcome.plan.steps[1].target == "book-2"
