@@ -4,10 +4,13 @@ Run: .venv/bin/python bench/mapstore.py [--seconds 20] [--clients 4]
 Writes bench/results/mapstore.json (get_map_p99_ms, detections_to_event_p50_ms, ...) and mapstore.png.
 
 A router and ``timesight mapstore`` run as subprocesses. This process replays pre-rendered Detections
-of a room with 100 objects at 10 Hz (fresh stamps) and, at the same time, runs concurrent HTTP clients
-against GET /map, GET /objects?label=... and, as the baseline in the same run, GET /healthz (the
-cheapest route: what FastAPI + uvicorn + the network cost alone). Detections -> MapEvent latency is the
-arrival time of each MapEvent minus the stamp of the frame that caused it (both on this host's clock).
+of a room with 100 objects at 10 Hz (fresh stamps), first alone (the idle latency), then while a
+separate load process runs concurrent HTTP clients against GET /map, GET /objects?label=... and, as
+the baseline in the same run, GET /healthz (the cheapest route: what FastAPI + uvicorn + the network
+cost alone). Detections -> MapEvent latency is the arrival time of each MapEvent minus the stamp of
+the frame that caused it (both on this host's clock). The HTTP clients run in their own process: in
+this one they would hold its interpreter lock while the probe publishes and receives, and the probe
+would time its own contention (that had added about 10 ms to the p50).
 The journal's cost per revision is measured in-process on a real SQLite file: ``journal_ms_per_revision``
 is a batch with the core state (written with structural events and every 200 revisions / 5 s),
 ``journal_events_only_ms`` a batch of events alone (the steady stream of object updates in between).
@@ -33,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 
 from services.mapstore.synthetic import Box, Renderer, look_at  # noqa: E402
 from services.supervisor import free_port, wait_for_port  # noqa: E402
-from shared.bus import Bus  # noqa: E402
+from shared.bus import Bus, TypedPublisher  # noqa: E402
 from shared.config import CommonSettings, ZenohSettings  # noqa: E402
 from shared.messages import Detections, MapEvent  # noqa: E402
 from shared.topics import DETECTIONS, MAP_EVENTS  # noqa: E402
@@ -84,6 +87,37 @@ def http_load(url: str, paths: list[str], stop: threading.Event, out: dict[str, 
             if r.status_code == 200:
                 out.setdefault(path.split("?")[0], []).append(dt)
             i += 1
+
+
+def load_process(url: str, seconds: float, clients: int, out: Path) -> int:
+    """``--load``: run the HTTP clients for ``seconds`` and write their latencies to ``out``."""
+    stop = threading.Event()
+    samples: dict[str, list[float]] = {}
+    paths = ["/map", "/objects?label=cup", "/healthz"]
+    threads = [
+        threading.Thread(target=http_load, args=(url, paths, stop, samples), daemon=True) for _ in range(clients)
+    ]
+    for t in threads:
+        t.start()
+    time.sleep(seconds)
+    stop.set()
+    for t in threads:
+        t.join(10)
+    out.write_text(json.dumps(samples))
+    return 0
+
+
+def stream(pub: TypedPublisher[Detections], frames: list[Detections], first: int, seconds: float, what: str) -> int:
+    """Publish ``frames`` round-robin at 10 Hz with fresh stamps for ``seconds``; the next sequence number."""
+    t0 = time.monotonic()
+    i = first
+    while time.monotonic() - t0 < seconds:
+        pub.put(msgspec.structs.replace(frames[i % len(frames)], seq=i, stamp_ns=time.time_ns()))
+        i += 1
+        time.sleep(max(0.0, t0 + (i - first) * 0.1 - time.monotonic()))
+        if (i - first) % 50 == 0:
+            print(f"streaming at 10 Hz {what}: {time.monotonic() - t0:4.1f}/{seconds:.0f} s", flush=True)
+    return i
 
 
 def journal_cost(frames: list[Detections], n: int = 200) -> dict[str, float]:
@@ -151,27 +185,22 @@ def run(args: argparse.Namespace) -> dict[str, object]:
                 time.sleep(0.1)
             objects = len(httpx.get(url + "/objects", timeout=10).json())
             latencies.clear()
-            stop = threading.Event()
-            samples: dict[str, list[float]] = {}
-            paths = ["/map", "/objects?label=cup", "/healthz"]
-            clients = [
-                threading.Thread(target=http_load, args=(url, paths, stop, samples), daemon=True)
-                for _ in range(args.clients)
-            ]
-            for c in clients:
-                c.start()
-            t0 = time.monotonic()
-            i = 30
-            while time.monotonic() - t0 < args.seconds:
-                pub.put(msgspec.structs.replace(frames[i % len(frames)], seq=i, stamp_ns=time.time_ns()))
-                i += 1
-                time.sleep(max(0.0, t0 + (i - 30) * 0.1 - time.monotonic()))
-                if (i - 30) % 50 == 0:
-                    print(f"streaming at 10 Hz with {args.clients} HTTP clients: {time.monotonic() - t0:4.1f}/"
-                          f"{args.seconds:.0f} s", flush=True)  # fmt: skip
-            stop.set()
-            for c in clients:
-                c.join(10)
+            i = stream(pub, frames, 30, args.idle_seconds, "with no HTTP load")
+            time.sleep(0.5)
+            idle = list(latencies)
+            latencies.clear()
+            load_out = tmp / "load.json"
+            load = subprocess.Popen(
+                [sys.executable, __file__, "--load", url, "--seconds", str(args.seconds), "--clients",
+                 str(args.clients), "--out", str(load_out)],
+                cwd=ROOT,
+            )  # fmt: skip
+            procs.append(load)
+            time.sleep(0.5)  # the clients are up
+            first = i
+            i = stream(pub, frames, i, args.seconds - 1.0, f"with {args.clients} HTTP clients")
+            load.wait(30)
+            samples: dict[str, list[float]] = json.loads(load_out.read_text())
             time.sleep(0.5)
         revision = httpx.get(url + "/healthz", timeout=10).json()["revision"]
     finally:
@@ -182,6 +211,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     result: dict[str, object] = {
         "objects": objects,
         "frames_streamed": i - 30,
+        "frames_under_load": i - first,
         "final_revision": revision,
         "clients": args.clients,
         "requests": {k: len(v) for k, v in samples.items()},
@@ -193,6 +223,8 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         "baseline_healthz_p99_ms": pct(samples.get("/healthz", []), 99),
         "events": len(latencies),
         "detections_to_event_p50_ms": pct(latencies, 50),
+        "detections_to_event_idle_p50_ms": pct(idle, 50),
+        "detections_to_event_idle_p99_ms": pct(idle, 99),
         "detections_to_event_p99_ms": pct(latencies, 99),
         "journal_ms_per_revision": journal["events_and_state"],
         "journal_events_only_ms": journal["events_only"],
@@ -231,7 +263,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="duration of the measured phase")
     ap.add_argument("--clients", type=int, default=4, help="concurrent HTTP clients")
+    ap.add_argument("--idle-seconds", type=float, default=6.0, help="streaming with no HTTP load first")
+    ap.add_argument("--load", metavar="URL", help=argparse.SUPPRESS)  # the HTTP load process
+    ap.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.load:
+        return load_process(args.load, args.seconds, args.clients, args.out)
     RESULTS.mkdir(parents=True, exist_ok=True)
     result = run(args)
     (RESULTS / "mapstore.json").write_text(json.dumps(result, indent=2))

@@ -387,10 +387,7 @@ class MapCore:
             elif t.state == "missing" and t.key in matched_track and p >= s.missing_below:
                 t.state = "present"
                 events += self._publish(t, now)
-        for tk in sorted(touched):
-            t = self._tracks.get(tk)
-            if t is not None and t.id is not None and t.state != "held":
-                events += self._merge_duplicate(t, now)
+        events += self._merge_duplicates(sorted(touched), now)
         confirmed = [self._tracks[tk] for tk in sorted(touched) if tk in self._tracks and self._tracks[tk].id]
         for t, changed in zip(confirmed, self._changed_many(confirmed), strict=True):
             if changed:
@@ -790,34 +787,53 @@ class MapCore:
         return self._publish(t, now)
 
     def _coinciding(self, t: _Track, same_label_only: bool = False) -> _Track | None:
-        """A confirmed object that tentative ``t`` is part of or coincides with (axis-aligned boxes): of the
-        same label when they share ``duplicate_overlap`` of the smaller box or one is a flat piece resting on
-        the other's top or bottom over the same footprint (:func:`_a_part`: a bottle's cap segmented apart),
-        of another label at a 3D IoU of ``misread_iou`` (an apple in a bowl is not the bowl misread); the same
+        """A confirmed object that tentative ``t`` is part of or coincides with (:func:`_coincide`); the same
         label first, then the one seen most."""
+        others = [o for o in self._tracks.values() if o.id is not None and o.key != t.key and o.state != "held"]
+        if same_label_only:
+            others = [o for o in others if o.label == t.label]
+        if not others:
+            return None
+        ok = self._coincide([t], others)[0]
+        fits = [o for o, k in zip(others, ok, strict=True) if k]
+        return max(fits, key=lambda o: (o.label == t.label, o.hits)) if fits else None
+
+    def _coincide(self, rows: list[_Track], cols: list[_Track]) -> NDArray[np.bool_]:
+        """``[i, j]``: whether the boxes of ``rows[i]`` and ``cols[j]`` (axis-aligned, at their means) are one
+        object: of the same label when they share ``duplicate_overlap`` of the smaller box or one is a flat
+        piece resting on the other's top or bottom over the same footprint (:func:`_a_part`: a bottle's cap
+        segmented apart), of another label at a 3D IoU of ``misread_iou`` (an apple in a bowl is not the bowl
+        misread). A track never coincides with itself."""
         s = self.settings
-        lo, hi = self._bank.mean[t.slot] - t.extent / 2, self._bank.mean[t.slot] + t.extent / 2
-        vol = float(np.prod(t.extent))
-        best: tuple[bool, int] | None = None
-        out: _Track | None = None
-        for o in self._tracks.values():
-            if o.id is None or o.key == t.key or o.state == "held" or (same_label_only and o.label != t.label):
-                continue
-            c = self._bank.mean[o.slot]
-            inter = np.clip(np.minimum(hi, c + o.extent / 2) - np.maximum(lo, c - o.extent / 2), 0.0, None)
-            both = float(np.prod(inter))
-            other = float(np.prod(o.extent))
-            if o.label == t.label:
-                if (both <= 0 or both < s.duplicate_overlap * min(vol, other)) and not _a_part(
-                    lo, hi, c - o.extent / 2, c + o.extent / 2
-                ):
-                    continue
-            elif both < s.misread_iou * (vol + other - both) or both <= 0:
-                continue
-            rank = (o.label == t.label, o.hits)
-            if best is None or rank > best:
-                best, out = rank, o
-        return out
+        mean = self._bank.mean
+        ca, ea = mean[[t.slot for t in rows]][:, None, :], np.array([t.extent for t in rows])[:, None, :]
+        cb, eb = mean[[t.slot for t in cols]][None, :, :], np.array([t.extent for t in cols])[None, :, :]
+        lo_a, hi_a, lo_b, hi_b = ca - ea / 2, ca + ea / 2, cb - eb / 2, cb + eb / 2
+        both = np.clip(np.minimum(hi_a, hi_b) - np.maximum(lo_a, lo_b), 0.0, None).prod(axis=2)
+        vol_a, vol_b = ea.prod(axis=2), eb.prod(axis=2)
+        same = np.array([t.label for t in rows])[:, None] == np.array([t.label for t in cols])[None, :]
+        duplicate = (both > 0) & (both >= s.duplicate_overlap * np.minimum(vol_a, vol_b))
+        misread = (both > 0) & (both >= s.misread_iou * (vol_a + vol_b - both))
+        ok: NDArray[np.bool_] = np.where(same, duplicate | _a_part(lo_a, hi_a, lo_b, hi_b), misread)
+        ok &= np.array([t.key for t in rows])[:, None] != np.array([t.key for t in cols])[None, :]
+        return ok
+
+    def _merge_duplicates(self, keys: list[int], now: int) -> list[MapEvent]:
+        """:meth:`_merge_duplicate` for the confirmed tracks of ``keys``, in order. One pairwise test of them
+        against every confirmed object finds the few that coincide with another; a merge only removes
+        tracks, so a track without a match in it has none afterwards either."""
+        tracks = [self._tracks[k] for k in keys if k in self._tracks]
+        mine = [t for t in tracks if t.id is not None and t.state != "held"]
+        confirmed = [o for o in self._tracks.values() if o.id is not None and o.state != "held"]
+        if not mine or len(confirmed) < 2:
+            return []
+        same = np.array([t.label for t in mine])[:, None] == np.array([o.label for o in confirmed])[None, :]
+        maybe = (self._coincide(mine, confirmed) & same).any(axis=1)
+        events: list[MapEvent] = []
+        for t, m in zip(mine, maybe, strict=True):
+            if m and self._tracks.get(t.key) is t:
+                events += self._merge_duplicate(t, now)
+        return events
 
     def _merge_duplicate(self, t: _Track, now: int) -> list[MapEvent]:
         """Two confirmed objects of ``t``'s label whose boxes came to coincide (their filters converged on
@@ -1130,21 +1146,19 @@ PART_GAP_M = 0.03  # ... when their boxes are at most this far apart vertically
 PART_FOOTPRINT = 0.3  # ... and share this fraction of the smaller footprint
 
 
-def _a_part(lo_a: F64, hi_a: F64, lo_b: F64, hi_b: F64) -> bool:
+def _a_part(lo_a: F64, hi_a: F64, lo_b: F64, hi_b: F64) -> NDArray[np.bool_]:
     """Whether one box looks like a piece of the other: much shorter, touching it vertically, over the same
-    footprint (two stacked books of similar height are not)."""
-    ha, hb = float(hi_a[2] - lo_a[2]), float(hi_b[2] - lo_b[2])
-    if min(ha, hb) > PART_HEIGHT_RATIO * max(ha, hb):
-        return False
-    gap = max(float(lo_a[2] - hi_b[2]), float(lo_b[2] - hi_a[2]), 0.0)
-    if gap > PART_GAP_M:
-        return False
-    wx = min(hi_a[0], hi_b[0]) - max(lo_a[0], lo_b[0])
-    wy = min(hi_a[1], hi_b[1]) - max(lo_a[1], lo_b[1])
-    if wx <= 0 or wy <= 0:
-        return False
-    smaller = min((hi_a[0] - lo_a[0]) * (hi_a[1] - lo_a[1]), (hi_b[0] - lo_b[0]) * (hi_b[1] - lo_b[1]))
-    return bool(wx * wy >= PART_FOOTPRINT * smaller)
+    footprint (two stacked books of similar height are not). Boxes are ``[..., 3]`` corner arrays that
+    broadcast against each other."""
+    ha, hb = hi_a[..., 2] - lo_a[..., 2], hi_b[..., 2] - lo_b[..., 2]
+    flat = np.minimum(ha, hb) <= PART_HEIGHT_RATIO * np.maximum(ha, hb)
+    gap = np.maximum(np.maximum(lo_a[..., 2] - hi_b[..., 2], lo_b[..., 2] - hi_a[..., 2]), 0.0)
+    wx = np.minimum(hi_a[..., 0], hi_b[..., 0]) - np.maximum(lo_a[..., 0], lo_b[..., 0])
+    wy = np.minimum(hi_a[..., 1], hi_b[..., 1]) - np.maximum(lo_a[..., 1], lo_b[..., 1])
+    area_a = (hi_a[..., 0] - lo_a[..., 0]) * (hi_a[..., 1] - lo_a[..., 1])
+    area_b = (hi_b[..., 0] - lo_b[..., 0]) * (hi_b[..., 1] - lo_b[..., 1])
+    footprint = (wx > 0) & (wy > 0) & (wx * wy >= PART_FOOTPRINT * np.minimum(area_a, area_b))
+    return np.asarray(flat & (gap <= PART_GAP_M) & footprint)
 
 
 def _colour(t: _Track) -> str | None:
