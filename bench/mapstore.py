@@ -10,7 +10,9 @@ the baseline in the same run, GET /healthz (the cheapest route: what FastAPI + u
 cost alone). Detections -> MapEvent latency is the arrival time of each MapEvent minus the stamp of
 the frame that caused it (both on this host's clock). The HTTP clients run in their own process: in
 this one they would hold its interpreter lock while the probe publishes and receives, and the probe
-would time its own contention (that had added about 10 ms to the p50).
+would time its own contention (that had added about 10 ms to the p50). It all runs twice: with
+mapping in the mapstore's child process (the default) and, as the baseline of the same run, with
+mapping in its HTTP process (``mapping_process = false``; under ``in_process`` in the JSON).
 The journal's cost per revision is measured in-process on a real SQLite file: ``journal_ms_per_revision``
 is a batch with the core state (written with structural events and every 200 revisions / 5 s),
 ``journal_events_only_ms`` a batch of events alone (the steady stream of object updates in between).
@@ -20,12 +22,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import httpx
 import msgspec
@@ -152,11 +156,12 @@ def journal_cost(frames: list[Detections], n: int = 200) -> dict[str, float]:
     return timings
 
 
-def run(args: argparse.Namespace) -> dict[str, object]:
-    frames = render_frames(20)
+def measure(args: argparse.Namespace, frames: list[Detections], mapping_process: bool) -> dict[str, Any]:
+    """One mapstore (mapping in a child process or in the HTTP process): latencies idle and under load."""
     tmp = Path(tempfile.mkdtemp(prefix="bench-mapstore-"))
     port, http_port = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
+    env = {**os.environ, "TIMESIGHT_MAPSTORE__MAPPING_PROCESS": "true" if mapping_process else "false"}
     procs = [subprocess.Popen([sys.executable, "-m", "services", "router", "--listen", endpoint], cwd=ROOT)]
     try:
         wait_for_port(port, 30)
@@ -164,7 +169,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             subprocess.Popen(
                 [sys.executable, "-m", "services", "mapstore", "--connect", endpoint, "--database",
                  str(tmp / "map.sqlite"), "--port", str(http_port)],
-                cwd=ROOT,
+                cwd=ROOT, env=env,
             )
         )  # fmt: skip
         url = f"http://127.0.0.1:{http_port}"
@@ -179,7 +184,8 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             bus.subscribe(MAP_EVENTS, on_event)
             time.sleep(0.5)
             pub = bus.publisher(DETECTIONS)
-            print("warming up: mapping the 100 objects")
+            where = "a child process" if mapping_process else "the HTTP process"
+            print(f"mapping in {where}; warming up: mapping the 100 objects", flush=True)
             for i in range(30):
                 pub.put(msgspec.structs.replace(frames[i % len(frames)], seq=i, stamp_ns=time.time_ns()))
                 time.sleep(0.1)
@@ -207,14 +213,14 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         for p in reversed(procs):
             p.terminate()
             p.wait(20)
-    journal = journal_cost(frames)
-    result: dict[str, object] = {
+    return {
         "objects": objects,
         "frames_streamed": i - 30,
         "frames_under_load": i - first,
         "final_revision": revision,
-        "clients": args.clients,
         "requests": {k: len(v) for k, v in samples.items()},
+        "samples": samples,
+        "latencies": list(latencies),
         "get_map_p50_ms": pct(samples.get("/map", []), 50),
         "get_map_p99_ms": pct(samples.get("/map", []), 99),
         "get_objects_p50_ms": pct(samples.get("/objects", []), 50),
@@ -223,20 +229,38 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         "baseline_healthz_p99_ms": pct(samples.get("/healthz", []), 99),
         "events": len(latencies),
         "detections_to_event_p50_ms": pct(latencies, 50),
+        "detections_to_event_p99_ms": pct(latencies, 99),
         "detections_to_event_idle_p50_ms": pct(idle, 50),
         "detections_to_event_idle_p99_ms": pct(idle, 99),
-        "detections_to_event_p99_ms": pct(latencies, 99),
+    }
+
+
+def run(args: argparse.Namespace) -> dict[str, object]:
+    frames = render_frames(20)
+    main = measure(args, frames, mapping_process=True)
+    base = measure(args, frames, mapping_process=False)
+    samples, latencies = main.pop("samples"), main.pop("latencies")
+    base_latencies = base.pop("latencies")
+    base.pop("samples")
+    journal = journal_cost(frames)
+    result: dict[str, object] = {
+        "clients": args.clients,
+        **main,
         "journal_ms_per_revision": journal["events_and_state"],
         "journal_events_only_ms": journal["events_only"],
         "export_state_ms": journal["export_state"],
         "state_bytes": journal["state_bytes"],
+        "get_map_p99_over_healthz_p99": main["get_map_p99_ms"] / main["baseline_healthz_p99_ms"],
+        # the same run with mapping in the HTTP process (mapping_process = false), as the baseline
+        "in_process": base,
+        "detections_to_event_p50_over_in_process": main["detections_to_event_p50_ms"]
+        / base["detections_to_event_p50_ms"],
     }
-    result["get_map_p99_over_healthz_p99"] = result["get_map_p99_ms"] / result["baseline_healthz_p99_ms"]  # type: ignore[operator]
-    plot(samples, latencies, RESULTS / "mapstore.png")
+    plot(samples, {"child process": latencies, "HTTP process": base_latencies}, RESULTS / "mapstore.png")
     return result
 
 
-def plot(samples: dict[str, list[float]], latencies: list[float], path: Path) -> None:
+def plot(samples: dict[str, list[float]], latencies: dict[str, list[float]], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -250,10 +274,11 @@ def plot(samples: dict[str, list[float]], latencies: list[float], path: Path) ->
     axes[0].set_ylabel("ms")
     axes[0].set_title("HTTP latency, 100 objects, Detections at 10 Hz")
     axes[0].legend()
-    axes[1].hist(latencies, bins=40, color="#3a7")
+    for (name, values), colour in zip(latencies.items(), ("#3a7", "#aaa"), strict=False):
+        axes[1].hist(values, bins=40, color=colour, alpha=0.7, label=f"mapping in the {name}")
     axes[1].axvline(10, color="r", ls="--", label="target p50 10 ms")
     axes[1].set_xlabel("ms")
-    axes[1].set_title("Detections -> MapEvent latency")
+    axes[1].set_title("Detections -> MapEvent latency under HTTP load")
     axes[1].legend()
     fig.tight_layout()
     fig.savefig(path, dpi=100)

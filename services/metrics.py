@@ -2,22 +2,30 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 from prometheus_client.core import CounterMetricFamily
 from prometheus_client.registry import Collector, CollectorRegistry
 
 from shared.bus import BusMetrics
 
+Counts = dict[str, dict[str, int]]  # BusMetrics.snapshot()
+
 
 class BusCollector(Collector):
-    """Reads :class:`BusMetrics` at scrape time."""
+    """Reads :class:`BusMetrics` at scrape time, plus ``extra()`` counts (another process's session)."""
 
-    def __init__(self, metrics: BusMetrics) -> None:
+    def __init__(self, metrics: BusMetrics, extra: Callable[[], Counts] | None = None) -> None:
         self.metrics = metrics
+        self.extra = extra
 
     def collect(self) -> Iterator[CounterMetricFamily]:
-        snap = self.metrics.snapshot()
+        snap: dict[str, Any] = self.metrics.snapshot()
+        if self.extra is not None:
+            for kind, counts in self.extra().items():
+                for name, n in counts.items():
+                    snap[kind][name] = snap[kind].get(name, 0) + n
         received = CounterMetricFamily("timesight_bus_received", "samples received", labels=["key"])
         for key, n in snap["received"].items():
             received.add_metric([key], n)
@@ -29,5 +37,5 @@ class BusCollector(Collector):
         yield dropped
 
 
-def register_bus(metrics: BusMetrics, registry: CollectorRegistry) -> None:
-    registry.register(BusCollector(metrics))
+def register_bus(metrics: BusMetrics, registry: CollectorRegistry, extra: Callable[[], Counts] | None = None) -> None:
+    registry.register(BusCollector(metrics, extra))

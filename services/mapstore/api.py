@@ -14,7 +14,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from services.mapstore.prompt import render_map
-from services.mapstore.runner import MapRunner
+from services.mapstore.runner import MapSource
 from shared.messages import MapEvent, MapObject, MapRelation, MapSnapshot, Room
 from shared.vocabulary import COLOURS
 
@@ -62,7 +62,7 @@ def _list_schema(name: str) -> dict[str, Any]:
 
 
 def create_app(
-    runner: MapRunner,
+    runner: MapSource,
     admin_token: str = "",
     routers: Callable[[], int] = lambda: 1,
     load_world: Callable[[str], list[Room]] | None = None,

@@ -17,13 +17,14 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Protocol
 
 import msgspec
 import numpy as np
 
 from services.mapstore.core import MapCore
 from services.mapstore.settings import CoreSettings
-from services.mapstore.store import MapStore
+from services.mapstore.store import JournalReader, MapStore
 from shared.bus import Bus
 from shared.messages import Detections, MapEvent, MapSnapshot, RobotState, Room
 from shared.topics import DETECTIONS, MAP_EVENTS, MAP_QUERY, STATE
@@ -37,6 +38,28 @@ EventListener = Callable[[list[MapEvent]], None]
 class CachedSnapshot:
     snapshot: MapSnapshot
     json: bytes
+
+
+class MapSource(Protocol):
+    """What the HTTP API reads and asks of the map: :class:`MapRunner` in this process, or
+    :class:`services.mapstore.mapper.MapperProcess`, its handle on a MapRunner in a child process."""
+
+    @property
+    def store(self) -> JournalReader: ...
+    @property
+    def robot_state(self) -> RobotState | None: ...
+    @property
+    def frames_applied(self) -> int: ...
+    @property
+    def last_apply_ms(self) -> float: ...
+
+    def cached(self) -> CachedSnapshot: ...
+    def snapshot(self) -> MapSnapshot: ...
+    def path(self, a: str, b: str) -> list[str]: ...
+    def add_listener(self, listener: EventListener) -> None: ...
+    def remove_listener(self, listener: EventListener) -> None: ...
+    def remove_object(self, object_id: str) -> list[MapEvent]: ...
+    def reset(self, rooms: list[Room] | None = None) -> list[MapEvent]: ...
 
 
 class MapRunner:
@@ -75,6 +98,7 @@ class MapRunner:
         self.last_apply_ms = 0.0
         self.frames_applied = 0
         self.robot_state: RobotState | None = None
+        self.state_listener: Callable[[RobotState], None] | None = None  # after each RobotState is applied
 
     def _restore(self) -> MapCore:
         saved = self.store.latest_state()
@@ -146,6 +170,8 @@ class MapRunner:
                 self.robot_state = msg
             self._commit(events)
         self.last_apply_ms = (time.perf_counter() - t0) * 1000
+        if isinstance(msg, RobotState) and self.state_listener is not None:
+            self.state_listener(msg)
         return events
 
     def _commit(self, events: list[MapEvent], force: bool = False) -> None:

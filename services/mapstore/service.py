@@ -36,6 +36,9 @@ class MapstoreSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, 
     http_port: int = 8077
     admin_token: str = ""  # bearer token of the admin endpoints; empty disables them
     seed: int = 0  # particle filter randomness
+    # map in a child process with its own interpreter lock (HTTP clients then cannot slow mapping down);
+    # false: in the HTTP process (one process less, for debugging or a platform without process spawn)
+    mapping_process: bool = True
     # the core state is journalled at least every so many revisions and seconds (and with every event the
     # journal cannot redo); in between only events, which a restore re-applies on top of the state
     snapshot_every_revisions: Annotated[int, msgspec.Meta(gt=0)] = 200
@@ -67,60 +70,70 @@ def main(args: argparse.Namespace) -> int:
 
 
 def serve(settings: MapstoreSettings) -> int:
-    """Run until SIGINT/SIGTERM; everything is released on the way out."""
+    """Run until SIGINT/SIGTERM; everything is released on the way out. 1 if the mapping process failed."""
     stop = stop_on_signals()
     from prometheus_client import CollectorRegistry, Gauge, generate_latest
 
     from services.mapstore.api import create_app
-    from services.mapstore.runner import MapRunner, world_rooms
+    from services.mapstore.mapper import MapperProcess
+    from services.mapstore.runner import MapRunner, MapSource, world_rooms
     from services.mapstore.store import MapStore
     from services.metrics import register_bus
     from shared.bus import Bus
 
-    db_path = Path(settings.database or f"var/mapstore-{settings.robot}.sqlite")
-    store = MapStore(db_path, settings.robot, settings.synchronous)
-    try:
-        runner = MapRunner(
-            world_rooms(settings.world),
-            settings.core,
-            store,
-            settings.seed,
-            settings.snapshot_every_revisions,
-            settings.snapshot_interval_s,
+    db_path = Path(settings.database or f"var/mapstore-{settings.robot}.sqlite").resolve()
+    with contextlib.ExitStack() as cleanup:
+        runner: MapSource
+        if settings.mapping_process:
+            db_path.parent.mkdir(parents=True, exist_ok=True)
+            mapper = MapperProcess(msgspec.structs.replace(settings, database=str(db_path)), on_fatal=stop.set)
+            mapper.start()
+            cleanup.callback(mapper.stop)
+            runner, extra = mapper, (lambda: mapper.bus_stats)
+        else:
+            store = MapStore(db_path, settings.robot, settings.synchronous)
+            cleanup.callback(store.close)
+            local = MapRunner(
+                world_rooms(settings.world), settings.core, store, settings.seed,
+                settings.snapshot_every_revisions, settings.snapshot_interval_s,
+            )  # fmt: skip
+            cleanup.callback(local.stop)
+            runner, extra = local, None
+        bus = cleanup.enter_context(Bus.open(settings))
+        registry = CollectorRegistry()
+        register_bus(bus.metrics, registry, extra)
+        Gauge("timesight_map_revision", "map revision", registry=registry).set_function(
+            lambda: runner.snapshot().revision
         )
-        with Bus.open(settings) as bus:
-            registry = CollectorRegistry()
-            register_bus(bus.metrics, registry)
-            Gauge("timesight_map_revision", "map revision", registry=registry).set_function(
-                lambda: runner.core.revision
-            )
-            Gauge("timesight_map_objects", "objects in the map", registry=registry).set_function(
-                lambda: len(runner.snapshot().objects)
-            )
-            Gauge("timesight_map_apply_ms", "time of the latest update", registry=registry).set_function(
-                lambda: runner.last_apply_ms
-            )
+        Gauge("timesight_map_objects", "objects in the map", registry=registry).set_function(
+            lambda: len(runner.snapshot().objects)
+        )
+        Gauge("timesight_map_apply_ms", "time of the latest update", registry=registry).set_function(
+            lambda: runner.last_apply_ms
+        )
+        if isinstance(runner, MapRunner):
             runner.attach(bus)
 
-            @contextlib.asynccontextmanager
-            async def lifespan(app: object) -> AsyncIterator[None]:
-                # Ready only once HTTP serves (and uvicorn's SIGINT/SIGTERM handlers are installed).
-                bus.declare_alive("mapstore")
-                yield
+        @contextlib.asynccontextmanager
+        async def lifespan(app: object) -> AsyncIterator[None]:
+            # Ready only once HTTP serves (and uvicorn's SIGINT/SIGTERM handlers are installed).
+            bus.declare_alive("mapstore")
+            yield
 
-            app = create_app(
-                runner,
-                lifespan=lifespan,
-                admin_token=settings.admin_token,
-                routers=lambda: len(bus.routers()),
-                load_world=world_rooms,
-                metrics=lambda: generate_latest(registry),
-            )
-            log.info("mapstore for robot %s: http://%s:%d/ (database %s)", settings.robot,
-                     settings.http_host, settings.http_port, db_path)  # fmt: skip
-            serve_http(app, settings.http_host, settings.http_port, stop)
-            runner.stop()
-    finally:
-        store.close()
+        app = create_app(
+            runner,
+            lifespan=lifespan,
+            admin_token=settings.admin_token,
+            routers=lambda: len(bus.routers()),
+            load_world=world_rooms,
+            metrics=lambda: generate_latest(registry),
+        )
+        where = "a child process" if settings.mapping_process else "this process"
+        log.info("mapstore for robot %s: http://%s:%d/ (database %s; mapping in %s)", settings.robot,
+                 settings.http_host, settings.http_port, db_path, where)  # fmt: skip
+        serve_http(app, settings.http_host, settings.http_port, stop)
+    if settings.mapping_process and mapper.failed is not None:
+        log.error("mapstore stopped: %s", mapper.failed)
+        return 1
     log.info("mapstore stopped")
     return 0

@@ -38,7 +38,49 @@ class StoreError(RuntimeError):
     """The database cannot be used; the message says which file and why."""
 
 
-class MapStore:
+class JournalReader:
+    """Reads of a map database that a :class:`MapStore` (in this or another process) writes; thread-safe.
+
+    WAL mode lets it read committed batches while the writer goes on.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._decoder = msgspec.msgpack.Decoder(MapEvent)
+
+    def latest_state(self) -> tuple[int, bytes] | None:
+        """(revision, core state) of the latest snapshot, or None for an empty map.
+
+        Events journalled after that revision (:meth:`events_after`) bring it to the last committed one.
+        """
+        with self._lock:
+            row = self._db.execute("SELECT revision, core FROM state WHERE id = 1").fetchone()
+        return None if row is None else (int(row[0]), bytes(row[1]))
+
+    def events_after(self, revision: int, limit: int = 10_000) -> list[MapEvent]:
+        """Journalled events with a revision above ``revision``, oldest first."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT event FROM events WHERE revision > ? ORDER BY revision LIMIT ?", (revision, limit)
+            ).fetchall()
+        return [self._decoder.decode(r[0]) for r in rows]
+
+    def oldest_revision(self) -> int:
+        with self._lock:
+            row = self._db.execute("SELECT MIN(revision) FROM events").fetchone()
+        return int(row[0]) if row[0] is not None else 0
+
+    def iter_events(self) -> Iterator[MapEvent]:
+        yield from self.events_after(0, limit=1 << 62)
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+
+class MapStore(JournalReader):
     """The journal of one robot's map in one SQLite file (thread-safe; one writer process)."""
 
     def __init__(
@@ -129,34 +171,3 @@ class MapStore:
             self._db.execute("DELETE FROM events")
             self._db.execute("DELETE FROM state")
             self._db.execute("COMMIT")
-
-    # ------------------------------------------------------------------------------ reads
-
-    def latest_state(self) -> tuple[int, bytes] | None:
-        """(revision, core state) of the latest snapshot, or None for an empty map.
-
-        Events journalled after that revision (:meth:`events_after`) bring it to the last committed one.
-        """
-        with self._lock:
-            row = self._db.execute("SELECT revision, core FROM state WHERE id = 1").fetchone()
-        return None if row is None else (int(row[0]), bytes(row[1]))
-
-    def events_after(self, revision: int, limit: int = 10_000) -> list[MapEvent]:
-        """Journalled events with a revision above ``revision``, oldest first."""
-        with self._lock:
-            rows = self._db.execute(
-                "SELECT event FROM events WHERE revision > ? ORDER BY revision LIMIT ?", (revision, limit)
-            ).fetchall()
-        return [self._decoder.decode(r[0]) for r in rows]
-
-    def oldest_revision(self) -> int:
-        with self._lock:
-            row = self._db.execute("SELECT MIN(revision) FROM events").fetchone()
-        return int(row[0]) if row[0] is not None else 0
-
-    def iter_events(self) -> Iterator[MapEvent]:
-        yield from self.events_after(0, limit=1 << 62)
-
-    def close(self) -> None:
-        with self._lock:
-            self._db.close()

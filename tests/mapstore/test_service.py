@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import signal
 import threading
 import time
 from collections.abc import Iterator
@@ -29,7 +32,7 @@ EYE = (0.2, 0.2, 1.4)
 
 
 class MapstoreProc:
-    def __init__(self, spawn: object, router: str, db: Path) -> None:
+    def __init__(self, spawn: object, router: str, db: Path, env: dict[str, str] | None = None) -> None:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         args = [
@@ -43,7 +46,7 @@ class MapstoreProc:
             "--port",
             str(self.port),
         ]
-        self.proc = spawn(args, {"TIMESIGHT_MAPSTORE__ADMIN_TOKEN": TOKEN})  # type: ignore[operator]
+        self.proc = spawn(args, {"TIMESIGHT_MAPSTORE__ADMIN_TOKEN": TOKEN, **(env or {})})  # type: ignore[operator]
 
     def wait_ready(self, timeout_s: float = 30) -> None:
         deadline = time.monotonic() + timeout_s
@@ -255,6 +258,57 @@ def test_restart_and_kill_9_lose_nothing_acknowledged(router: str, spawn: object
         elif e["event"].startswith("object_"):
             objects[e["data"]["payload"]["id"]] = e["data"]["payload"]
     assert sorted(restored["objects"], key=lambda o: o["id"]) == sorted(objects.values(), key=lambda o: o["id"])
+
+
+def mapping_process(pid: int) -> int | None:
+    """The mapstore's mapping child (multiprocessing's spawn_main), from /proc."""
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for child in (task / "children").read_text().split():
+            with contextlib.suppress(OSError):
+                if b"spawn_main" in Path(f"/proc/{child}/cmdline").read_bytes():
+                    return int(child)
+    return None
+
+
+def gone(pid: int) -> bool:
+    try:
+        return "\nState:\tZ" in Path(f"/proc/{pid}/status").read_text()  # dead, not yet reaped
+    except OSError:
+        return True
+
+
+def test_a_dead_mapping_process_is_restarted_and_it_dies_with_the_service(
+    router: str, spawn: object, tmp_path: Path
+) -> None:
+    ms = MapstoreProc(spawn, router, tmp_path / "map.sqlite")
+    ms.wait_ready()
+    feed(router, ms)
+    before = ms.get("/map").json()
+    first = mapping_process(ms.proc.popen.pid)
+    assert first is not None, "no mapping child process"
+    os.kill(first, signal.SIGKILL)
+    wait_for(lambda: mapping_process(ms.proc.popen.pid) not in (None, first), 60)
+    wait_for(lambda: ms.get("/healthz").json()["frames_applied"] == 0, 30)  # the new child's counters
+    after = ms.get("/map").json()
+    assert after["revision"] == before["revision"] and after["objects"] == before["objects"]
+    feed(router, ms)  # the new child maps
+    assert ms.get("/healthz").json()["frames_applied"] >= 8
+    assert "restarting it on the same database" in ms.proc.log()
+    second = mapping_process(ms.proc.popen.pid)
+    assert second is not None
+    ms.proc.popen.kill()  # kill -9 of the service: no second writer is left on the database
+    ms.proc.popen.wait(10)
+    wait_for(lambda: gone(second), 10)
+
+
+def test_mapping_in_the_http_process_serves_the_same_map(router: str, spawn: object, tmp_path: Path) -> None:
+    ms = MapstoreProc(spawn, router, tmp_path / "map.sqlite", {"TIMESIGHT_MAPSTORE__MAPPING_PROCESS": "false"})
+    ms.wait_ready()
+    assert mapping_process(ms.proc.popen.pid) is None
+    events = feed(router, ms)
+    assert events and {o["label"] for o in ms.get("/objects").json()} == {"table", "bottle"}
+    assert ms.get("/healthz").json()["frames_applied"] >= 8
+    assert "mapping in this process" in ms.proc.log()
 
 
 def test_a_foreign_database_file_is_refused_and_left_alone(router: str, spawn: object, tmp_path: Path) -> None:
