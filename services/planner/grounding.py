@@ -218,13 +218,40 @@ def _parse_head(head: list[str], phrase: str, definite: bool, view: MapView) -> 
 # --------------------------------------------------------------------------- resolution
 
 
+# Colours a camera confuses under changing light (a white bottle in a dim bedroom reads grey, a red
+# apple in shade brown): "the white bottle" may be a grey-read one when no object reads white.
+SIMILAR_COLOURS: dict[str, frozenset[str]] = {
+    "white": frozenset({"grey"}),
+    "grey": frozenset({"white", "black"}),
+    "black": frozenset({"grey"}),
+    "red": frozenset({"brown", "orange", "pink"}),
+    "orange": frozenset({"red", "brown", "yellow"}),
+    "yellow": frozenset({"orange"}),
+    "brown": frozenset({"red", "orange"}),
+    "pink": frozenset({"red", "purple"}),
+    "purple": frozenset({"pink", "blue"}),
+    "blue": frozenset({"purple"}),
+}
+
+
 def matches(ref: Referent, view: MapView) -> list[MapObject]:
-    """Every map object the referent fits (present ones preferred over missing ones), sorted by id."""
+    """Every map object the referent fits (present ones preferred over missing ones), sorted by id. A
+    colour fits exactly; only when no object of the label does in the named place, a similar colour
+    (``SIMILAR_COLOURS``) fits too."""
     if ref.kind != "object":
         return []
     found = [o for o in view.objects.values() if o.label == ref.label]
-    if ref.colour is not None:
-        found = [o for o in found if o.attributes.get("colour") == ref.colour]
+    if ref.colour is None:
+        return _in_place(ref, found, view)
+    exact = _in_place(ref, [o for o in found if o.attributes.get("colour") == ref.colour], view)
+    similar = SIMILAR_COLOURS.get(ref.colour, frozenset())
+    if exact or not similar:
+        return exact
+    return _in_place(ref, [o for o in found if o.attributes.get("colour") in similar], view)
+
+
+def _in_place(ref: Referent, found: list[MapObject], view: MapView) -> list[MapObject]:
+    """``found`` narrowed by the referent's room, support, neighbour and size."""
     if ref.room is not None:
         found = [o for o in found if view.room_of(o) == ref.room]
     if ref.support is not None:

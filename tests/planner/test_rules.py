@@ -243,3 +243,19 @@ def test_a_rarely_seen_duplicate_does_not_make_the_well_seen_object_ambiguous() 
         assert outcome.status == expected, (other.observations, book.observations, outcome)
         if expected == "ok":
             assert outcome.plan is not None and outcome.plan.steps[1].target == "book-2"
+
+
+def test_a_colour_read_differently_under_the_light_still_names_the_only_such_object() -> None:
+    v = view("apartment")
+    bottle = next(o for o in v.snapshot.objects if o.id == "bottle-3")  # the white bottle in the bedroom
+    grey = msgspec.structs.replace(bottle, attributes={**bottle.attributes, "colour": "grey"})
+    snap = msgspec.structs.replace(v.snapshot, objects=[grey if o.id == "bottle-3" else o for o in v.snapshot.objects])
+    planner = TaskPlanner(RulesBackend())
+    read_grey = planner.plan(PlanRequest("bring me the white bottle from the bedroom", MapView(snap, v.user_xy)))
+    assert read_grey.plan is not None and read_grey.plan.steps[1].target == "bottle-3", read_grey
+    # an exact colour wins over a similar one; a colour with no similar reading still fails
+    white = msgspec.structs.replace(bottle, id="bottle-8", position=[bottle.position[0] + 0.3, *bottle.position[1:]])
+    both = msgspec.structs.replace(snap, objects=[*snap.objects, white])
+    exact = planner.plan(PlanRequest("bring me the white bottle from the bedroom", MapView(both, v.user_xy)))
+    assert exact.plan is not None and exact.plan.steps[1].target == "bottle-8", exact
+    assert planner.plan(PlanRequest("bring me the green bottle", MapView(snap, v.user_xy))).status == "failed"
