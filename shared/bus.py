@@ -219,6 +219,17 @@ class TypedPublisher(Generic[M]):
     def put(self, msg: M) -> None:
         self._publisher.put(self._codec.encode(msg))
 
+    def wait_matched(self, timeout_s: float) -> bool:
+        """Wait until a subscriber matches this key; False on timeout. A publisher declared a moment ago
+        may not know of the subscribers yet and drops what it puts meanwhile (their declarations reach
+        it through the router asynchronously, even when their liveliness token already did)."""
+        deadline = time.monotonic() + timeout_s
+        while not self._publisher.matching_status.matching:  # type: ignore[attr-defined]  # the stub says bool
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
     def undeclare(self) -> None:
         self._publisher.undeclare()  # type: ignore[no-untyped-call]
 

@@ -63,7 +63,11 @@ def main() -> int:
             return 1
         by_type = {type(m): m for m in examples()}
         for topic in TOPICS:
-            bus.publisher(topic).put(by_type[topic.type])
+            publisher = bus.publisher(topic)
+            if not publisher.wait_matched(15):
+                print(f"no subscriber matches {publisher.key}", file=sys.stderr)
+                return 1
+            publisher.put(by_type[topic.type])
         # The queryable's declaration may still be on its way through the router on a loaded machine.
         deadline = time.monotonic() + 15
         while True:

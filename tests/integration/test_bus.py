@@ -195,3 +195,11 @@ def test_service_declares_liveliness_and_stops_within_two_seconds_on_sigterm(
         proc.popen.wait(timeout=2)
         assert proc.popen.returncode == 0
         assert wait_until(lambda: "mapstore" not in bus.alive_services(), 5)
+
+
+def test_a_publisher_can_wait_for_a_matching_subscriber(router: str) -> None:
+    with Bus.open(client_settings(router)) as tx, Bus.open(client_settings(router)) as rx:
+        publisher = tx.publisher(ACTION_GOAL)
+        assert not publisher.wait_matched(0.3)
+        rx.subscribe(ACTION_GOAL, lambda goal: None)
+        assert publisher.wait_matched(10)
