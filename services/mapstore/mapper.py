@@ -196,6 +196,7 @@ class MapperProcess:
         self.last_apply_ms = 0.0
         self.bus_stats: dict[str, dict[str, int]] = {"received": {}, "dropped": {}}
         self.failed: str | None = None  # why the child could not run (the service then stops)
+        self._store_refused = False  # ... because it refused the database
         self._cached: CachedSnapshot | None = None
         self._rooms: tuple[list[Room], RoomGraph] | None = None
         self._listeners: list[EventListener] = []
@@ -221,7 +222,7 @@ class MapperProcess:
             self.failed = f"the mapping process did not start within {timeout_s:.0f} s"
         if self.failed is not None:
             self.stop()
-            raise StoreError(self.failed)
+            raise (StoreError if self._store_refused else RuntimeError)(self.failed)
         self._store = JournalReader(self.settings.database)
 
     def stop(self) -> None:
@@ -256,6 +257,10 @@ class MapperProcess:
             mine.close()
             if self._stopping.is_set() or self.failed is not None:
                 return
+            if not self._ready.is_set():  # it never came up: restarting would fail the same way
+                self.failed = f"the mapping process exited with code {proc.exitcode} while starting (see its log)"
+                self._ready.set()
+                return
             now = time.monotonic()
             restarts.append(now)
             while restarts and now - restarts[0] > RESTART_WINDOW_S:
@@ -263,6 +268,7 @@ class MapperProcess:
             if len(restarts) > MAX_RESTARTS:
                 self.failed = f"the mapping process died {len(restarts)} times within {RESTART_WINDOW_S:.0f} s"
                 log.error("%s; giving up", self.failed)
+                self._ready.set()
                 self.on_fatal()
                 return
             log.error("the mapping process exited (code %s); restarting it on the same database", proc.exitcode)
@@ -274,7 +280,7 @@ class MapperProcess:
             except (EOFError, OSError):
                 return
             if isinstance(msg, Failed):
-                self.failed = msg.message
+                self.failed, self._store_refused = msg.message, True
                 self._ready.set()
                 return
             if isinstance(msg, Reply):

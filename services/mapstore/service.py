@@ -61,10 +61,11 @@ def main(args: argparse.Namespace) -> int:
     settings = settings_from_args(MapstoreSettings, "mapstore", args, extra)
     setup_logging(settings.log_level)
     from services.mapstore.store import StoreError
+    from shared.world import WorldError
 
     try:
         return serve(settings)
-    except (StoreError, RuntimeError) as e:
+    except (StoreError, WorldError, RuntimeError) as e:
         log.error("%s", e)
         return 2
 
@@ -84,6 +85,7 @@ def serve(settings: MapstoreSettings) -> int:
     db_path = Path(settings.database or f"var/mapstore-{settings.robot}.sqlite").resolve()
     with contextlib.ExitStack() as cleanup:
         runner: MapSource
+        rooms = world_rooms(settings.world)  # a bad world is refused here, before anything starts
         if settings.mapping_process:
             db_path.parent.mkdir(parents=True, exist_ok=True)
             mapper = MapperProcess(msgspec.structs.replace(settings, database=str(db_path)), on_fatal=stop.set)
@@ -94,7 +96,7 @@ def serve(settings: MapstoreSettings) -> int:
             store = MapStore(db_path, settings.robot, settings.synchronous)
             cleanup.callback(store.close)
             local = MapRunner(
-                world_rooms(settings.world), settings.core, store, settings.seed,
+                rooms, settings.core, store, settings.seed,
                 settings.snapshot_every_revisions, settings.snapshot_interval_s,
             )  # fmt: skip
             cleanup.callback(local.stop)

@@ -32,7 +32,9 @@ EYE = (0.2, 0.2, 1.4)
 
 
 class MapstoreProc:
-    def __init__(self, spawn: object, router: str, db: Path, env: dict[str, str] | None = None) -> None:
+    def __init__(
+        self, spawn: object, router: str, db: Path, env: dict[str, str] | None = None, world: str = "apartment"
+    ) -> None:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         args = [
@@ -40,7 +42,7 @@ class MapstoreProc:
             "--connect",
             router,
             "--world",
-            "apartment",
+            world,
             "--database",
             str(db),
             "--port",
@@ -309,6 +311,13 @@ def test_mapping_in_the_http_process_serves_the_same_map(router: str, spawn: obj
     assert events and {o["label"] for o in ms.get("/objects").json()} == {"table", "bottle"}
     assert ms.get("/healthz").json()["frames_applied"] >= 8
     assert "mapping in this process" in ms.proc.log()
+
+
+def test_an_unknown_world_is_refused_before_anything_starts(router: str, spawn: object, tmp_path: Path) -> None:
+    ms = MapstoreProc(spawn, router, tmp_path / "map.sqlite", world="atlantis")
+    assert ms.proc.popen.wait(30) == 2
+    assert "no world file 'atlantis'" in ms.proc.log()
+    assert not (tmp_path / "map.sqlite").exists()
 
 
 def test_a_foreign_database_file_is_refused_and_left_alone(router: str, spawn: object, tmp_path: Path) -> None:
