@@ -138,6 +138,23 @@ def test_detections_become_a_map_served_over_http_and_zenoh(router: str, mapstor
     assert "timesight_map_revision" in metrics and "timesight_bus_received_total" in metrics
 
 
+def test_a_malformed_detections_sample_is_counted_in_the_services_metrics(router: str, mapstore: MapstoreProc) -> None:
+    # the mapping child's Zenoh session drops it; the front's /metrics reports the child's counters
+    def dropped() -> float:
+        lines = mapstore.get("/metrics").text.splitlines()
+        hits = [ln for ln in lines if ln.startswith("timesight_bus_dropped_total{") and "detections" in ln]
+        return sum(float(ln.rsplit(" ", 1)[1]) for ln in hits)
+
+    with client(router) as bus:
+        publisher = bus.session.declare_publisher(bus.key(DETECTIONS))
+        deadline = time.monotonic() + 10
+        while not publisher.matching_status.matching and time.monotonic() < deadline:  # type: ignore[attr-defined]
+            time.sleep(0.02)
+        publisher.put(b"\xc1 not msgpack")
+        wait_for(lambda: dropped() >= 1, 10)
+    assert mapstore.get("/healthz").json()["frames_applied"] == 0
+
+
 BAD_PARAMETERS = [
     ("/objects", {"near": "1,2"}, "must be x,y,r"),
     ("/objects", {"near": "1,2,-1"}, "r > 0"),
