@@ -39,12 +39,11 @@ The simulator runs ``--time-scale`` times faster than real time with a 320x240 c
 anyway). Logs of every service go to a temporary folder (printed); every child is stopped at the
 end, on an exception and on Ctrl-C.
 
-Measured on the 2-core host (the model-training job running at nice 10): ``--episodes 6`` (24
-arm-episodes) took 8.2 min, 6.4 min of it the 12 stack starts and surveys (3 s + 21-35 s each), the
-rest about 1 s of reset per episode plus the tasks (2.6 s on average: every one failed early). The
-default, 30 episodes (120 arm-episodes, the same 6.4 min of surveys), is so projected at ~14 min with
-today's stack, and stays within 30 min while tasks average under ~10 s (a whole delivery took 10 s
-at 4x); ``--episode-timeout`` (60 s) bounds the rest.
+Measured on the 2-core host with the step-15056 model: the default, 30 episodes (120 arm-episodes),
+took 48.7 min (24.4 s per arm-episode), above the issue's 30 min. Most tasks now get far enough to
+replan and search: a search of 8 places takes 30-45 s, where the step-3300 model's tasks mostly failed
+in seconds (25.1 min then). About 7 min of it are the 12 stack starts and surveys (2 s + 20-35 s each).
+``--episode-timeout`` (60 s) bounds each task; ``--episodes 6`` gives a quick look in about 12 min.
 
     .venv/bin/python bench/e2e.py                     # the default: 30 episodes, 10 per world
     .venv/bin/python bench/e2e.py --episodes 6        # 2 per world, every arm
