@@ -348,7 +348,7 @@ class MapperProcess:
     def path(self, a: str, b: str) -> list[str]:
         rooms = self.snapshot().rooms
         graph = self._rooms
-        if graph is None or graph[0] is not rooms:
+        if graph is None or graph[0] != rooms:  # each snapshot decodes its own list; rooms change on reset only
             graph = self._rooms = (rooms, RoomGraph(rooms))
         return graph[1].shortest_room_path(a, b)
 

@@ -40,15 +40,20 @@ def user_xy(world: World) -> tuple[float, float]:
     return float(world.user.position[0]), float(world.user.position[1])
 
 
-def map_from_world(world: World, stamp_ns: int) -> MapSnapshot:
-    """The map a perfect map store would hold for the world as its file places it (std 1 cm, just seen)."""
-    objects: list[MapObject] = []
-    relations: list[MapRelation] = []
-    boxes = furniture_boxes(world)
-    for f, box in zip(world.furniture, boxes, strict=True):
+def furniture_objects(world: World, stamp_ns: int) -> list[MapObject]:
+    """The world's furniture as map objects, in the world file's order (std 1 cm, just seen)."""
+    out = []
+    for f, box in zip(world.furniture, furniture_boxes(world), strict=True):
         extent = [float(box[2] - box[0]), float(box[3] - box[1]), float(f.size[2])]
         position = [float(f.position[0]), float(f.position[1]), float(f.size[2]) / 2]
-        objects.append(_object(f.id, f.label, f.colour, world.room_of(f.position), position, extent, stamp_ns))
+        out.append(_object(f.id, f.label, f.colour, world.room_of(f.position), position, extent, stamp_ns))
+    return out
+
+
+def map_from_world(world: World, stamp_ns: int) -> MapSnapshot:
+    """The map a perfect map store would hold for the world as its file places it (std 1 cm, just seen)."""
+    objects = furniture_objects(world, stamp_ns)
+    relations: list[MapRelation] = []
     for o in world.objects:
         size = OBJECT_SIZE_M[o.label]
         base = world.object_base(o)
@@ -88,8 +93,7 @@ def landmarks(world: World) -> list[MapObject]:
     """The world's furniture as map objects for a search to visit, each positioned where a look should
     aim: the top surface (capped at ``LOOK_HEIGHT_M``) above the footprint's centre."""
     out = []
-    furniture = map_from_world(world, 0).objects[: len(world.furniture)]  # furniture comes first
-    for obj, f in zip(furniture, world.furniture, strict=True):
+    for obj, f in zip(furniture_objects(world, 0), world.furniture, strict=True):
         top = max((sup.centre[2] for sup in f.supports()), default=f.size[2])
         out.append(msgspec.structs.replace(obj, position=[obj.position[0], obj.position[1], min(top, LOOK_HEIGHT_M)]))
     return out
