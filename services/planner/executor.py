@@ -26,7 +26,7 @@ from services.planner.request import PlanRequest
 from services.planner.search import search_places, search_steps
 from services.planner.skill_planner import SkillPlanner, SkillPlanningError
 from services.planner.tasks import TERMINAL, StepRecord, TaskBook, TaskRecord
-from shared.messages import ActionFeedback, ActionGoal, ActionResult, MapEvent, MapObject, RobotState
+from shared.messages import ActionFeedback, ActionGoal, ActionResult, Detections, MapEvent, MapObject, RobotState
 
 log = logging.getLogger("timesight.planner.executor")
 
@@ -45,9 +45,10 @@ class ExecutorConfig:
     moved_tolerance_m: float = 0.10
     result_grace_s: float = 10.0
     reconcile_s: float = 5.0  # after a restart, how long to wait for the robot to say where it is
-    look_settle_s: float = 2.0  # after LOOK_AT, how long to wait for the map to update the object
+    look_settle_s: float = 2.0  # after LOOK_AT, the longest wait for the map to see what the camera sees
+    look_frames: int = 4  # ... which ends once this many Detections arrived after the look (0: wait the full time)
     history_len: int = 2000  # map events kept for the explainer
-    search_places: int = 8  # support surfaces a search for a lost target looks at (0: never search)
+    search_places: int = 24  # support surfaces a search for a lost target looks at (0: never search)
     map_wait_s: float = 30.0  # how long a step waits for an unreachable map (a mapstore restarting) before failing
 
 
@@ -100,6 +101,7 @@ class Executor:
         self._events_seen = 0  # MapEvents received
         self._last_event_of: dict[str, int] = {}  # object id -> _events_seen at its latest event
         self._look_mark = 0  # _events_seen when the running goal was sent
+        self._frames_seen = 0  # Detections received (perception's processed frames)
         self._watch: _Watch | None = None
         self._approached: dict[str, list[float]] = {}
         self._avoid: dict[str, list[Point2]] = {}  # target id -> base positions that failed for it (this task)
@@ -114,10 +116,12 @@ class Executor:
         self._last_run_ns = 0  # when the last task ended (or this executor started): plans older than it are stale
 
     # ------------------------------------------------------------------ from outside
-    def post(self, item: ActionResult | ActionFeedback | RobotState | MapEvent) -> None:
-        """Record a message from the robot or the map and wake the worker (never blocks long)."""
+    def post(self, item: ActionResult | ActionFeedback | RobotState | MapEvent | Detections) -> None:
+        """Record a message from the robot, perception or the map and wake the worker (never blocks long)."""
         with self._cond:
-            if isinstance(item, ActionResult):
+            if isinstance(item, Detections):
+                self._frames_seen += 1
+            elif isinstance(item, ActionResult):
                 self._results[item.goal_id] = item
             elif isinstance(item, RobotState):
                 self._state = item
@@ -347,7 +351,7 @@ class Executor:
         self._apply_effect(step)
         if step.skill == "LOOK_AT":
             self.book.log(task.id, "log", f"looked at {step.target}; waiting for the map to report it")
-            self._settle(step.target)
+            self._settle(step.target, search=task.searching)
 
         def done(t: TaskRecord) -> str:
             s = _find(t, step)
@@ -358,12 +362,24 @@ class Executor:
         self.book.update(task.id, done, kind="step")
         return None
 
-    def _settle(self, object_id: str) -> None:
-        """After a look, give the map up to ``look_settle_s`` to report the object again (the next goal
-        is computed from the map, so it should see what the look saw)."""
+    def _settle(self, object_id: str, search: bool) -> None:
+        """After a look, give the map time to see what the look saw (the next goal, or the search's next
+        plan, is computed from the map): until ``look_frames`` Detections have arrived since the look
+        ended, at most ``look_settle_s``. A look at one object also ends when the map reports it again;
+        a search's look at a piece of furniture waits for the frames, which a new object needs to be
+        confirmed. The count is of Detections received, not stamped, so it needs no shared clock; the
+        first one or two may still be of frames taken during the look (perception's pipeline)."""
         deadline = time.monotonic() + self.config.look_settle_s
+        frames = self.config.look_frames
         with self._cond:
-            while self._last_event_of.get(object_id, -1) <= self._look_mark and not self._stop.is_set():
+            mark = self._frames_seen
+
+            def settled() -> bool:
+                if not search and self._last_event_of.get(object_id, -1) > self._look_mark:
+                    return True
+                return frames > 0 and self._frames_seen - mark >= frames
+
+            while not settled() and not self._stop.is_set():
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return

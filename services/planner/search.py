@@ -1,12 +1,13 @@
-"""Search for an object that left the map: where to look, nearest plausible place first (pure).
+"""Search for an object that left the map: where to look, in what order (pure).
 
 When a task's target vanished (or was not where the map said) and no object in the map fits the
-instruction any more, the executor runs a *search plan*: GOTO + LOOK_AT of the support surfaces
-(tables, counters, shelves, desks, cabinets: the world file's when the planner has one, else the
-map's), those of the room the object was last believed in first, then the other rooms, each group
-nearest first. After every LOOK_AT it tries to plan the instruction again; the search ends as soon
-as the map holds a matching object, or when every place has been looked at (the task then fails and
-says where it looked).
+instruction any more, the executor runs a *search plan*: GOTO + LOOK_AT of the surfaces people put
+things on (tables, counters, shelves, desks, cabinets, and chairs, sofas and beds: the world file's
+furniture when the planner has one, else the map's). The room the object was last believed in
+comes first; from there the tour goes to the nearest place not yet visited, finishing a room before
+it leaves it. After every LOOK_AT the executor tries to plan the instruction again; the search ends
+as soon as the map holds a matching object, or when every place has been looked at (the task then
+fails and says where it looked).
 """
 
 from __future__ import annotations
@@ -18,7 +19,9 @@ from services.planner.mapview import MapView, Point2
 from services.planner.skills import Step
 from shared.messages import MapObject
 
-SEARCHED_LABELS = frozenset({"table", "counter", "shelf", "desk", "cabinet"})  # where people put things
+# where people put things down: the work surfaces first in a tie, but a cup left on a chair counts too
+SEARCHED_LABELS = frozenset({"table", "counter", "shelf", "desk", "cabinet", "chair", "sofa", "bed"})
+ROOM_CHANGE_M = 3.0  # a place in another room counts this much farther: a room is finished before the next
 
 
 def search_places(
@@ -28,21 +31,40 @@ def search_places(
     last_room: str | None,
     limit: int,
 ) -> list[MapObject]:
-    """Up to ``limit`` support surfaces to look at, ``last_room`` first: the known ``landmarks``
-    (furniture of the world file, when the planner has one), else the map's own furniture (a weak
-    detector's furniture includes shelves that are not there, and each would cost a look)."""
+    """Up to ``limit`` surfaces to look at, in visiting order: ``last_room``'s first, then a
+    nearest-next tour from ``last_xy``. The known ``landmarks`` (furniture of the world file, when the
+    planner has one) are used, else the map's own furniture (a weak detector's furniture includes
+    shelves that are not there, and each would cost a look)."""
     if any(lm.label in SEARCHED_LABELS for lm in landmarks):
         places = [lm for lm in landmarks if lm.label in SEARCHED_LABELS]
     else:
         places = [f for f in view.furniture() if f.label in SEARCHED_LABELS]
-    origin = last_xy
+    places.sort(key=lambda f: f.id)  # ties break the same way every time
+    first = [f for f in places if last_room is not None and view.room_of(f) == last_room]
+    rest = [f for f in places if f not in first]
+    tour = _nearest_next(first, last_xy, last_room, view)
+    here = (tour[-1].position[0], tour[-1].position[1]) if tour else last_xy
+    room = view.room_of(tour[-1]) if tour else last_room
+    tour += _nearest_next(rest, here, room, view)
+    return tour[:limit]
 
-    def order(f: MapObject) -> tuple[int, float, str]:
-        other_room = 0 if last_room is not None and view.room_of(f) == last_room else 1
-        dist = 0.0 if origin is None else math.dist(f.position[:2], origin)
-        return other_room, dist, f.id
 
-    return sorted(places, key=order)[:limit]
+def _nearest_next(places: list[MapObject], start: Point2 | None, room: str | None, view: MapView) -> list[MapObject]:
+    """Greedy tour: from ``start`` (in ``room``), always the nearest remaining place, another room
+    counting ``ROOM_CHANGE_M`` farther. Without a start, the first place (by id) begins the tour."""
+    left = list(places)
+    tour: list[MapObject] = []
+    while left:
+        nxt = left[0] if start is None else min(left, key=lambda f: _cost(f, start, room, view))
+        left.remove(nxt)
+        tour.append(nxt)
+        start, room = (nxt.position[0], nxt.position[1]), view.room_of(nxt)
+    return tour
+
+
+def _cost(place: MapObject, here: Point2, room: str | None, view: MapView) -> float:
+    other = 0.0 if room is None or view.room_of(place) == room else ROOM_CHANGE_M
+    return math.dist(place.position[:2], here) + other
 
 
 def search_steps(places: Iterable[MapObject]) -> list[Step]:

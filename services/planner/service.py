@@ -26,7 +26,7 @@ from services.planner.worldmap import user_xy as world_user_xy
 from services.runtime import add_common_arguments, run_service, settings_from_args
 from shared.bus import Bus
 from shared.config import ConfigError
-from shared.topics import ACTION_FEEDBACK, ACTION_RESULT, MAP_EVENTS, STATE
+from shared.topics import ACTION_FEEDBACK, ACTION_RESULT, DETECTIONS, MAP_EVENTS, STATE
 from shared.world import WorldError, load_world
 
 log = logging.getLogger("timesight.planner")
@@ -107,6 +107,7 @@ def build_core(settings: PlannerSettings, map_source: Any, robot: Any) -> Planne
         moved_tolerance_m=settings.moved_tolerance_m,
         result_grace_s=settings.result_grace_s,
         look_settle_s=settings.look_settle_s,
+        look_frames=settings.look_frames,
         search_places=settings.search_places,
         map_wait_s=settings.map_wait_s,
     )
@@ -126,6 +127,7 @@ def serve(settings: PlannerSettings, bus: Bus, stop: threading.Event) -> None:
         bus.subscribe(ACTION_FEEDBACK, executor.post)
         bus.subscribe(STATE, executor.post)
         bus.subscribe(MAP_EVENTS, executor.post)
+        bus.subscribe(DETECTIONS, executor.post)  # counts perception's frames: when a look has been seen
         worker = threading.Thread(target=executor.run, args=(stop,), name="planner-executor", daemon=True)
         worker.start()
         stack.callback(worker.join, 10.0)

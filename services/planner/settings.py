@@ -59,5 +59,6 @@ class PlannerSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, k
     result_grace_s: PositiveFloat = 10.0  # how long past a goal's timeout to wait for its result
     map_timeout_s: PositiveFloat = 5.0  # HTTP calls to the mapstore
     map_wait_s: Annotated[float, Meta(ge=0.0)] = 30.0  # a step waits this long for an unreachable mapstore
-    look_settle_s: Annotated[float, Meta(ge=0.0)] = 2.0  # after LOOK_AT, wait this long for the map to see the object
-    search_places: Annotated[int, Meta(ge=0, le=50)] = 8  # supports looked at for a lost target (0: no search)
+    look_settle_s: Annotated[float, Meta(ge=0.0)] = 2.0  # after LOOK_AT, the longest wait for the map to see it
+    look_frames: Annotated[int, Meta(ge=0, le=100)] = 4  # ... ended once this many Detections arrived (0: never)
+    search_places: Annotated[int, Meta(ge=0, le=100)] = 24  # supports looked at for a lost target (0: no search)

@@ -25,10 +25,11 @@ from services.planner.tasks import TERMINAL, TaskBook, TaskRecord
 from shared.bus import Bus, TypedPublisher
 from shared.config import CommonSettings, ZenohSettings
 from shared.messages import MapEvent, MapObject
-from shared.topics import ACTION_FEEDBACK, ACTION_RESULT, MAP_EVENTS, STATE
+from shared.topics import ACTION_FEEDBACK, ACTION_RESULT, DETECTIONS, MAP_EVENTS, STATE
 from tests.planner.golden import scene, snapshot
 from tests.planner.map_server import GoldenMapServer
 from tests.planner.robot_peer import ScriptedRobot
+from tests.shared.factories import detections
 
 pytestmark = pytest.mark.integration
 USER = scene("apartment")["user_xy"]
@@ -57,7 +58,7 @@ class Planner:
             USER,
             ExecutorConfig(result_grace_s=2.0, reconcile_s=3.0, look_settle_s=1.0),
         )
-        for topic in (ACTION_RESULT, ACTION_FEEDBACK, STATE, MAP_EVENTS):
+        for topic in (ACTION_RESULT, ACTION_FEEDBACK, STATE, MAP_EVENTS, DETECTIONS):
             self.bus.subscribe(topic, self.executor.post)  # type: ignore[arg-type]
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self.executor.run, args=(self.stop,), daemon=True)
@@ -364,6 +365,41 @@ def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict)
         assert [g.action for g in robot.goals].count("look_at") == 1
         assert any("search: skipping table-1 (no_path)" in e.message for e in planner.book.events(task_id))
     finally:
+        planner.close()
+        robot.close()
+
+
+def test_a_search_look_ends_once_perception_has_delivered_look_frames(world: dict) -> None:  # type: ignore[type-arg]
+    # look_settle_s is a minute: without perception's frames, two looks would outlast the wait below
+    robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=60.0, look_frames=3, search_places=2)
+    events = world["robot_bus"].publisher(MAP_EVENTS)
+    frames = world["robot_bus"].publisher(DETECTIONS)
+    stop = threading.Event()
+
+    def perception() -> None:
+        seq = 0
+        while not stop.wait(0.05):
+            frames.put(detections(n_entities=0, seq=seq))
+            seq += 1
+
+    camera = threading.Thread(target=perception, daemon=True)
+    try:
+        task_id = planner.submit("bring me the blue bottle")
+        first = robot.wait_goals(1)[0]
+        take_away(world, events, "bottle-1")
+        deadline = time.monotonic() + 10
+        while first.goal_id not in robot.cancels and time.monotonic() < deadline:
+            time.sleep(0.05)  # the held GOTO is cancelled: the search begins
+        camera.start()
+        task = planner.wait(task_id, ended, timeout_s=30.0)
+        assert task.state == "failed" and task.explanations[-1].reason == "not_found", task
+        assert "2 places" in task.explanations[-1].text
+        assert [g.action for g in robot.goals].count("look_at") == 2
+    finally:
+        stop.set()
+        camera.join(2)
         planner.close()
         robot.close()
 

@@ -9,8 +9,8 @@ from services.planner.grounding import GroundingError
 from services.planner.mapview import MapView
 from services.planner.request import PlanRequest
 from services.planner.rules import RulesBackend
-from services.planner.search import search_places, search_steps
-from services.planner.worldmap import map_from_world
+from services.planner.search import SEARCHED_LABELS, search_places, search_steps
+from services.planner.worldmap import landmarks, map_from_world
 from shared.world import load_world
 from tests.planner.golden import snapshot
 
@@ -19,9 +19,9 @@ def test_places_start_in_the_last_room_nearest_first_then_the_rest() -> None:
     view = MapView(snapshot("apartment"))
     places = search_places(view, [], (1.7, 2.1), "kitchen", limit=10)
     assert [p.id for p in places[:2]] == ["table-1", "counter-1"]
-    assert {p.label for p in places} <= {"table", "counter", "shelf", "desk", "cabinet"}
+    assert {p.label for p in places} == {"table", "counter", "shelf", "desk", "cabinet", "sofa", "bed"}
     rest = [view.room_of(p) for p in places[2:]]
-    assert "kitchen" not in rest and len(places) == 6
+    assert "kitchen" not in rest and len(places) == 8
     assert [s.skill for s in search_steps(places[:2])] == ["GOTO", "LOOK_AT", "GOTO", "LOOK_AT"]
     assert len(search_places(view, [], None, None, limit=3)) == 3
 
@@ -34,6 +34,21 @@ def test_with_world_landmarks_only_they_are_searched_not_the_maps_furniture() ->
     ids = [p.id for p in places]
     assert ids[:3] == ["kitchen_table", "kitchen_shelf", "kitchen_counter"]  # the kitchen, nearest first
     assert sorted(ids) == sorted(lm.id for lm in landmarks)
+
+
+@pytest.mark.parametrize("world", ["apartment", "office", "hospital"])
+def test_the_tour_visits_every_support_and_finishes_a_room_before_the_next(world: str) -> None:
+    w = load_world(world)
+    view = MapView(map_from_world(w, 0))
+    known = landmarks(w)
+    x, y, _ = w.robot.pose  # no room given: the tour starts at the place nearest the robot
+    places = search_places(view, known, (x, y), None, limit=50)
+    assert sorted(p.id for p in places) == sorted(f.id for f in known if f.label in SEARCHED_LABELS)
+    rooms = [view.room_of(p) for p in places]
+    runs = [r for i, r in enumerate(rooms) if i == 0 or r != rooms[i - 1]]
+    assert len(runs) == len(set(runs)), f"a room is visited twice: {runs}"
+    assert {"chair", "bed"} & {p.label for p in places}  # people leave things on seats and beds too
+    assert len(search_places(view, known, (x, y), None, limit=4)) == 4
 
 
 def _moved_bottle_view() -> MapView:
