@@ -55,7 +55,11 @@ def _nearest_next(places: list[MapObject], start: Point2 | None, room: str | Non
     left = list(places)
     tour: list[MapObject] = []
     while left:
-        nxt = left[0] if start is None else min(left, key=lambda f: _cost(f, start, room, view))
+        if start is None:
+            nxt = left[0]
+        else:
+            costs = [_cost(f, start, room, view) for f in left]
+            nxt = left[costs.index(min(costs))]
         left.remove(nxt)
         tour.append(nxt)
         start, room = (nxt.position[0], nxt.position[1]), view.room_of(nxt)
