@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -169,3 +173,27 @@ def test_train_resume_export_and_quantise(export_dir: Path, tmp_path: Path) -> N
 
     tuned, figures = tune_thresholds(ship_dir / "scene_graph_fp32.onnx", export_dir, frames=3)
     assert tuned.entity_score in ENTITY_SCORES and 0.0 <= figures["pq"] <= 1.0
+
+
+def test_a_signal_stops_training_after_the_step_and_saves_the_checkpoint(export_dir: Path, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    argv = ["--data", str(export_dir), "--run", str(run), "--size", f"{H}x{W}", "--batch", "2", "--queries", "8"]
+    argv += ["--total-steps", "100000", "--checkpoint-minutes", "60", "--no-progress", "--resume", "none"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.perception.training.train", *argv],
+        cwd=Path(__file__).resolve().parents[2], stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if "training" in line and "params" in line:
+                break  # the loop starts now
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGINT)
+        out = proc.communicate(timeout=60)[1]
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, out
+    assert "stopping at step" in out
+    saved = load_checkpoint(run / "latest.pt")
+    assert 0 < saved.step < 100000

@@ -11,7 +11,11 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import signal
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -188,42 +192,45 @@ def train(args: argparse.Namespace) -> Checkpoint:
     bar = tqdm(total=stop_step, initial=step, desc="train", disable=args.no_progress, unit="step")
     running: dict[str, float] = {}
     net.train()
-    while step < stop_step:
-        if args.max_minutes is not None and time.monotonic() - start > args.max_minutes * 60:
-            break
-        if pos + args.batch > len(order):
-            epoch += 1
-            rng = np.random.default_rng([args.seed, epoch])
-            order, pos = rng.permutation(len(arrays)), 0
-        idx = np.sort(order[pos : pos + args.batch])
-        pos += args.batch
-        x, targets = make_batch(arrays, idx, rng)
-        for group in opt.param_groups:
-            group["lr"] = lr_at(step, args)
-        cls, masks, pairs, rel, aux = net(x, aux=True)
-        loss, parts = set_loss(cls, masks, pairs, rel, targets, weights)
-        for a_cls, a_masks, a_rel in aux:
-            loss = loss + set_loss(a_cls, a_masks, pairs, a_rel, targets, weights)[0]
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-        opt.step()
-        step += 1
-        seen += len(idx)
-        parts["loss"] = float(loss.detach())
-        running = {k: 0.95 * running.get(k, v) + 0.05 * v for k, v in parts.items()}
-        bar.update()
-        bar.set_postfix(loss=f"{running['loss']:.3f}", rel=f"{running['rel']:.3f}", epoch=epoch)
-        if step % 50 == 0:
-            history.append({"step": step, "images": seen, **running})
-        now = time.monotonic()
-        if now - last_ckpt > args.checkpoint_minutes * 60:
-            save_checkpoint(snapshot(), args.run / "latest.pt")
-            last_ckpt = now
-        if args.ship and now - last_ship > args.ship_minutes * 60:
-            ship(net, snapshot(), args.ship_dir)
-            last_ship = now
+    with _stop_on_signals() as stop:
+        while step < stop_step and not stop.is_set():
+            if args.max_minutes is not None and time.monotonic() - start > args.max_minutes * 60:
+                break
+            if pos + args.batch > len(order):
+                epoch += 1
+                rng = np.random.default_rng([args.seed, epoch])
+                order, pos = rng.permutation(len(arrays)), 0
+            idx = np.sort(order[pos : pos + args.batch])
+            pos += args.batch
+            x, targets = make_batch(arrays, idx, rng)
+            for group in opt.param_groups:
+                group["lr"] = lr_at(step, args)
+            cls, masks, pairs, rel, aux = net(x, aux=True)
+            loss, parts = set_loss(cls, masks, pairs, rel, targets, weights)
+            for a_cls, a_masks, a_rel in aux:
+                loss = loss + set_loss(a_cls, a_masks, pairs, a_rel, targets, weights)[0]
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            opt.step()
+            step += 1
+            seen += len(idx)
+            parts["loss"] = float(loss.detach())
+            running = {k: 0.95 * running.get(k, v) + 0.05 * v for k, v in parts.items()}
+            bar.update()
+            bar.set_postfix(loss=f"{running['loss']:.3f}", rel=f"{running['rel']:.3f}", epoch=epoch)
+            if step % 50 == 0:
+                history.append({"step": step, "images": seen, **running})
+            now = time.monotonic()
+            if now - last_ckpt > args.checkpoint_minutes * 60:
+                save_checkpoint(snapshot(), args.run / "latest.pt")
+                last_ckpt = now
+            if args.ship and now - last_ship > args.ship_minutes * 60:
+                ship(net, snapshot(), args.ship_dir)
+                last_ship = now
     bar.close()
+    if stop.is_set():
+        log.info("stopping at step %d on a signal; saving the checkpoint to resume from", step)
     final = snapshot()
     save_checkpoint(final, args.run / "latest.pt")
     if args.ship:
@@ -231,6 +238,25 @@ def train(args: argparse.Namespace) -> Checkpoint:
     elapsed = time.monotonic() - start
     log.info("stopped at step %d (epoch %d, %d images) after %.1f min", step, epoch, seen, elapsed / 60)
     return final
+
+
+@contextmanager
+def _stop_on_signals() -> Iterator[threading.Event]:
+    """While training, SIGINT (Ctrl-C) and SIGTERM end the loop after the current step, and the run then
+    saves its checkpoint. Only in the main thread (elsewhere signals keep their handlers); restored after."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    signals = (signal.SIGINT, signal.SIGTERM)
+    before = {sig: signal.getsignal(sig) for sig in signals}
+    for sig in signals:
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        yield stop
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
 
 
 def main(argv: list[str] | None = None) -> int:
