@@ -63,8 +63,10 @@ import signal
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -110,6 +112,13 @@ class StackError(RuntimeError):
     """A service did not start or died; the message holds the tail of its log."""
 
 
+class Interrupted(Exception):
+    """The run is stopping (Ctrl-C, or another stack failed): a job ends at its next check."""
+
+
+STOP = threading.Event()
+
+
 @dataclass(frozen=True)
 class Candidate:
     """A target: the object's id and the instruction that names it alone."""
@@ -144,7 +153,9 @@ class Stack:
         self.planner_url = planner_url
 
     def check(self) -> None:
-        """Raise StackError naming any service that has exited."""
+        """Raise StackError naming any service that has exited; Interrupted when the run is stopping."""
+        if STOP.is_set():
+            raise Interrupted
         dead = self.sup.dead()
         if dead:
             raise StackError("; ".join(f"{c.name} exited with {c.popen.returncode}:\n{c.tail()}" for c in dead))
@@ -478,68 +489,122 @@ def split(n: int, worlds: list[str]) -> dict[str, int]:
     return {w: n // len(worlds) + (i < n % len(worlds)) for i, w in enumerate(worlds)}
 
 
+@dataclass(frozen=True)
+class Job:
+    """One stack: an arm in a world, with its own robot id (a fresh key space: nothing lingers)."""
+
+    arm: str
+    world: str
+    world_index: int
+    robot: str
+    chooses_targets: bool  # the world's first arm surveys, then picks the targets every arm gets
+
+
+class Targets:
+    """Each world's targets, chosen by its first arm's job and awaited by the others."""
+
+    def __init__(self, worlds: list[str]) -> None:
+        self._ready = {w: threading.Event() for w in worlds}
+        self._targets: dict[str, list[Candidate] | None] = {}
+
+    def put(self, world: str, targets: list[Candidate] | None) -> None:
+        self._targets[world] = targets
+        self._ready[world].set()
+
+    def ready(self, world: str) -> bool:
+        return self._ready[world].is_set()
+
+    def get(self, world: str) -> list[Candidate]:
+        while not self._ready[world].wait(0.2):
+            if STOP.is_set():
+                raise Interrupted
+        targets = self._targets[world]
+        if targets is None:
+            raise StackError(f"{world}: the arm that chooses the targets failed")
+        return targets
+
+
+def run_job(job: Job, endpoint: str, log_dir: Path, args: argparse.Namespace, per_world: dict[str, int],
+            targets: Targets) -> tuple[dict[str, Any], list[dict[str, Any]]]:  # fmt: skip
+    """Start the stack, survey, (choose the targets,) run the world's episodes: (survey, records)."""
+    world = load_world(job.world)
+    t0 = time.monotonic()
+    try:
+        with stack(job.arm, job.world, endpoint, log_dir / f"{job.arm}-{job.world}", args, job.robot) as s:
+            started = time.monotonic() - t0
+            n_objects = survey(s, world, args.dwell)
+            truth = s.control(op="truth")
+            objects = s.objects()
+            if job.chooses_targets:
+                seed = args.seed * 100 + job.world_index
+                targets.put(job.world, choose_targets(world, truth, objects, per_world[job.world], seed))
+            by_id = {o.id: o for o in truth.objects}
+            held = sum(mapped(objects, by_id[c.id]) for c in candidates(world, truth))
+            info = {"arm": job.arm, "world": job.world, "start_s": round(started, 1),
+                    "survey_s": round(time.monotonic() - t0 - started, 1), "objects_mapped": n_objects,
+                    "candidates": len(candidates(world, truth)), "candidates_mapped": held}  # fmt: skip
+            say(f"{job.arm} in {job.world}: stack up in {started:.0f} s, survey {info['survey_s']:.0f} s, "
+                f"{n_objects} objects mapped ({held}/{info['candidates']} nameable targets)")  # fmt: skip
+            records: list[dict[str, Any]] = []
+            for k, target in enumerate(targets.get(job.world)):
+                seed = args.seed * 1000 + job.world_index * 100 + k
+                try:
+                    rec = episode(s, world, target, seed, args.episode_timeout)
+                except (StackError, BusError, httpx.HTTPError) as e:
+                    rec = {"target": target.id, "instruction": target.instruction, "seed": seed, "state": "error",
+                           "seconds": 0.0, "plans": 0, "goals": 0, "failed_goals": 0, "error": str(e)[-2000:],
+                           "explanations": [], "moved": None, "mapped": False}  # fmt: skip
+                rec = {"arm": job.arm, "world": job.world, "index": k, **rec}
+                records.append(rec)
+                why = ""
+                if rec["state"] != "succeeded":
+                    last = rec["explanations"][-1]["reason"] if rec["explanations"] else ""
+                    why = f"  [{(rec.get('error') or last or '')[:110]}]"
+                say(f"  {job.arm:<16} {job.world:<10} {target.id:<22} {rec['state']:<20} "
+                    f"{rec['seconds']:6.1f} s  plans {rec['plans']}{why}")  # fmt: skip
+                if rec["state"] == "error":
+                    say(f"    {rec['error']}")
+                    break
+            return info, records
+    finally:
+        if job.chooses_targets and not targets.ready(job.world):
+            targets.put(job.world, None)  # the others must not wait for a stack that failed
+
+
 def run(args: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
     arms = args.arms
-    worlds = args.worlds
-    per_world = split(args.episodes, worlds)
-    records: dict[str, list[dict[str, Any]]] = {a: [] for a in arms}
-    surveys: list[dict[str, Any]] = []
-    targets_by: dict[str, str] = {}
+    per_world = split(args.episodes, args.worlds)
+    worlds = [w for w in args.worlds if per_world[w] > 0]
+    # the first arm of every world first: its survey chooses the targets the other arms wait for
+    jobs = [Job(arm, w, args.worlds.index(w), f"e2e{n}", arm == arms[0])
+            for n, (arm, w) in enumerate(((a, w) for a in arms for w in worlds), 1)]  # fmt: skip
+    targets = Targets(worlds)
     model_before = sha256(MODEL)
     t_start = time.monotonic()
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
+    done: dict[Job, tuple[dict[str, Any], list[dict[str, Any]]]] = {}
     with Supervisor(log_dir) as outer:
         router = outer.start("router", ["router", "--listen", endpoint])
         if not wait_for_port(port, 30):
             raise StackError(f"the router did not start:\n{router.tail()}")
-        run_no = 0
-        for wi, world_name in enumerate(worlds):
-            if per_world[world_name] == 0:
-                continue
-            world = load_world(world_name)
-            targets: list[Candidate] = []
-            for arm in arms:
-                run_no += 1
-                robot = f"e2e{run_no}"  # a fresh key space per stack: nothing from the last one lingers
-                t0 = time.monotonic()
-                with stack(arm, world_name, endpoint, log_dir / f"{arm}-{world_name}", args, robot) as s:
-                    started = time.monotonic() - t0
-                    n_objects = survey(s, world, args.dwell)
-                    truth = s.control(op="truth")
-                    objects = s.objects()
-                    if not targets:
-                        targets = choose_targets(world, truth, objects, per_world[world_name], args.seed * 100 + wi)
-                        targets_by[world_name] = arm
-                    by_id = {o.id: o for o in truth.objects}
-                    held = sum(mapped(objects, by_id[c.id]) for c in candidates(world, truth))
-                    surveys.append({"arm": arm, "world": world_name, "start_s": round(started, 1),
-                                    "survey_s": round(time.monotonic() - t0 - started, 1),
-                                    "objects_mapped": n_objects, "candidates": len(candidates(world, truth)),
-                                    "candidates_mapped": held})  # fmt: skip
-                    say(f"{arm} in {world_name}: stack up in {started:.0f} s, survey "
-                        f"{surveys[-1]['survey_s']:.0f} s, {n_objects} objects mapped "
-                        f"({held}/{surveys[-1]['candidates']} nameable targets)")  # fmt: skip
-                    for k, target in enumerate(targets):
-                        seed = args.seed * 1000 + wi * 100 + k
-                        try:
-                            rec = episode(s, world, target, seed, args.episode_timeout)
-                        except (StackError, BusError, httpx.HTTPError) as e:
-                            rec = {"target": target.id, "instruction": target.instruction, "seed": seed,
-                                   "state": "error", "seconds": 0.0, "plans": 0, "goals": 0, "failed_goals": 0,
-                                   "error": str(e)[-2000:], "explanations": [], "moved": None,
-                                   "mapped": False}  # fmt: skip
-                        rec = {"arm": arm, "world": world_name, "index": k, **rec}
-                        records[arm].append(rec)
-                        why = ""
-                        if rec["state"] != "succeeded":
-                            last = rec["explanations"][-1]["reason"] if rec["explanations"] else ""
-                            why = f"  [{(rec.get('error') or last or '')[:110]}]"
-                        say(f"  {arm:<16} {world_name:<10} {target.id:<22} {rec['state']:<20} "
-                            f"{rec['seconds']:6.1f} s  plans {rec['plans']}{why}")  # fmt: skip
-                        if rec["state"] == "error":
-                            say(f"    {rec['error']}")
-                            break
+        pool = ThreadPoolExecutor(max_workers=args.jobs, thread_name_prefix="e2e-stack")
+        try:
+            futures = {pool.submit(run_job, job, endpoint, log_dir, args, per_world, targets): job for job in jobs}
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    done[futures[f]] = f.result()  # a StackError ends the run
+        finally:
+            STOP.set()  # on an error or Ctrl-C: every running job stops at its next check
+            pool.shutdown(wait=True, cancel_futures=True)
+    surveys = [done[j][0] for j in jobs if j in done]
+    records: dict[str, list[dict[str, Any]]] = {a: [] for a in arms}
+    for j in jobs:
+        if j in done:
+            records[j.arm] += done[j][1]
+    targets_by = dict.fromkeys(worlds, arms[0])
     wall = time.monotonic() - t_start
     n_eps = {a: len(r) for a, r in records.items()}
     # episodes whose target every arm's map held when the task was posted
@@ -582,6 +647,7 @@ def main() -> int:
     ap.add_argument("--episode-timeout", type=float, default=60.0, help="wall seconds before a task is cancelled")
     ap.add_argument("--start-timeout", type=float, default=90.0, help="wall seconds for the services to come up")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--jobs", type=int, default=2, help="stacks run at once (each uses about one core)")
     ap.add_argument("--logs", type=Path, help="folder for the services' logs and databases (default: temporary)")
     ap.add_argument("--out", type=Path, default=RESULTS / "e2e.json")
     args = ap.parse_args()
@@ -596,7 +662,7 @@ def main() -> int:
     signal.signal(signal.SIGINT, signal.default_int_handler)  # even when started with SIGINT ignored (nohup, &)
     try:
         result = run(args, log_dir)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Interrupted):
         say(f"interrupted; every service stopped; logs in {log_dir}")
         return 130
     except StackError as e:
