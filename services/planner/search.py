@@ -72,8 +72,13 @@ def _cost(place: MapObject, here: Point2, room: str | None, view: MapView) -> fl
 
 
 def search_steps(places: Iterable[MapObject]) -> list[Step]:
-    """GOTO + LOOK_AT for each place, in order."""
+    """GOTO + LOOK_AT for each place, in order; only the LOOK_AT for another look at the same footprint
+    (a shelf's higher boards: services/planner/worldmap.py's landmarks)."""
     steps: list[Step] = []
+    here: list[float] | None = None
     for f in places:
-        steps += [Step(skill="GOTO", target=f.id), Step(skill="LOOK_AT", target=f.id)]
+        if f.position[:2] != here:
+            steps.append(Step(skill="GOTO", target=f.id))
+        steps.append(Step(skill="LOOK_AT", target=f.id))
+        here = f.position[:2]
     return steps

@@ -86,14 +86,34 @@ def _object(
     )
 
 
-LOOK_HEIGHT_M = 1.0  # a search looks at a support's top surface, at most this high (shelves: their middle)
+LOOK_HEIGHT_M = 1.0  # a search looks at a support's top surface, at most this high (shelves: see look_heights)
+LOOK_SPAN_M = 0.6  # one look covers shelf boards this far apart (a 49 degree camera at about 0.8 m)
+LOOK_ABOVE_M = 0.1  # a look aims this far above the boards it covers: at the things standing on them
+
+
+def look_heights(board_heights: list[float]) -> list[float]:
+    """Where a search aims to see every board of a shelf, lowest first: consecutive boards within
+    ``LOOK_SPAN_M`` of a look's lowest board share that look, aimed above their middle. A single
+    surface is looked at where it is, capped at ``LOOK_HEIGHT_M``."""
+    if len(board_heights) <= 1:
+        return [min(board_heights[0] if board_heights else LOOK_HEIGHT_M, LOOK_HEIGHT_M)]
+    groups: list[list[float]] = []
+    for h in sorted(board_heights):
+        if groups and h - groups[-1][0] <= LOOK_SPAN_M:
+            groups[-1].append(h)
+        else:
+            groups.append([h])
+    return [round((g[0] + g[-1]) / 2 + LOOK_ABOVE_M, 2) for g in groups]
 
 
 def landmarks(world: World) -> list[MapObject]:
     """The world's furniture as map objects for a search to visit, each positioned where a look should
-    aim: the top surface (capped at ``LOOK_HEIGHT_M``) above the footprint's centre."""
+    aim (see :func:`look_heights`). A shelf whose boards need several looks gives one landmark per look:
+    the lowest keeps the furniture's id, the others are ``<id>@<height>m`` at the same footprint."""
     out = []
     for obj, f in zip(furniture_objects(world, 0), world.furniture, strict=True):
-        top = max((sup.centre[2] for sup in f.supports()), default=f.size[2])
-        out.append(msgspec.structs.replace(obj, position=[obj.position[0], obj.position[1], min(top, LOOK_HEIGHT_M)]))
+        heights = look_heights([sup.centre[2] for sup in f.supports()])
+        for k, z in enumerate(heights):
+            oid = obj.id if k == 0 else f"{obj.id}@{z:.1f}m"
+            out.append(msgspec.structs.replace(obj, id=oid, position=[obj.position[0], obj.position[1], z]))
     return out

@@ -10,7 +10,7 @@ from services.planner.mapview import MapView
 from services.planner.request import PlanRequest
 from services.planner.rules import RulesBackend
 from services.planner.search import SEARCHED_LABELS, search_places, search_steps
-from services.planner.worldmap import landmarks, map_from_world
+from services.planner.worldmap import LOOK_HEIGHT_M, landmarks, look_heights, map_from_world
 from shared.world import load_world
 from tests.planner.golden import snapshot
 
@@ -100,3 +100,19 @@ def test_the_tracked_object_is_kept_even_when_its_colour_reads_differently() -> 
         PlanRequest("bring me the blue bottle from the kitchen", view, tracked="bottle-1"), []
     )
     assert plan.steps[1].target == "bottle-1"
+
+
+def test_a_tall_shelf_is_looked_at_board_by_board_from_one_approach() -> None:
+    w = load_world("apartment")
+    view = MapView(map_from_world(w, 0))
+    shelf = next(f for f in w.furniture if f.id == "living_shelf")  # boards at 0.08, 0.65, 1.23 and 1.8 m
+    assert look_heights([s.centre[2] for s in shelf.supports()]) == [0.47, 1.61]
+    assert look_heights([0.75]) == [0.75] and look_heights([1.2]) == [LOOK_HEIGHT_M]
+    places = search_places(view, landmarks(w), (9.3, 2.0), "living_room", limit=50)
+    ids = [p.id for p in places]
+    at = ids.index("living_shelf")
+    assert ids[at + 1] == "living_shelf@1.6m" and places[at + 1].position[2] == 1.61
+    steps = [(s.skill, s.target) for s in search_steps(places)]
+    k = steps.index(("LOOK_AT", "living_shelf"))
+    assert steps[k - 1] == ("GOTO", "living_shelf") and steps[k + 1] == ("LOOK_AT", "living_shelf@1.6m")
+    assert sum(skill == "GOTO" for skill, _ in steps) == len({p.id.split("@")[0] for p in places})
