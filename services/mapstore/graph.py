@@ -33,6 +33,7 @@ class RoomGraph:
         self._by_id = {r.id: r for r in self.rooms}
         self._centroid = {r.id: np.asarray(r.polygon, dtype=np.float64).mean(axis=0) for r in self.rooms}
         self._edges_xy = [_polygon_edges(r.polygon) for r in self.rooms]
+        self._edge_rows = [[tuple(map(float, e)) for e in edges] for edges in self._edges_xy]  # one point: no numpy
         self._edges: dict[str, set[str]] = {r.id: set() for r in self.rooms}
         for r in self.rooms:
             for other in r.connected:
@@ -62,7 +63,12 @@ class RoomGraph:
         return [self.rooms[int(i)].id for i in best]
 
     def room_of(self, xy: Sequence[float] | F64) -> str | None:
-        return self.rooms_of(np.asarray(xy, dtype=np.float64)[:2])[0]
+        """:meth:`rooms_of` for one point (once per published object: plain Python, 20x cheaper than numpy)."""
+        x, y = float(xy[0]), float(xy[1])
+        for room, rows in zip(self.rooms, self._edge_rows, strict=True):
+            if _inside_one(x, y, rows):
+                return room.id
+        return self.rooms_of(np.asarray([x, y], dtype=np.float64))[0]  # outside every room: the nearest
 
     def shortest_room_path(self, a: str, b: str) -> list[str]:
         """Room ids from ``a`` to ``b`` through doors (Dijkstra over room-centroid distances); [] if unreachable."""
@@ -95,6 +101,15 @@ def _polygon_edges(polygon: Sequence[Sequence[float]]) -> F64:
     """(E, 4) edges x0, y0, x1, y1 of a closed polygon."""
     a = np.asarray(polygon, dtype=np.float64)
     return np.concatenate([a, np.roll(a, -1, axis=0)], axis=1)
+
+
+def _inside_one(x: float, y: float, rows: list[tuple[float, ...]]) -> bool:
+    """:func:`_inside` for one point."""
+    inside = False
+    for x0, y0, x1, y1 in rows:
+        if (y0 > y) != (y1 > y) and x < x0 + (y - y0) * (x1 - x0) / (y1 - y0):
+            inside = not inside
+    return inside
 
 
 def _inside(pts: F64, edges: F64) -> NDArray[np.bool_]:

@@ -14,6 +14,7 @@ from services.mapstore.graph import (
     without_pairs,
 )
 from shared.messages import Room
+from shared.world import load_world
 
 
 def test_each_point_gets_exactly_one_room(rooms: list[Room]) -> None:
@@ -26,6 +27,13 @@ def test_each_point_gets_exactly_one_room(rooms: list[Room]) -> None:
         "study",
     ]
     assert g.room_of([4.0, 2.0]) in {"kitchen", "hall"}
+
+
+@pytest.mark.parametrize("world", ["apartment", "office", "hospital"])
+def test_room_of_one_point_agrees_with_the_vectorised_lookup(world: str) -> None:
+    g = RoomGraph(load_world(world).rooms())
+    pts = np.random.default_rng(3).uniform(-1.0, 14.0, (2000, 2))  # inside, on walls and outside every room
+    assert [g.room_of(p) for p in pts] == g.rooms_of(pts)
 
 
 def test_shortest_room_path(rooms: list[Room]) -> None:
