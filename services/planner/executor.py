@@ -468,7 +468,7 @@ class Executor:
         if explanation.hint == "give_up":
             self._end(task, explanation.text)
             return False
-        if task.plans > self.config.max_replans:
+        if task.replans >= self.config.max_replans:
             self._end(task, f"gave up after {self.config.max_replans} replans: {explanation.text}")
             return False
         if task.state != "replanning":

@@ -369,6 +369,20 @@ def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict)
         robot.close()
 
 
+def test_replanning_stops_at_max_replans(world: dict) -> None:  # type: ignore[type-arg]
+    robot = ScriptedRobot(world["robot_bus"], fail={"navigate": ["no_path"] * 6})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    planner.executor.config = ExecutorConfig(result_grace_s=2.0, max_replans=2)
+    try:
+        task = planner.wait(planner.submit("bring me the blue bottle"), ended)
+        assert task.state == "failed" and task.plans == 3 and task.replans == 2, task
+        assert task.error is not None and task.error.startswith("gave up after 2 replans"), task.error
+        assert [g.action for g in robot.goals] == ["navigate"] * 3
+    finally:
+        planner.close()
+        robot.close()
+
+
 def test_a_search_look_ends_once_perception_has_delivered_look_frames(world: dict) -> None:  # type: ignore[type-arg]
     # look_settle_s is a minute: without perception's frames, two looks would outlast the wait below
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})

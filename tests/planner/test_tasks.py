@@ -34,6 +34,20 @@ def test_state_machine_allows_the_documented_moves_only(tmp_path: Path) -> None:
         book.transition(task.id, "running")
 
 
+def test_a_search_and_the_plan_that_found_the_target_are_not_replans(tmp_path: Path) -> None:
+    book = TaskBook(TaskStore(tmp_path / "t.sqlite3"))
+    task = book.create("bring me the cup", "rules", STEPS)
+    assert task.replans == 0
+    book.add_plan(task.id, STEPS)  # after a failure
+    assert book.get(task.id).replans == 1  # type: ignore[union-attr]
+    search = book.add_plan(task.id, [Step(skill="GOTO", target="shelf"), Step(skill="LOOK_AT", target="shelf")],
+                           search=True)  # fmt: skip
+    assert search.searching and search.replans == 1
+    found = book.add_plan(task.id, STEPS)  # the search's look found it
+    assert not found.searching and found.plans == 4 and found.replans == 1
+    assert book.add_plan(task.id, STEPS).replans == 2  # its grasp failed: a replan again
+
+
 def test_tasks_and_events_survive_a_reopen(tmp_path: Path) -> None:
     path = tmp_path / "t.sqlite3"
     store = TaskStore(path)
