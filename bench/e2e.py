@@ -12,7 +12,10 @@ planner: separate processes over one Zenoh router) differing only in settings:
 
 For each world (apartment, office, hospital) and arm the stack is started once and the robot
 surveys the world (``services.demo.viewpoints``: navigate, look at, ``--dwell`` s for frames to
-reach the map). Then the world's episodes run in sequence.
+reach the map). Then the world's episodes run in sequence. ``--jobs`` (2) stacks run at once, each
+with its own robot id on the one router; a world's first arm chooses the targets after its survey,
+and that world's other arms wait for them. One stack keeps about 0.9 of the host's 2 cores busy
+(``vmstat``: 44 % of the CPU), so two fit.
 
 Each episode resets the simulator (``op=reset``, the episode's seed: the world as written, the
 robot at its start; the map is *not* reset and has to adapt), posts "bring me the <colour> <label>
@@ -39,11 +42,10 @@ The simulator runs ``--time-scale`` times faster than real time with a 320x240 c
 anyway). Logs of every service go to a temporary folder (printed); every child is stopped at the
 end, on an exception and on Ctrl-C.
 
-Measured on the 2-core host with the step-15056 model: the default, 30 episodes (120 arm-episodes),
-took 48.7 min (24.4 s per arm-episode), above the issue's 30 min. Most tasks now get far enough to
-replan and search: a search of 8 places takes 30-45 s, where the step-3300 model's tasks mostly failed
-in seconds (25.1 min then). About 7 min of it are the 12 stack starts and surveys (2 s + 20-35 s each).
-``--episode-timeout`` (60 s) bounds each task; ``--episodes 6`` gives a quick look in about 12 min.
+Measured on the 2-core host with the step-15056 model, the default (30 episodes, 120 arm-episodes,
+``--jobs 2``) took 22.3 min (11.1 s per arm-episode of wall time), within the issue's 30 min; one
+stack at a time it had taken 48.7 min. A search of every support (13-23 looks) takes 20-40 s;
+``--episode-timeout`` (60 s) bounds each task. ``--episodes 6`` gives a quick look in about 5 min.
 
     .venv/bin/python bench/e2e.py                     # the default: 30 episodes, 10 per world
     .venv/bin/python bench/e2e.py --episodes 6        # 2 per world, every arm
