@@ -43,8 +43,9 @@ anyway). Logs of every service go to a temporary folder (printed); every child i
 end, on an exception and on Ctrl-C.
 
 Measured on the 2-core host with the step-15056 model, the default (30 episodes, 120 arm-episodes,
-``--jobs 2``) took 22.3 min (11.1 s per arm-episode of wall time), within the issue's 30 min; one
-stack at a time it had taken 48.7 min. A search of every support (13-23 looks) takes 20-40 s;
+``--jobs 2``) took 22.3 and 24.1 min in two runs (11-12 s per arm-episode of wall time), within the
+issue's 30 min; one stack at a time it had taken 48.7 min. A search of every support (14-28 looks)
+takes 20-45 s;
 ``--episode-timeout`` (60 s) bounds each task. ``--episodes 6`` gives a quick look in about 5 min.
 
     .venv/bin/python bench/e2e.py                     # the default: 30 episodes, 10 per world
