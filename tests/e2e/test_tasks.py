@@ -67,6 +67,9 @@ def test_a_target_taken_away_is_searched_for_then_the_task_fails_and_says_why(st
     task_id = r.json()["id"]
     stack.wait_task(task_id, running_a_step)
     stack.control("remove", id="blue_bottle")  # someone took it away for good
+    # ... and the world's other blue bottle (on the bathroom cabinet, unmapped after the kitchen survey):
+    # a search that finds it cannot tell it from the kitchen's bottle carried there, and brings it
+    stack.control("remove", id="bathroom_bottle")
     task = stack.wait_task(task_id, ended, timeout_s=400)
     assert task["state"] == "failed", (task, stack.logs())
     assert task["error"], task
