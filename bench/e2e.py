@@ -46,7 +46,8 @@ Measured on the 2-core host with the step-15056 model, the default (30 episodes,
 ``--jobs 2``) took 22.3 and 24.1 min in two runs (11-12 s per arm-episode of wall time), within the
 issue's 30 min; one stack at a time it had taken 48.7 min. A search of every support (14-28 looks)
 takes 20-45 s;
-``--episode-timeout`` (60 s) bounds each task. ``--episodes 6`` gives a quick look in about 5 min.
+``--episode-timeout`` (60 s) bounds each task. ``--episodes 3 --arms robust_replan robust_noreplan``
+took 3.0 min.
 
     .venv/bin/python bench/e2e.py                     # the default: 30 episodes, 10 per world
     .venv/bin/python bench/e2e.py --episodes 6        # 2 per world, every arm
@@ -542,10 +543,11 @@ def run_job(job: Job, endpoint: str, log_dir: Path, args: argparse.Namespace, pe
                 seed = args.seed * 100 + job.world_index
                 targets.put(job.world, choose_targets(world, truth, objects, per_world[job.world], seed))
             by_id = {o.id: o for o in truth.objects}
-            held = sum(mapped(objects, by_id[c.id]) for c in candidates(world, truth))
+            nameable = candidates(world, truth)
+            held = sum(mapped(objects, by_id[c.id]) for c in nameable)
             info = {"arm": job.arm, "world": job.world, "start_s": round(started, 1),
                     "survey_s": round(time.monotonic() - t0 - started, 1), "objects_mapped": n_objects,
-                    "candidates": len(candidates(world, truth)), "candidates_mapped": held}  # fmt: skip
+                    "candidates": len(nameable), "candidates_mapped": held}  # fmt: skip
             say(f"{job.arm} in {job.world}: stack up in {started:.0f} s, survey {info['survey_s']:.0f} s, "
                 f"{n_objects} objects mapped ({held}/{info['candidates']} nameable targets)")  # fmt: skip
             records: list[dict[str, Any]] = []
@@ -650,7 +652,8 @@ def main() -> int:
     ap.add_argument("--episode-timeout", type=float, default=60.0, help="wall seconds before a task is cancelled")
     ap.add_argument("--start-timeout", type=float, default=90.0, help="wall seconds for the services to come up")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--jobs", type=int, default=2, help="stacks run at once (each uses about one core)")
+    ap.add_argument("--jobs", type=int, choices=range(1, 9), default=2, metavar="1-8",
+                    help="stacks run at once (each uses about one core)")  # fmt: skip
     ap.add_argument("--logs", type=Path, help="folder for the services' logs and databases (default: temporary)")
     ap.add_argument("--out", type=Path, default=RESULTS / "e2e.json")
     args = ap.parse_args()

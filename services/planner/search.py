@@ -40,34 +40,37 @@ def search_places(
     else:
         places = [f for f in view.furniture() if f.label in SEARCHED_LABELS]
     places.sort(key=lambda f: f.id)  # ties break the same way every time
-    first = [f for f in places if last_room is not None and view.room_of(f) == last_room]
-    rest = [f for f in places if f not in first]
-    tour = _nearest_next(first, last_xy, last_room, view)
+    rooms = {f.id: view.room_of(f) for f in places}
+    first = [f for f in places if last_room is not None and rooms[f.id] == last_room]
+    rest = [f for f in places if last_room is None or rooms[f.id] != last_room]
+    tour = _nearest_next(first, last_xy, last_room, rooms)
     here = (tour[-1].position[0], tour[-1].position[1]) if tour else last_xy
-    room = view.room_of(tour[-1]) if tour else last_room
-    tour += _nearest_next(rest, here, room, view)
+    tour += _nearest_next(rest, here, rooms[tour[-1].id] if tour else last_room, rooms)
     return tour[:limit]
 
 
-def _nearest_next(places: list[MapObject], start: Point2 | None, room: str | None, view: MapView) -> list[MapObject]:
+def _nearest_next(
+    places: list[MapObject], start: Point2 | None, room: str | None, rooms: dict[str, str | None]
+) -> list[MapObject]:
     """Greedy tour: from ``start`` (in ``room``), always the nearest remaining place, another room
-    counting ``ROOM_CHANGE_M`` farther. Without a start, the first place (by id) begins the tour."""
+    (``rooms``: place id -> room) counting ``ROOM_CHANGE_M`` farther. Without a start, the first
+    place (by id) begins the tour."""
     left = list(places)
     tour: list[MapObject] = []
     while left:
         if start is None:
             nxt = left[0]
         else:
-            costs = [_cost(f, start, room, view) for f in left]
+            costs = [_cost(f, start, room, rooms) for f in left]
             nxt = left[costs.index(min(costs))]
         left.remove(nxt)
         tour.append(nxt)
-        start, room = (nxt.position[0], nxt.position[1]), view.room_of(nxt)
+        start, room = (nxt.position[0], nxt.position[1]), rooms[nxt.id]
     return tour
 
 
-def _cost(place: MapObject, here: Point2, room: str | None, view: MapView) -> float:
-    other = 0.0 if room is None or view.room_of(place) == room else ROOM_CHANGE_M
+def _cost(place: MapObject, here: Point2, room: str | None, rooms: dict[str, str | None]) -> float:
+    other = 0.0 if room is None or rooms[place.id] == room else ROOM_CHANGE_M
     return math.dist(place.position[:2], here) + other
 
 

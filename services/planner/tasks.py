@@ -84,7 +84,7 @@ class TaskRecord(msgspec.Struct, kw_only=True):
         """Plans made after a failure (what ``max_replans`` bounds): every plan after the first except a
         search and the plan that ended it by finding the target, which follow the world, not a mistake."""
         found = sum(1 for p in self.search_plans if p < self.plans)
-        return max(0, self.plans - 1 - len(self.search_plans) - found)
+        return self.plans - 1 - len(self.search_plans) - found
 
     def current_steps(self) -> list[StepRecord]:
         return [s for s in self.steps if s.plan == self.plans]

@@ -95,8 +95,8 @@ def look_heights(board_heights: list[float]) -> list[float]:
     """Where a search aims to see every board of a shelf, lowest first: consecutive boards within
     ``LOOK_SPAN_M`` of a look's lowest board share that look, aimed above their middle. A single
     surface is looked at where it is, capped at ``LOOK_HEIGHT_M``."""
-    if len(board_heights) <= 1:
-        return [min(board_heights[0] if board_heights else LOOK_HEIGHT_M, LOOK_HEIGHT_M)]
+    if len(board_heights) == 1:
+        return [min(board_heights[0], LOOK_HEIGHT_M)]
     groups: list[list[float]] = []
     for h in sorted(board_heights):
         if groups and h - groups[-1][0] <= LOOK_SPAN_M:

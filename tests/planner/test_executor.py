@@ -282,6 +282,24 @@ def take_away(world: dict, events: TypedPublisher[MapEvent], object_id: str) -> 
     return obj
 
 
+def lose_the_bottle_during_the_first_goto(
+    planner: Planner,
+    robot: ScriptedRobot,
+    world: dict,
+    events: TypedPublisher[MapEvent],  # type: ignore[type-arg]
+) -> str:
+    """Submit the delivery, take the bottle away while the (held) first GOTO runs, and wait until that
+    goal is cancelled (not failed by a scripted result): the executor then searches for the bottle."""
+    task_id = planner.submit("bring me the blue bottle")
+    first = robot.wait_goals(1)[0]
+    take_away(world, events, "bottle-1")
+    deadline = time.monotonic() + 10
+    while first.goal_id not in robot.cancels and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert first.goal_id in robot.cancels, "the GOTO towards the vanished bottle was not cancelled"
+    return task_id
+
+
 def test_a_vanished_target_is_searched_for_from_its_last_room_and_found_elsewhere(world: dict) -> None:  # type: ignore[type-arg]
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate", "look_at"})
     planner = Planner(world["router"], world["maps"].url, world["db"])
@@ -351,12 +369,7 @@ def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict)
     planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=2)
     events = world["robot_bus"].publisher(MAP_EVENTS)
     try:
-        task_id = planner.submit("bring me the blue bottle")
-        first = robot.wait_goals(1)[0]
-        take_away(world, events, "bottle-1")
-        deadline = time.monotonic() + 10
-        while first.goal_id not in robot.cancels and time.monotonic() < deadline:
-            time.sleep(0.05)  # the held GOTO is cancelled, not failed by the scripted no_path
+        task_id = lose_the_bottle_during_the_first_goto(planner, robot, world, events)
         task = planner.wait(task_id, ended)
         assert task.state == "failed", task
         assert task.explanations[-1].reason == "not_found"
@@ -400,12 +413,7 @@ def test_a_search_look_ends_once_perception_has_delivered_look_frames(world: dic
 
     camera = threading.Thread(target=perception, daemon=True)
     try:
-        task_id = planner.submit("bring me the blue bottle")
-        first = robot.wait_goals(1)[0]
-        take_away(world, events, "bottle-1")
-        deadline = time.monotonic() + 10
-        while first.goal_id not in robot.cancels and time.monotonic() < deadline:
-            time.sleep(0.05)  # the held GOTO is cancelled: the search begins
+        task_id = lose_the_bottle_during_the_first_goto(planner, robot, world, events)
         camera.start()
         task = planner.wait(task_id, ended, timeout_s=30.0)
         assert task.state == "failed" and task.explanations[-1].reason == "not_found", task
