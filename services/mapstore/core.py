@@ -809,7 +809,9 @@ class MapCore:
         ca, ea = mean[[t.slot for t in rows]][:, None, :], np.array([t.extent for t in rows])[:, None, :]
         cb, eb = mean[[t.slot for t in cols]][None, :, :], np.array([t.extent for t in cols])[None, :, :]
         lo_a, hi_a, lo_b, hi_b = ca - ea / 2, ca + ea / 2, cb - eb / 2, cb + eb / 2
-        both = np.clip(np.minimum(hi_a, hi_b) - np.maximum(lo_a, lo_b), 0.0, None).prod(axis=2)
+        w = np.minimum(hi_a, hi_b) - np.maximum(lo_a, lo_b)
+        np.maximum(w, 0.0, out=w)
+        both = w[..., 0] * w[..., 1] * w[..., 2]  # not clip().prod(axis=2): 2x slower on (n, m, 3)
         vol_a, vol_b = ea.prod(axis=2), eb.prod(axis=2)
         same = np.array([t.label for t in rows])[:, None] == np.array([t.label for t in cols])[None, :]
         duplicate = (both > 0) & (both >= s.duplicate_overlap * np.minimum(vol_a, vol_b))

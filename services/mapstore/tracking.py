@@ -54,8 +54,9 @@ def paper_predict(rng: np.random.Generator, P: F64, sigma0: F64) -> F64:
 
 def paper_weights(P: F64, z: F64) -> F64:
     """The paper's weights w_i = 1/(1+‖s_i − z‖), normalised per track; z is (m, 3)."""
-    d = np.linalg.norm(P - z[:, None, :], axis=2)
-    w = 1.0 / (1.0 + d)
+    d = P - z[:, None, :]
+    d *= d
+    w = 1.0 / (1.0 + np.sqrt(d[..., 0] + d[..., 1] + d[..., 2]))
     out: F64 = w / w.sum(axis=1, keepdims=True)
     return out
 
@@ -63,14 +64,17 @@ def paper_weights(P: F64, z: F64) -> F64:
 def weighted_mean_std(P: F64, W: F64) -> tuple[F64, F64]:
     """Weighted mean (m, 3) and per-axis weighted std (m, 3) of the particles."""
     mean = np.matmul(W[:, None, :], P)[:, 0, :]
-    var = np.matmul(W[:, None, :], (P - mean[:, None, :]) ** 2)[:, 0, :]
+    d = P - mean[:, None, :]
+    d *= d
+    var = np.matmul(W[:, None, :], d)[:, 0, :]
     return mean, np.sqrt(np.maximum(var, 0.0))
 
 
 def gaussian_reweight(W: F64, P: F64, z: F64, sigma: F64) -> F64:
     """Multiply weights by the isotropic Gaussian likelihood N(z; s_i, σ² I), σ (m,), renormalised in log space."""
-    d2 = np.sum((P - z[:, None, :]) ** 2, axis=2)
-    loglik = -0.5 * d2 / (sigma[:, None] ** 2)
+    d = P - z[:, None, :]
+    d *= d
+    loglik = (d[..., 0] + d[..., 1] + d[..., 2]) * (-0.5 / sigma[:, None] ** 2)  # a sum over axis 2 is 3x slower
     loglik -= loglik.max(axis=1, keepdims=True)
     w = W * np.exp(loglik)
     total = w.sum(axis=1, keepdims=True)
