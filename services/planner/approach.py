@@ -52,6 +52,34 @@ def free_mask(
     return ok
 
 
+@dataclass(frozen=True)
+class Facing:
+    """The side a piece of furniture can be seen into from. World files put the back of a seat (chair,
+    sofa, bed) and the closed side of a shelf on local +y, so the front is local -y. A viewpoint in
+    direction d from the furniture's centre sees what stands on it when d · ``front`` >= ``min_cos``:
+    a seat from anywhere but behind its back rest, a shelf only from the front (its side panels hide
+    the boards)."""
+
+    furniture: str
+    footprint: F64  # (4, 2) map-frame corners
+    front: tuple[float, float]  # unit vector, map frame
+    min_cos: float
+
+    @staticmethod
+    def of(furniture_id: str, label: str, footprint: F64, yaw: float) -> Facing | None:
+        """The facing of furniture with a back (seats and shelves), None for the rest."""
+        min_cos = SEAT_MIN_COS if label in ("chair", "sofa", "bed") else SHELF_MIN_COS if label == "shelf" else None
+        if min_cos is None:
+            return None
+        return Facing(furniture_id, footprint, (math.sin(yaw), -math.cos(yaw)), min_cos)
+
+
+# Rendered probe (a cup on the seat, the camera 1.4 m high, 0.6 m beyond the footprint): a chair's back
+# rest hides it from straight behind and from 45 degrees off (26 of 836 pixels), not from the sides.
+SEAT_MIN_COS = -0.3  # up to 107 degrees from the front
+SHELF_MIN_COS = 0.5  # within 60 degrees of the front: from the sides only panels are seen
+
+
 def approach_pose(
     target_xy: Sequence[float],
     half_size_xy: Sequence[float],
@@ -64,14 +92,15 @@ def approach_pose(
     n_angles: int = 48,
     avoid_xy: Sequence[Sequence[float]] = (),
     avoid_radius_m: float = 0.3,
+    facing: Facing | None = None,
 ) -> Pose2 | None:
     """The best free base pose facing ``target_xy`` at ``standoff_m`` (up to ``max_standoff_m``)
     beyond the target's axis-aligned footprint (``half_size_xy``, zero for a small object).
 
     Cost: how far the standoff is from the preferred one, then distance from ``prefer_xy``
     (the robot's position) so the robot does not walk around a table for nothing. Candidates within
-    ``avoid_radius_m`` of an ``avoid_xy`` point (a pose that already failed) are refused. None when
-    no candidate is free.
+    ``avoid_radius_m`` of an ``avoid_xy`` point (a pose that already failed) are refused, and so are
+    those outside ``facing``'s sector (behind a chair's back rest). None when no candidate is free.
     """
     cx, cy = float(target_xy[0]), float(target_xy[1])
     hx, hy = float(half_size_xy[0]), float(half_size_xy[1])
@@ -91,6 +120,8 @@ def approach_pose(
     ok = free_mask(pts, polygon, boxes, clearance_m)
     for ax, ay in avoid_xy:
         ok &= np.hypot(pts[:, 0] - ax, pts[:, 1] - ay) > avoid_radius_m
+    if facing is not None:
+        ok &= np.tile(c * facing.front[0] + s * facing.front[1] >= facing.min_cos, len(offsets))
     if not ok.any():
         return None
     i = int(np.argmin(np.where(ok, cost, np.inf)))

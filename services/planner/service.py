@@ -21,7 +21,7 @@ from services.planner.settings import BackendKind, PlannerSettings
 from services.planner.skill_planner import Geometry, SkillPlanner
 from services.planner.store import TaskStore
 from services.planner.tasks import TaskBook
-from services.planner.worldmap import furniture_boxes, landmarks
+from services.planner.worldmap import facings, furniture_boxes, landmarks
 from services.planner.worldmap import user_xy as world_user_xy
 from services.runtime import add_common_arguments, run_service, settings_from_args
 from shared.bus import Bus
@@ -97,7 +97,9 @@ def build_core(settings: PlannerSettings, map_source: Any, robot: Any) -> Planne
         robot_radius_m=settings.robot_radius_m,
         goal_timeout_s=settings.goal_timeout_s,
     )
-    skills = SkillPlanner(geometry, furniture_boxes(world) if world is not None else None)
+    skills = SkillPlanner(
+        geometry, furniture_boxes(world) if world is not None else None, facings(world) if world is not None else ()
+    )
     user_xy = world_user_xy(world) if world is not None else None
     if len(settings.user_position) >= 2:
         user_xy = (settings.user_position[0], settings.user_position[1])

@@ -7,9 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.planner.approach import F64, approach_pose, free_point_near, polygon_centroid
+from services.planner.approach import F64, Facing, approach_pose, free_point_near, polygon_centroid
 from services.planner.mapview import MapView, Point2, is_furniture
 from services.planner.skills import SKILLS_BY_NAME, USER, Step
+from shared.geometry import points_in_polygon
 from shared.messages import ActionGoal, MapObject, Target
 
 PLACE_INSET_M = 0.12  # how far inside a support's edge an object is put down
@@ -45,11 +46,15 @@ class SkillPlanner:
     ``static_boxes`` are (M, 4) ``[xmin, ymin, xmax, ymax]`` furniture footprints from a world file.
     When given they are the obstacles approach poses keep clear of; the map's own furniture is used
     only without them (a detector's furniture boxes can be far too large and wall off free floor).
+    ``facings`` say from which side the world's seats and shelves can be seen into: the robot goes to
+    look at one, or at an object standing on one, from that side when it can (a cup on a chair is
+    hidden behind the back rest), and from any side when it cannot.
     """
 
-    def __init__(self, geometry: Geometry, static_boxes: F64 | None = None) -> None:
+    def __init__(self, geometry: Geometry, static_boxes: F64 | None = None, facings: Sequence[Facing] = ()) -> None:
         self.geometry = geometry
         self.static_boxes = np.zeros((0, 4)) if static_boxes is None else np.asarray(static_boxes, dtype=np.float64)
+        self.facings = {f.furniture: f for f in facings}
 
     def goal(
         self,
@@ -135,15 +140,25 @@ class SkillPlanner:
             standoff, limit, exclude = g.robot_radius_m + 0.15, g.robot_radius_m + 0.5, obj.id
         else:
             half, standoff, limit, exclude = (0.0, 0.0), g.approach_distance_m, g.reach_m, None
-        pose = approach_pose(
-            obj.position[:2], half, standoff, limit, self._polygon(view, room), self._boxes(view, exclude),
-            g.clearance_m, robot_xy, avoid_xy=avoid_xy,
-        )  # fmt: skip
-        if pose is None:
-            raise SkillPlanningError(
-                "no_approach", f"no free approach pose within {limit:.2f} m of {view.describe(obj.id)}"
-            )
-        return Target(x=pose.x, y=pose.y, yaw=pose.yaw)
+        facing = self._facing(obj)
+        for side in (facing, None) if facing is not None else (None,):
+            pose = approach_pose(
+                obj.position[:2], half, standoff, limit, self._polygon(view, room), self._boxes(view, exclude),
+                g.clearance_m, robot_xy, avoid_xy=avoid_xy, facing=side,
+            )  # fmt: skip
+            if pose is not None:
+                return Target(x=pose.x, y=pose.y, yaw=pose.yaw)
+        raise SkillPlanningError(
+            "no_approach", f"no free approach pose within {limit:.2f} m of {view.describe(obj.id)}"
+        )
+
+    def _facing(self, obj: MapObject) -> Facing | None:
+        """The facing of a world seat or shelf (a search's ``<id>@<h>m`` look included), or of the one an
+        object stands on (its footprint holds the object)."""
+        if is_furniture(obj):
+            return self.facings.get(obj.id.split("@")[0])
+        xy = np.asarray([obj.position[:2]], dtype=np.float64)
+        return next((f for f in self.facings.values() if points_in_polygon(xy, f.footprint.tolist())[0]), None)
 
     def _near_user(self, view: MapView, robot_xy: Point2 | None, avoid_xy: Sequence[Point2]) -> Target:
         g = self.geometry

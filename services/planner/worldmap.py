@@ -6,7 +6,7 @@ from __future__ import annotations
 import msgspec
 import numpy as np
 
-from services.planner.approach import F64
+from services.planner.approach import F64, Facing
 from shared.messages import MapObject, MapRelation, MapSnapshot
 from shared.world import World
 
@@ -34,6 +34,12 @@ def furniture_boxes(world: World) -> F64:
         corners = f.footprint()
         rows.append([corners[:, 0].min(), corners[:, 1].min(), corners[:, 0].max(), corners[:, 1].max()])
     return np.asarray(rows, dtype=np.float64).reshape(-1, 4)
+
+
+def facings(world: World) -> list[Facing]:
+    """From which side each seat and shelf of the world can be seen into (:class:`Facing`)."""
+    out = [Facing.of(f.id, f.label, f.footprint(), f.yaw) for f in world.furniture]
+    return [f for f in out if f is not None]
 
 
 def user_xy(world: World) -> tuple[float, float]:
