@@ -113,7 +113,7 @@ def build_core(settings: PlannerSettings, map_source: Any, robot: Any) -> Planne
         search_places=settings.search_places,
         map_wait_s=settings.map_wait_s,
     )
-    visit = landmarks(world) if world is not None else []
+    visit = landmarks(world, settings.camera_height_m) if world is not None else []
     executor = Executor(book, planner, skills, explainer, map_source, robot, user_xy, config, landmarks=visit)
     return PlannerCore(book, executor, planner, map_source, user_xy, settings.token)
 

@@ -95,16 +95,21 @@ def _object(
 LOOK_HEIGHT_M = 1.0  # a search looks at a support's top surface, at most this high (shelves: see look_heights)
 LOOK_SPAN_M = 0.6  # one look covers shelf boards this far apart (a 49 degree camera at about 0.8 m)
 LOOK_ABOVE_M = 0.1  # a look aims this far above the boards it covers: at the things standing on them
+CAMERA_HEIGHT_M = 1.4  # the simulated robot's camera, above the floor
+# Rendered (tests/planner/test_facing.py, 320x240): a cup on a board 0.12 m above a 1.4 m camera shows
+# 651 pixels from the search's approach pose; on a board 0.4 m above it, none: the board hides it.
+SEE_ABOVE_M = 0.2
 
 
-def look_heights(board_heights: list[float]) -> list[float]:
+def look_heights(board_heights: list[float], camera_height_m: float = CAMERA_HEIGHT_M) -> list[float]:
     """Where a search aims to see every board of a shelf, lowest first: consecutive boards within
     ``LOOK_SPAN_M`` of a look's lowest board share that look, aimed above their middle. A single
-    surface is looked at where it is, capped at ``LOOK_HEIGHT_M``."""
+    surface is looked at where it is, capped at ``LOOK_HEIGHT_M``. Boards more than ``SEE_ABOVE_M``
+    above the camera are not looked at: what stands on them cannot be seen (none when all are)."""
     if len(board_heights) == 1:
-        return [min(board_heights[0], LOOK_HEIGHT_M)]
+        return [min(board_heights[0], LOOK_HEIGHT_M)] if board_heights[0] <= camera_height_m + SEE_ABOVE_M else []
     groups: list[list[float]] = []
-    for h in sorted(board_heights):
+    for h in sorted(h for h in board_heights if h <= camera_height_m + SEE_ABOVE_M):
         if groups and h - groups[-1][0] <= LOOK_SPAN_M:
             groups[-1].append(h)
         else:
@@ -112,13 +117,13 @@ def look_heights(board_heights: list[float]) -> list[float]:
     return [round((g[0] + g[-1]) / 2 + LOOK_ABOVE_M, 2) for g in groups]
 
 
-def landmarks(world: World) -> list[MapObject]:
+def landmarks(world: World, camera_height_m: float = CAMERA_HEIGHT_M) -> list[MapObject]:
     """The world's furniture as map objects for a search to visit, each positioned where a look should
     aim (see :func:`look_heights`). A shelf whose boards need several looks gives one landmark per look:
     the lowest keeps the furniture's id, the others are ``<id>@<height>m`` at the same footprint."""
     out = []
     for obj, f in zip(furniture_objects(world, 0), world.furniture, strict=True):
-        heights = look_heights([sup.centre[2] for sup in f.supports()])
+        heights = look_heights([sup.centre[2] for sup in f.supports()], camera_height_m)
         for k, z in enumerate(heights):
             oid = obj.id if k == 0 else f"{obj.id}@{z:.1f}m"
             out.append(msgspec.structs.replace(obj, id=oid, position=[obj.position[0], obj.position[1], z]))

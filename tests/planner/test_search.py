@@ -106,13 +106,15 @@ def test_a_tall_shelf_is_looked_at_board_by_board_from_one_approach() -> None:
     w = load_world("apartment")
     view = MapView(map_from_world(w, 0))
     shelf = next(f for f in w.furniture if f.id == "living_shelf")  # boards at 0.08, 0.65, 1.23 and 1.8 m
-    assert look_heights([s.centre[2] for s in shelf.supports()]) == [0.47, 1.61]
-    assert look_heights([0.75]) == [0.75] and look_heights([1.2]) == [LOOK_HEIGHT_M]
+    boards = [s.centre[2] for s in shelf.supports()]
+    assert look_heights(boards) == [0.47, 1.33]  # the top board, 0.4 m above the camera, cannot be seen into
+    assert look_heights(boards, camera_height_m=1.7) == [0.47, 1.61]  # a taller robot sees it
+    assert look_heights([0.75]) == [0.75] and look_heights([1.2]) == [LOOK_HEIGHT_M] and look_heights([1.9]) == []
     places = search_places(view, landmarks(w), (9.3, 2.0), "living_room", limit=50)
     ids = [p.id for p in places]
     at = ids.index("living_shelf")
-    assert ids[at + 1] == "living_shelf@1.6m" and places[at + 1].position[2] == 1.61
+    assert ids[at + 1] == "living_shelf@1.3m" and places[at + 1].position[2] == 1.33
     steps = [(s.skill, s.target) for s in search_steps(places)]
     k = steps.index(("LOOK_AT", "living_shelf"))
-    assert steps[k - 1] == ("GOTO", "living_shelf") and steps[k + 1] == ("LOOK_AT", "living_shelf@1.6m")
+    assert steps[k - 1] == ("GOTO", "living_shelf") and steps[k + 1] == ("LOOK_AT", "living_shelf@1.3m")
     assert sum(skill == "GOTO" for skill, _ in steps) == len({p.id.split("@")[0] for p in places})
