@@ -109,9 +109,7 @@ def approach_pose(
     # distance from the centre to the footprint's edge along each ray (0 for a point target)
     exit_r = np.minimum(hx / np.maximum(np.abs(c), 1e-9), hy / np.maximum(np.abs(s), 1e-9))
     low = max(0.3, standoff_m - 0.15) if hx == 0 and hy == 0 else standoff_m
-    offsets = np.arange(low, max_standoff_m + 1e-9, 0.05)
-    if len(offsets) == 0:
-        offsets = np.array([standoff_m])
+    offsets = np.unique(np.append(np.arange(low, max_standoff_m, 0.05), max_standoff_m))  # the limit itself too
     r = exit_r[None, :] + offsets[:, None]  # (S, A)
     pts = np.stack([cx + r * c[None], cy + r * s[None]], axis=-1).reshape(-1, 2)
     cost = np.repeat(np.abs(offsets - standoff_m), n_angles)

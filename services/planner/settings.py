@@ -53,7 +53,7 @@ class PlannerSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, k
     look_age_s: PositiveFloat = 120.0  # ... or one last seen longer ago than this
     moved_tolerance_m: PositiveFloat = 0.10  # a target displaced more than this aborts the step
     approach_distance_m: PositiveFloat = 0.6  # base-to-object distance of an approach pose
-    reach_m: PositiveFloat = 0.85  # the farthest approach pose accepted for pick and place
+    reach_m: PositiveFloat = 0.88  # the farthest approach pose accepted for pick and place (the sim's arm: 0.9)
     camera_height_m: PositiveFloat = 1.4  # the robot's camera above the floor: a search skips boards 0.2 m above it
     robot_radius_m: PositiveFloat = 0.25  # clearance from walls and furniture
     goal_timeout_s: PositiveFloat = 120.0  # per ActionGoal

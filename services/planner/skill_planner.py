@@ -30,7 +30,7 @@ class Geometry:
     """Robot dimensions the approach poses respect (metres, seconds)."""
 
     approach_distance_m: float = 0.6
-    reach_m: float = 0.85
+    reach_m: float = 0.88
     robot_radius_m: float = 0.25
     goal_timeout_s: float = 120.0
     clearance_margin_m: float = 0.05  # beyond the radius, for the robot's own occupancy-grid rounding
