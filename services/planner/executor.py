@@ -14,7 +14,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import msgspec
 
@@ -225,6 +225,8 @@ class Executor:
                 return
             pending = [s for s in task.current_steps() if s.status in ("pending", "active")]
             if not pending and task.searching:
+                if self._plan_if_found(task.id, similar_colours=True):
+                    continue  # every place seen; only an object of a similar colour fits: that one
                 self._search_failed(task)
                 return
             if not pending:
@@ -486,6 +488,9 @@ class Executor:
         avoid = frozenset({step.target}) if explanation.hint == "other_support" and step is not None else frozenset()
         last = next((s.target for s in reversed(task.steps) if s.target in view.objects), None)
         lost = failure.reason in LOST_REASONS
+        # A search may still find the lost target itself: until it has looked everywhere, an object of only
+        # a similar colour does not stand in for it (PlanRequest.similar_colours).
+        searchable = lost and not task.search_plans and self.config.search_places > 0
         request = PlanRequest(
             instruction=task.instruction,
             view=view,
@@ -498,13 +503,16 @@ class Executor:
             map_prompt=prompt,
             tracked=_tracked(task),
             new_since_ns=self._started_map_ns.get(task_id) if lost else None,
+            similar_colours=not searchable,
         )
         outcome = self.planner.plan(request)
+        if outcome.status == "failed" and searchable:
+            if self._start_search(task, failure, full):
+                return True
+            outcome = self.planner.plan(replace(request, similar_colours=True))  # nowhere to look
         if outcome.status == "ok" and outcome.plan is not None:
             self.book.add_plan(task_id, outcome.plan.steps)
             self.book.transition(task_id, "running", f"plan {task.plans + 1} after {failure.reason}")
-            return True
-        if outcome.status == "failed" and lost and not task.search_plans and self._start_search(task, failure, full):
             return True
         if outcome.status == "clarify":
             self.book.transition(task_id, "needs_clarification", outcome.question or "", question=outcome.question)
@@ -638,15 +646,17 @@ class Executor:
         self.book.transition(task.id, "running", f"plan {task.plans + 1}: searching for the {what} at {where}")
         return True
 
-    def _plan_if_found(self, task_id: str) -> None:
-        """During a search, after each look: plan the instruction again; a plan ends the search."""
+    def _plan_if_found(self, task_id: str, similar_colours: bool = False) -> bool:
+        """During a search, after each look: plan the instruction again; a plan ends the search (True).
+        An object of only a similar colour (a pink cup for a red one) ends it only once every place has
+        been looked at (``similar_colours``): before, it is more often another object than the target."""
         task = self.book.get(task_id)
         if task is None:
-            return
+            return False
         try:
             view = self._view()
         except MapUnavailable:
-            return
+            return False
         state = self.robot_state()
         self._sync_holding(view, state)
         view, prompt = self._believed(task_id, view)
@@ -659,11 +669,15 @@ class Executor:
             map_prompt=prompt,
             tracked=_tracked(task),
             new_since_ns=self._started_map_ns.get(task_id),
+            similar_colours=similar_colours,
         )
         outcome = self.planner.plan(request)
-        if outcome.status == "ok" and outcome.plan is not None:
-            self.book.log(task_id, "log", "search: the map now holds a match; planning the task again")
-            self.book.add_plan(task_id, outcome.plan.steps)
+        if outcome.status != "ok" or outcome.plan is None:
+            return False
+        what = "a match" if not similar_colours else "only an object of a similar colour"
+        self.book.log(task_id, "log", f"search: the map now holds {what}; planning the task again")
+        self.book.add_plan(task_id, outcome.plan.steps)
+        return True
 
     def _skip_place(self, task_id: str, step: StepRecord, reason: str) -> None:
         def skip(t: TaskRecord) -> str:

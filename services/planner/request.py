@@ -28,6 +28,10 @@ class PlanRequest:
     # (the place in the instruction, "from the kitchen", is then dropped for such objects only).
     tracked: str | None = None
     new_since_ns: int | None = None
+    # Whether an object of a similar colour (grounding.SIMILAR_COLOURS: a red cup read pink) may stand in
+    # for the instruction's, when none of the exact colour fits. A search for a lost object first asks
+    # for the exact colour: another cup of a similar colour is more often another cup.
+    similar_colours: bool = True
 
     @property
     def start_room(self) -> str | None:

@@ -222,7 +222,10 @@ class RulesBackend:
 
     def _ground(self, ref: Referent, request: PlanRequest, view: MapView) -> MapObject:
         try:
-            return ground(ref, view, request.robot_xy, request.answers)
+            obj = ground(ref, view, request.robot_xy, request.answers)
+            if request.similar_colours or _colour_fits(ref, obj):
+                return obj
+            raise GroundingError(f"{no_match_message(ref, view)} in exactly that colour")
         except AmbiguityError:
             raise
         except GroundingError:
@@ -233,6 +236,8 @@ class RulesBackend:
         # that may be it (one it knew before is another object), nearest first.
         anywhere = replace(ref, room=None, support=None, near=None)
         new = [o for o in matches(anywhere, view) if o.state != "missing" and o.first_seen_ns >= since]
+        if not request.similar_colours:
+            new = [o for o in new if _colour_fits(ref, o)]
         if not new:
             raise GroundingError(f"{no_match_message(ref, view)}, and no such object has appeared since it was lost")
         xy = request.robot_xy
@@ -336,3 +341,8 @@ def referents(instruction: str, view: MapView) -> list[list[Referent]]:
         if readings:
             out.append(readings)
     return out
+
+
+def _colour_fits(ref: Referent, obj: MapObject) -> bool:
+    """The object reads the referent's colour exactly (or the referent names none)."""
+    return ref.colour is None or obj.attributes.get("colour") == ref.colour

@@ -331,6 +331,36 @@ def test_a_vanished_target_is_searched_for_from_its_last_room_and_found_elsewher
         robot.close()
 
 
+def test_a_search_takes_an_object_of_only_a_similar_colour_once_every_place_is_seen(world: dict) -> None:  # type: ignore[type-arg]
+    # a purple bottle (blue's similar colour) turns up as soon as the blue one is lost: it is more often
+    # another bottle, so the search looks at all its places for a blue one before it settles for it
+    robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=3)
+    events = world["robot_bus"].publisher(MAP_EVENTS)
+    try:
+        task_id = planner.submit("bring me the blue bottle from the kitchen")
+        robot.wait_goals(1)
+        bottle = take_away(world, events, "bottle-1")
+        now = world["maps"].get()
+        purple = msgspec.structs.replace(
+            bottle, id="bottle-9", position=[8.7, 2.4, 1.12], room="living", first_seen_ns=now.stamp_ns,
+            attributes={**bottle.attributes, "colour": "purple"},
+        )  # fmt: skip
+        world["maps"].set(msgspec.structs.replace(now, revision=now.revision + 1, objects=[*now.objects, purple]))
+        robot.release()
+        task = planner.wait(task_id, ended)
+        assert task.state == "succeeded", task
+        assert [g.action for g in robot.goals].count("look_at") == 3, robot.goals
+        pick = next(g for g in robot.goals if g.action == "pick")
+        assert pick.target is not None and (pick.target.x, pick.target.y) == (8.7, 2.4)
+        messages = [e.message for e in planner.book.events(task_id)]
+        assert any("only an object of a similar colour" in m for m in messages), messages
+    finally:
+        planner.close()
+        robot.close()
+
+
 def test_an_empty_grasp_after_a_look_plans_without_the_object_until_the_map_sees_it_again(world: dict) -> None:  # type: ignore[type-arg]
     # the map keeps the bottle on the counter (a slow map); the robot's grasp twice finds nothing there
     robot = ScriptedRobot(world["robot_bus"], fail={"pick": ["no_object_at_target", "no_object_at_target"]})
