@@ -48,7 +48,7 @@ class ExecutorConfig:
     look_settle_s: float = 2.0  # after LOOK_AT, the longest wait for the map to see what the camera sees
     look_frames: int = 4  # ... which ends once this many Detections arrived after the look (0: wait the full time)
     history_len: int = 2000  # map events kept for the explainer
-    search_places: int = 40  # looks a search for a lost target makes at most (0: never search)
+    search_places: int = 60  # looks a search for a lost target makes at most (0: never search)
     map_wait_s: float = 30.0  # how long a step waits for an unreachable map (a mapstore restarting) before failing
 
 

@@ -10,6 +10,7 @@ import numpy as np
 from services.planner.approach import F64, Facing, approach_pose, free_point_near, polygon_centroid
 from services.planner.mapview import MapView, Point2, is_furniture
 from services.planner.skills import SKILLS_BY_NAME, USER, Step
+from services.planner.worldmap import furniture_of
 from shared.geometry import points_in_polygon
 from shared.messages import ActionGoal, MapObject, Target
 
@@ -153,10 +154,10 @@ class SkillPlanner:
         )
 
     def _facing(self, obj: MapObject) -> Facing | None:
-        """The facing of a world seat or shelf (a search's ``<id>@<h>m`` look included), or of the one an
+        """The facing of a world seat or shelf (a search's ``<id>/<k>@<h>m`` looks included), or of the one an
         object stands on (its footprint holds the object)."""
         if is_furniture(obj):
-            return self.facings.get(obj.id.split("@")[0])
+            return self.facings.get(furniture_of(obj.id))
         xy = np.asarray([obj.position[:2]], dtype=np.float64)
         return next((f for f in self.facings.values() if points_in_polygon(xy, f.footprint.tolist())[0]), None)
 

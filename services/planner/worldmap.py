@@ -3,12 +3,14 @@
 
 from __future__ import annotations
 
+import math
+
 import msgspec
 import numpy as np
 
 from services.planner.approach import F64, Facing
 from shared.messages import MapObject, MapRelation, MapSnapshot
-from shared.world import World
+from shared.world import Furniture, World
 
 # Typical sizes of the object classes (x, y, z metres), close to the simulator's shapes.
 OBJECT_SIZE_M: dict[str, tuple[float, float, float]] = {
@@ -93,8 +95,11 @@ def _object(
 
 
 LOOK_HEIGHT_M = 1.0  # a search looks at a support's top surface, at most this high (shelves: see look_heights)
-LOOK_SPAN_M = 0.6  # one look covers shelf boards this far apart (a 49 degree camera at about 0.8 m)
+LOOK_SPAN_M = 0.3  # one look covers shelf boards this far apart (the 49 degree camera sees 0.5 m at 0.55 m)
 LOOK_ABOVE_M = 0.1  # a look aims this far above the boards it covers: at the things standing on them
+# One look covers this much of a surface's length: the 63 degree camera sees 0.73 m of a shelf from the
+# search's approach, 0.6 m away (a 2 m shelf's ends were out of the single look at its middle).
+LOOK_WIDTH_M = 0.9
 CAMERA_HEIGHT_M = 1.4  # the simulated robot's camera, above the floor
 # Rendered (tests/planner/test_facing.py, 320x240): a cup on a board 0.12 m above a 1.4 m camera shows
 # 651 pixels from the search's approach pose; on a board 0.4 m above it, none: the board hides it.
@@ -107,9 +112,11 @@ def look_heights(board_heights: list[float], camera_height_m: float = CAMERA_HEI
     surface is looked at where it is, capped at ``LOOK_HEIGHT_M``. Boards more than ``SEE_ABOVE_M``
     above the camera are not looked at: what stands on them cannot be seen (none when all are)."""
     if len(board_heights) == 1:
-        return [min(board_heights[0], LOOK_HEIGHT_M)] if board_heights[0] <= camera_height_m + SEE_ABOVE_M else []
+        return (
+            [min(board_heights[0], LOOK_HEIGHT_M)] if board_heights[0] <= camera_height_m + SEE_ABOVE_M + 1e-9 else []
+        )
     groups: list[list[float]] = []
-    for h in sorted(h for h in board_heights if h <= camera_height_m + SEE_ABOVE_M):
+    for h in sorted(h for h in board_heights if h <= camera_height_m + SEE_ABOVE_M + 1e-9):
         if groups and h - groups[-1][0] <= LOOK_SPAN_M:
             groups[-1].append(h)
         else:
@@ -119,12 +126,40 @@ def look_heights(board_heights: list[float], camera_height_m: float = CAMERA_HEI
 
 def landmarks(world: World, camera_height_m: float = CAMERA_HEIGHT_M) -> list[MapObject]:
     """The world's furniture as map objects for a search to visit, each positioned where a look should
-    aim (see :func:`look_heights`). A shelf whose boards need several looks gives one landmark per look:
-    the lowest keeps the furniture's id, the others are ``<id>@<height>m`` at the same footprint."""
+    aim (see :func:`look_heights`). Furniture longer than ``LOOK_WIDTH_M`` is looked at in as many
+    equal parts along its long side, ``<id>/1``, ``<id>/2``, ... (each with its own approach). A shelf
+    whose boards need several looks gives one landmark per look: the lowest keeps the (part's) id,
+    the others are ``<id>@<height>m`` at the same footprint. :func:`furniture_of` undoes the naming."""
     out = []
     for obj, f in zip(furniture_objects(world, 0), world.furniture, strict=True):
         heights = look_heights([sup.centre[2] for sup in f.supports()], camera_height_m)
-        for k, z in enumerate(heights):
-            oid = obj.id if k == 0 else f"{obj.id}@{z:.1f}m"
-            out.append(msgspec.structs.replace(obj, id=oid, position=[obj.position[0], obj.position[1], z]))
+        for part, xy, extent in _parts(f, obj):
+            for k, z in enumerate(heights):
+                oid = part if k == 0 else f"{part}@{z:.1f}m"
+                out.append(msgspec.structs.replace(obj, id=oid, position=[xy[0], xy[1], z], extent=extent))
+    return out
+
+
+def furniture_of(landmark_id: str) -> str:
+    """The furniture id of a :func:`landmarks` id (``shelf/2@1.4m`` -> ``shelf``)."""
+    return landmark_id.split("@")[0].split("/")[0]
+
+
+def _parts(f: Furniture, obj: MapObject) -> list[tuple[str, tuple[float, float], list[float]]]:
+    """(id, centre x, y, map-frame extent) of each part of ``f`` a look covers, along its long side."""
+    sx, sy = f.size[0], f.size[1]
+    n = math.ceil(max(sx, sy) / LOOK_WIDTH_M - 1e-9)
+    if n <= 1:
+        return [(f.id, (obj.position[0], obj.position[1]), list(obj.extent))]
+    c, s = math.cos(f.yaw), math.sin(f.yaw)
+    along = (c, s) if sx >= sy else (-s, c)  # the long local axis in the map frame
+    length, depth = max(sx, sy), min(sx, sy)
+    out = []
+    for i in range(n):
+        u = -length / 2 + (i + 0.5) * length / n
+        x, y = f.position[0] + u * along[0], f.position[1] + u * along[1]
+        # the part's footprint, length / n by depth, rotated: its axis-aligned extent
+        ex = abs(along[0]) * length / n + abs(along[1]) * depth
+        ey = abs(along[1]) * length / n + abs(along[0]) * depth
+        out.append((f"{f.id}/{i + 1}", (x, y), [ex, ey, obj.extent[2]]))
     return out

@@ -17,7 +17,7 @@ from services.planner.approach import Facing, approach_pose
 from services.planner.mapview import MapView
 from services.planner.skill_planner import Geometry, SkillPlanner
 from services.planner.skills import Step
-from services.planner.worldmap import facings, furniture_boxes, landmarks, map_from_world, user_xy
+from services.planner.worldmap import facings, furniture_boxes, furniture_of, landmarks, map_from_world, user_xy
 from services.robotsim.export import camera_for
 from services.robotsim.render import Renderer, SensorModel
 from services.robotsim.robot import RobotPose, T_map_camera, head_angles_to
@@ -38,17 +38,20 @@ def cup_pixels(world_name: str, use_facings: bool) -> dict[str, int]:
     fronts = {f.furniture: f for f in facings(w)}
     planner = SkillPlanner(Geometry(), furniture_boxes(w), fronts.values() if use_facings else ())
     snapshot = map_from_world(w, 10**18)
-    marks = [m for m in landmarks(w) if m.id.split("@")[0] in fronts]
+    marks = [m for m in landmarks(w) if furniture_of(m.id) in fronts]
     view = MapView(msgspec.structs.replace(snapshot, objects=snapshot.objects + marks), user_xy(w))
     renderer = Renderer(camera_for(240, 320), SensorModel())
     furniture = w.furniture_by_id()
     out = {}
     for mark in marks:
-        f = furniture[mark.id.split("@")[0]]
+        f = furniture[furniture_of(mark.id)]
         support = min(f.supports(), key=lambda s: abs(s.centre[2] - mark.position[2]))
         if support.centre[2] >= CAMERA_HEIGHT_M:
             continue  # a shelf's top above the camera: nothing on it can be seen from any side
-        cup = sim.add_object("cup", "red", base=tuple(support.centre))
+        parts = sorted({m.id.split("@")[0] for m in marks if furniture_of(m.id) == f.id})
+        if f.label == "bed" and mark.id == parts[-1]:
+            continue  # the head end of a bed (its last part, local +y): a cup there would stand in the pillow
+        cup = sim.add_object("cup", "red", base=(mark.position[0], mark.position[1], support.centre[2]))
         front = fronts[f.id].front
         behind = (f.position[0] - 1.5 * front[0], f.position[1] - 1.5 * front[1])
         goal = planner.goal(Step(skill="GOTO", target=mark.id), view, "g", robot_xy=behind).target
@@ -71,10 +74,10 @@ def test_every_seat_and_shelf_board_is_looked_at_from_a_side_that_sees_a_cup_on_
 
 def test_without_facings_a_robot_from_behind_looks_at_back_rests() -> None:
     """The case the facings exist for: the nearest free pose is behind the furniture, and the cup is hidden
-    (16 of the 31 looks when this test was written)."""
+    (23 of the 53 looks when this test was written)."""
     worlds = ("apartment", "office", "hospital")
     hidden = [m for w in worlds for m, n in cup_pixels(w, use_facings=False).items() if n == 0]
-    assert len(hidden) >= 10, hidden
+    assert len(hidden) >= 15, hidden
 
 
 def test_facing_sectors() -> None:

@@ -10,7 +10,7 @@ from services.planner.mapview import MapView
 from services.planner.request import PlanRequest
 from services.planner.rules import RulesBackend
 from services.planner.search import SEARCHED_LABELS, search_places, search_steps
-from services.planner.worldmap import LOOK_HEIGHT_M, landmarks, look_heights, map_from_world
+from services.planner.worldmap import LOOK_HEIGHT_M, LOOK_WIDTH_M, furniture_of, landmarks, look_heights, map_from_world
 from shared.world import load_world
 from tests.planner.golden import snapshot
 
@@ -107,14 +107,33 @@ def test_a_tall_shelf_is_looked_at_board_by_board_from_one_approach() -> None:
     view = MapView(map_from_world(w, 0))
     shelf = next(f for f in w.furniture if f.id == "living_shelf")  # boards at 0.08, 0.65, 1.23 and 1.8 m
     boards = [s.centre[2] for s in shelf.supports()]
-    assert look_heights(boards) == [0.47, 1.33]  # the top board, 0.4 m above the camera, cannot be seen into
-    assert look_heights(boards, camera_height_m=1.7) == [0.47, 1.61]  # a taller robot sees it
+    assert look_heights(boards) == [0.18, 0.75, 1.33]  # the top board, 0.4 m above the camera, cannot be seen into
+    assert look_heights(boards, camera_height_m=1.7) == [0.18, 0.75, 1.33, 1.9]  # a taller robot sees it
+    assert look_heights([0.5, 0.7, 1.3]) == [0.7, 1.4]  # boards within LOOK_SPAN_M share a look
     assert look_heights([0.75]) == [0.75] and look_heights([1.2]) == [LOOK_HEIGHT_M] and look_heights([1.9]) == []
     places = search_places(view, landmarks(w), (9.3, 2.0), "living_room", limit=50)
     ids = [p.id for p in places]
-    at = ids.index("living_shelf")
-    assert ids[at + 1] == "living_shelf@1.3m" and places[at + 1].position[2] == 1.33
+    at = ids.index("living_shelf/1")  # 1 m long: looked at in two parts
+    assert ids[at + 1 : at + 3] == ["living_shelf/1@0.8m", "living_shelf/1@1.3m"]
+    assert [p.position[2] for p in places[at : at + 3]] == [0.18, 0.75, 1.33]
     steps = [(s.skill, s.target) for s in search_steps(places)]
-    k = steps.index(("LOOK_AT", "living_shelf"))
-    assert steps[k - 1] == ("GOTO", "living_shelf") and steps[k + 1] == ("LOOK_AT", "living_shelf@1.3m")
+    k = steps.index(("LOOK_AT", "living_shelf/1"))
+    assert steps[k - 1] == ("GOTO", "living_shelf/1") and steps[k + 1] == ("LOOK_AT", "living_shelf/1@0.8m")
     assert sum(skill == "GOTO" for skill, _ in steps) == len({p.id.split("@")[0] for p in places})
+
+
+def test_a_long_surface_is_looked_at_in_parts_along_its_length() -> None:
+    w = load_world("hospital")
+    shelf = w.furniture_by_id()["store_shelf_a"]  # 2 m long, turned -90 degrees: its length runs along map y
+    parts = [m for m in landmarks(w) if furniture_of(m.id) == "store_shelf_a" and "@" not in m.id]
+    assert [m.id for m in parts] == ["store_shelf_a/1", "store_shelf_a/2", "store_shelf_a/3"]
+    ys = sorted(m.position[1] for m in parts)
+    assert all(m.position[0] == pytest.approx(shelf.position[0]) for m in parts)
+    assert ys == pytest.approx([shelf.position[1] - 2 / 3, shelf.position[1], shelf.position[1] + 2 / 3])
+    assert all(m.extent[:2] == pytest.approx([0.35, 2 / 3]) for m in parts)
+    for name in ("apartment", "office", "hospital"):  # as few parts as cover each piece, none longer than a look
+        world = load_world(name)
+        for f in world.furniture:
+            n = len({m.id.split("@")[0] for m in landmarks(world) if furniture_of(m.id) == f.id})
+            length = max(f.size[0], f.size[1])
+            assert length / n <= LOOK_WIDTH_M and (n == 1 or length / (n - 1) > LOOK_WIDTH_M), (f.id, n)
