@@ -98,8 +98,9 @@ LOOK_HEIGHT_M = 1.0  # a search looks at a support's top surface, at most this h
 LOOK_SPAN_M = 0.3  # one look covers shelf boards this far apart (the 49 degree camera sees 0.5 m at 0.55 m)
 LOOK_ABOVE_M = 0.1  # a look aims this far above the boards it covers: at the things standing on them
 # One look covers this much of a surface's length: the 63 degree camera sees 0.73 m of a shelf from the
-# search's approach, 0.6 m away (a 2 m shelf's ends were out of the single look at its middle).
-LOOK_WIDTH_M = 0.9
+# search's approach, 0.6 m away, and more of a deeper table; a 2 m shelf's ends were out of a single look
+# at its middle. In bench/look.py's probe, parts of 0.9 m left as many objects out of sight as 1.2 m.
+LOOK_WIDTH_M = 1.2
 CAMERA_HEIGHT_M = 1.4  # the simulated robot's camera, above the floor
 # Rendered (tests/planner/test_facing.py, 320x240): a cup on a board 0.12 m above a 1.4 m camera shows
 # 651 pixels from the search's approach pose; on a board 0.4 m above it, none: the board hides it.

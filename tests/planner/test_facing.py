@@ -74,7 +74,7 @@ def test_every_seat_and_shelf_board_is_looked_at_from_a_side_that_sees_a_cup_on_
 
 def test_without_facings_a_robot_from_behind_looks_at_back_rests() -> None:
     """The case the facings exist for: the nearest free pose is behind the furniture, and the cup is hidden
-    (23 of the 53 looks when this test was written)."""
+    (23 of the 50 looks when this test was written)."""
     worlds = ("apartment", "office", "hospital")
     hidden = [m for w in worlds for m, n in cup_pixels(w, use_facings=False).items() if n == 0]
     assert len(hidden) >= 15, hidden

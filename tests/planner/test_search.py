@@ -113,12 +113,12 @@ def test_a_tall_shelf_is_looked_at_board_by_board_from_one_approach() -> None:
     assert look_heights([0.75]) == [0.75] and look_heights([1.2]) == [LOOK_HEIGHT_M] and look_heights([1.9]) == []
     places = search_places(view, landmarks(w), (9.3, 2.0), "living_room", limit=50)
     ids = [p.id for p in places]
-    at = ids.index("living_shelf/1")  # 1 m long: looked at in two parts
-    assert ids[at + 1 : at + 3] == ["living_shelf/1@0.8m", "living_shelf/1@1.3m"]
+    at = ids.index("living_shelf")
+    assert ids[at + 1 : at + 3] == ["living_shelf@0.8m", "living_shelf@1.3m"]
     assert [p.position[2] for p in places[at : at + 3]] == [0.18, 0.75, 1.33]
     steps = [(s.skill, s.target) for s in search_steps(places)]
-    k = steps.index(("LOOK_AT", "living_shelf/1"))
-    assert steps[k - 1] == ("GOTO", "living_shelf/1") and steps[k + 1] == ("LOOK_AT", "living_shelf/1@0.8m")
+    k = steps.index(("LOOK_AT", "living_shelf"))
+    assert steps[k - 1] == ("GOTO", "living_shelf") and steps[k + 1] == ("LOOK_AT", "living_shelf@0.8m")
     assert sum(skill == "GOTO" for skill, _ in steps) == len({p.id.split("@")[0] for p in places})
 
 
@@ -126,11 +126,11 @@ def test_a_long_surface_is_looked_at_in_parts_along_its_length() -> None:
     w = load_world("hospital")
     shelf = w.furniture_by_id()["store_shelf_a"]  # 2 m long, turned -90 degrees: its length runs along map y
     parts = [m for m in landmarks(w) if furniture_of(m.id) == "store_shelf_a" and "@" not in m.id]
-    assert [m.id for m in parts] == ["store_shelf_a/1", "store_shelf_a/2", "store_shelf_a/3"]
+    assert [m.id for m in parts] == ["store_shelf_a/1", "store_shelf_a/2"]
     ys = sorted(m.position[1] for m in parts)
     assert all(m.position[0] == pytest.approx(shelf.position[0]) for m in parts)
-    assert ys == pytest.approx([shelf.position[1] - 2 / 3, shelf.position[1], shelf.position[1] + 2 / 3])
-    assert all(m.extent[:2] == pytest.approx([0.35, 2 / 3]) for m in parts)
+    assert ys == pytest.approx([shelf.position[1] - 0.5, shelf.position[1] + 0.5])
+    assert all(m.extent[:2] == pytest.approx([0.35, 1.0]) for m in parts)
     for name in ("apartment", "office", "hospital"):  # as few parts as cover each piece, none longer than a look
         world = load_world(name)
         for f in world.furniture:
