@@ -563,18 +563,26 @@ class Executor:
     def _remember_absent(self, task: TaskRecord, failure: Failure, view: MapView) -> None:
         """A PICK that found nothing right after a LOOK_AT of the same object is the robot's own evidence
         that the object is not where the map still puts it (the map sheds a confirmed object only after
-        several misses). Until the map moves it or sees it again, replanning treats it as gone."""
+        several misses); so is one at an object the map itself marks missing, or a second empty grasp
+        at it in this task. Until the map moves it or sees it again, replanning treats it as gone."""
         if failure.reason != "no_object_at_target" or failure.step is None or failure.step.skill != "PICK":
             return
+        target = failure.step.target
         steps = task.current_steps()
-        at = next((i for i, s in enumerate(steps) if s.status == "failed" and s.target == failure.step.target), None)
+        at = next((i for i, s in enumerate(steps) if s.status == "failed" and s.target == target), None)
         before = steps[at - 1] if at else None  # the step before the failed PICK in this plan
         looked = before is not None and before.skill == "LOOK_AT" and before.status == "succeeded"
-        obj = view.objects.get(failure.step.target)
-        if not looked or obj is None:
+        empty = [
+            s for s in task.steps if s.skill == "PICK" and s.target == target and s.reason == "no_object_at_target"
+        ]
+        obj = view.objects.get(target)
+        if obj is None:
+            return
+        why = "after a look" if looked else "and the map has missed it" if obj.state == "missing" else "twice"
+        if not (looked or obj.state == "missing" or len(empty) >= 2):
             return
         self._absent.setdefault(task.id, {})[obj.id] = (list(obj.position), obj.last_seen_ns)
-        self.book.log(task.id, "log", f"{obj.id} was not there after a look: planning without it until the map "
+        self.book.log(task.id, "log", f"{obj.id} was not there {why}: planning without it until the map "
                       "sees it again")  # fmt: skip
 
     def _believed(self, task_id: str, view: MapView) -> tuple[MapView, str | None]:

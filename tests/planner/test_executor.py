@@ -392,6 +392,35 @@ def test_an_empty_grasp_after_a_look_plans_without_the_object_until_the_map_sees
         robot.close()
 
 
+def test_a_second_empty_grasp_at_the_same_object_leads_to_a_search(world: dict) -> None:  # type: ignore[type-arg]
+    # the map nudges the bottle during the first grasp (a replan, no look), then keeps it fresh where it
+    # is not: the second empty grasp is enough, the next plan searches (it used to grasp again and again)
+    robot = ScriptedRobot(world["robot_bus"], hold={"pick"}, fail={"pick": ["no_object_at_target"] * 3})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    events = world["robot_bus"].publisher(MAP_EVENTS)
+    try:
+        task_id = planner.submit("bring me the blue bottle from the kitchen")
+        robot.wait_goals(2)  # GOTO, PICK (held)
+        snap = world["maps"].get()
+        old = next(o for o in snap.objects if o.id == "bottle-1")
+        nudged = msgspec.structs.replace(old, position=[old.position[0] + 0.05, *old.position[1:]])
+        objects = [nudged if o.id == "bottle-1" else o for o in snap.objects]
+        world["maps"].set(msgspec.structs.replace(snap, revision=snap.revision + 1, objects=objects))
+        events.put(
+            MapEvent(revision=snap.revision + 1, kind="object_moved", payload=nudged, stamp_ns=snap.stamp_ns,
+                     from_position=old.position, from_room=old.room)
+        )  # fmt: skip
+        time.sleep(0.3)
+        robot.release()
+        task = planner.wait(task_id, lambda t: bool(t.search_plans) or t.state in TERMINAL)
+        assert [s.skill for s in task.steps if s.plan == 2] == ["GOTO", "PICK", "GOTO", "HANDOVER"], task.steps
+        assert task.search_plans == [3], task
+        assert any("was not there twice" in e.message for e in planner.book.events(task_id))
+    finally:
+        planner.close()
+        robot.close()
+
+
 def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict) -> None:  # type: ignore[type-arg]
     # the first GOTO is held (then cancelled); the search's first GOTO finds no path: that place is skipped
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate"}, fail={"navigate": ["no_path"]})
