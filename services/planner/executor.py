@@ -46,7 +46,7 @@ class ExecutorConfig:
     result_grace_s: float = 10.0
     reconcile_s: float = 5.0  # after a restart, how long to wait for the robot to say where it is
     look_settle_s: float = 2.0  # after LOOK_AT, the longest wait for the map to see what the camera sees
-    look_frames: int = 4  # ... which ends once this many Detections arrived after the look (0: wait the full time)
+    look_frames: int = 3  # ... which ends once this many Detections arrived after the look (0: wait the full time)
     history_len: int = 2000  # map events kept for the explainer
     search_places: int = 60  # looks a search for a lost target makes at most (0: never search)
     map_wait_s: float = 30.0  # how long a step waits for an unreachable map (a mapstore restarting) before failing

@@ -61,5 +61,5 @@ class PlannerSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, k
     map_timeout_s: PositiveFloat = 5.0  # HTTP calls to the mapstore
     map_wait_s: Annotated[float, Meta(ge=0.0)] = 30.0  # a step waits this long for an unreachable mapstore
     look_settle_s: Annotated[float, Meta(ge=0.0)] = 2.0  # after LOOK_AT, the longest wait for the map to see it
-    look_frames: Annotated[int, Meta(ge=0, le=100)] = 4  # ... ended once this many Detections arrived (0: never)
+    look_frames: Annotated[int, Meta(ge=0, le=100)] = 3  # ... ended once this many Detections arrived (0: never)
     search_places: Annotated[int, Meta(ge=0, le=100)] = 60  # looks a search for a lost target makes at most (0: none)
