@@ -145,6 +145,7 @@ def quantize_int8(fp32_path: Path, out_path: Path, images: list[np.ndarray]) -> 
             weight_type=QuantType.QInt8,
             calibrate_method=CalibrationMethod.MinMax,
             op_types_to_quantize=["Conv", "MatMul", "Gemm"],
+            reduce_range=True,
             extra_options={"ActivationSymmetric": False, "WeightSymmetric": True},
         )
     set_metadata(out_path, meta)
