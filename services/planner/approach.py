@@ -52,6 +52,12 @@ def free_mask(
     return ok
 
 
+# Rendered probe (a cup on the seat, the camera 1.4 m high, 0.6 m beyond the footprint): a chair's back
+# rest hides it from straight behind and from 45 degrees off (26 of 836 pixels), not from the sides.
+SEAT_MIN_COS = -0.3  # up to 107 degrees from the front
+SHELF_MIN_COS = 0.5  # within 60 degrees of the front: from the sides only panels are seen
+
+
 @dataclass(frozen=True)
 class Facing:
     """The side a piece of furniture can be seen into from. World files put the back of a seat (chair,
@@ -72,12 +78,6 @@ class Facing:
         if min_cos is None:
             return None
         return Facing(furniture_id, footprint, (math.sin(yaw), -math.cos(yaw)), min_cos)
-
-
-# Rendered probe (a cup on the seat, the camera 1.4 m high, 0.6 m beyond the footprint): a chair's back
-# rest hides it from straight behind and from 45 degrees off (26 of 836 pixels), not from the sides.
-SEAT_MIN_COS = -0.3  # up to 107 degrees from the front
-SHELF_MIN_COS = 0.5  # within 60 degrees of the front: from the sides only panels are seen
 
 
 def approach_pose(

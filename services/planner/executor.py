@@ -572,15 +572,16 @@ class Executor:
         at = next((i for i, s in enumerate(steps) if s.status == "failed" and s.target == target), None)
         before = steps[at - 1] if at else None  # the step before the failed PICK in this plan
         looked = before is not None and before.skill == "LOOK_AT" and before.status == "succeeded"
-        empty = [
-            s for s in task.steps if s.skill == "PICK" and s.target == target and s.reason == "no_object_at_target"
-        ]
         obj = view.objects.get(target)
         if obj is None:
             return
-        why = "after a look" if looked else "and the map has missed it" if obj.state == "missing" else "twice"
-        if not (looked or obj.state == "missing" or len(empty) >= 2):
+        missed = obj.state == "missing"
+        twice = (
+            sum(s.skill == "PICK" and s.target == target and s.reason == "no_object_at_target" for s in task.steps) >= 2
+        )
+        if not (looked or missed or twice):
             return
+        why = "after a look" if looked else "and the map has missed it" if missed else "twice"
         self._absent.setdefault(task.id, {})[obj.id] = (list(obj.position), obj.last_seen_ns)
         self.book.log(task.id, "log", f"{obj.id} was not there {why}: planning without it until the map "
                       "sees it again")  # fmt: skip
