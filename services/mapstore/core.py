@@ -89,11 +89,28 @@ class _Track:
     miss_streak: int = 0  # consecutive frames expected visible but not detected
     miss_at_ns: int = -1  # sensor stamp of the last miss counted against existence (-1: none yet)
     miss_cam: F64 | None = None  # camera position (map frame) at that miss
-    colours: dict[str, float] = field(default_factory=dict)
+    colours: dict[str, float] = field(default_factory=dict)  # colour -> decayed evidence; change via add_colour(s)
     agreed: bool = False  # the last measurement agreed with the filter (a tentative track confirms only then)
     held_from: list[float] | None = None
     held_from_room: str | None = None
     published: MapObject | None = None
+    colour: str | None = field(init=False, default=None)  # the colour with the most evidence (ties: alphabetical)
+
+    def __post_init__(self) -> None:
+        self.colour = _best_colour(self.colours)
+
+    def add_colour(self, colour: str, decay: float) -> None:
+        """One sighting of ``colour``; the earlier evidence decays by ``decay``."""
+        for c in self.colours:
+            self.colours[c] *= decay
+        self.colours[colour] = self.colours.get(colour, 0.0) + 1.0
+        self.colour = _best_colour(self.colours)
+
+    def add_colours(self, colours: dict[str, float]) -> None:
+        """Another track's colour evidence (the same object seen as a second track)."""
+        for c, v in colours.items():
+            self.colours[c] = self.colours.get(c, 0.0) + v
+        self.colour = _best_colour(self.colours)
 
 
 class _TrackState(msgspec.Struct, frozen=True):
@@ -235,14 +252,16 @@ class MapCore:
         tracks = list(self._tracks.values())
         centroids = np.asarray([e.centroid for e, _ in ents], dtype=np.float64).reshape(-1, 3)
         near = self._near_view(tracks, det, T_cam_map)
+        cand: list[_Track] = []
         if ents and tracks:
             labels = {e.label for e, _ in ents}
             all_slots = np.asarray([t.slot for t in tracks], dtype=np.int64)
-            d_all = np.linalg.norm(self._bank.mean[all_slots][:, None, :] - centroids[None, :, :], axis=2)
+            sq_all = self._bank.mean[all_slots][:, None, :] - centroids[None, :, :]
+            sq_all *= sq_all  # (tracks, detections, 3) squared offsets, reused for the gate below
+            d_all = np.sqrt(sq_all[..., 0] + sq_all[..., 1] + sq_all[..., 2])
             close = (d_all <= s.associate_max_m).any(axis=1)
-            cand = [t for k, t in enumerate(tracks) if t.label in labels and (near[k] or close[k])]
-        else:
-            cand = []
+            rows = [k for k, t in enumerate(tracks) if t.label in labels and (near[k] or close[k])]
+            cand = [tracks[k] for k in rows]
         pairs: list[tuple[int, int]] = []
         if cand and ents:
             det_masks = rles_to_grid([e.mask for e, _ in ents], grid)
@@ -250,13 +269,13 @@ class MapCore:
             pts, valid = self._points_of(slots)
             pred = predicted_masks(det.camera, T_cam_map, pts, valid, grid, s.splat_radius_m)
             iou = iou_matrix(pred, det_masks)
-            dist = np.linalg.norm(self._bank.mean[slots][:, None, :] - centroids[None, :, :], axis=2)
+            dist = d_all[rows]
             same = np.asarray([t.label for t in cand])[:, None] == np.asarray([e.label for e, _ in ents])[None, :]
             # confirmed tracks win ties, but only for detections their filter would accept (a moved
             # object's detection goes to the tentative track at its new place, not to the old track)
             sig = measurement_sigma(np.asarray([d for _, d in ents]), s.meas_sigma_base_m, s.meas_sigma_per_m2)
             var = self._bank.std[slots][:, None, :] ** 2 + (sig**2)[None, :, None]
-            gate2 = np.sum((self._bank.mean[slots][:, None, :] - centroids[None, :, :]) ** 2 / var, axis=2)
+            gate2 = np.sum(sq_all[rows] / var, axis=2)
             is_confirmed = np.asarray([t.id is not None for t in cand])
             bonus = np.where(is_confirmed[:, None] & (gate2 <= s.gate_chi2), s.confirmed_bonus, 0.0)
             pairs = associate(
@@ -297,9 +316,7 @@ class MapCore:
             t.tentative_misses = 0
             colour = e.attributes.get("colour")
             if colour:
-                for c in list(t.colours):
-                    t.colours[c] *= s.colour_decay
-                t.colours[colour] = t.colours.get(colour, 0.0) + 1.0
+                t.add_colour(colour, s.colour_decay)
 
         # -- unmatched detections start tentative tracks (held object seen in the gripper excepted)
         held = self._tracks.get(self._held_key) if self._held_key is not None else None
@@ -717,7 +734,7 @@ class MapCore:
         )
         colour = e.attributes.get("colour")
         if colour:
-            t.colours[colour] = 1.0
+            t.add_colour(colour, 1.0)
         self._next_key += 1
         self._tracks[t.key] = t
         return t
@@ -746,11 +763,11 @@ class MapCore:
         best: _Track | None = None
         best_d = np.inf
         movable = t.label not in s.static_labels  # a second shelf is another shelf, not the first one moved
-        colour = _colour(t)
+        colour = t.colour
         for o in self._tracks.values() if movable else ():
             if o.id is None or o.label != t.label or o.state == "held" or o.key == t.key:
                 continue
-            if not _same_colour(_colour(o), colour):
+            if not _same_colour(o.colour, colour):
                 continue
             if o.state != "missing" and (
                 o.miss_streak < s.move_min_misses or now - o.miss_at_ns > s.move_recent_s * 1e9
@@ -798,26 +815,35 @@ class MapCore:
         fits = [o for o, k in zip(others, ok, strict=True) if k]
         return max(fits, key=lambda o: (o.label == t.label, o.hits)) if fits else None
 
-    def _coincide(self, rows: list[_Track], cols: list[_Track]) -> NDArray[np.bool_]:
+    def _coincide(self, rows: list[_Track], cols: list[_Track], same_label: bool = False) -> NDArray[np.bool_]:
         """``[i, j]``: whether the boxes of ``rows[i]`` and ``cols[j]`` (axis-aligned, at their means) are one
         object: of the same label when they share ``duplicate_overlap`` of the smaller box or one is a flat
         piece resting on the other's top or bottom over the same footprint (:func:`_a_part`: a bottle's cap
         segmented apart), of another label at a 3D IoU of ``misread_iou`` (an apple in a bowl is not the bowl
-        misread). A track never coincides with itself."""
+        misread; not tested with ``same_label``). A track never coincides with itself."""
         s = self.settings
         mean = self._bank.mean
-        ca, ea = mean[[t.slot for t in rows]][:, None, :], np.array([t.extent for t in rows])[:, None, :]
-        cb, eb = mean[[t.slot for t in cols]][None, :, :], np.array([t.extent for t in cols])[None, :, :]
+        ca, ea = mean[[t.slot for t in rows]], np.array([t.extent for t in rows]).reshape(-1, 3)
+        cb, eb = mean[[t.slot for t in cols]], np.array([t.extent for t in cols]).reshape(-1, 3)
         lo_a, hi_a, lo_b, hi_b = ca - ea / 2, ca + ea / 2, cb - eb / 2, cb + eb / 2
-        w = np.minimum(hi_a, hi_b) - np.maximum(lo_a, lo_b)
+        ok = np.zeros((len(rows), len(cols)), dtype=bool)
+        # every test needs the footprints to overlap: find those few pairs first, test only them
+        wx = np.minimum(hi_a[:, None, 0], hi_b[None, :, 0]) - np.maximum(lo_a[:, None, 0], lo_b[None, :, 0])
+        wy = np.minimum(hi_a[:, None, 1], hi_b[None, :, 1]) - np.maximum(lo_a[:, None, 1], lo_b[None, :, 1])
+        i, j = np.nonzero((wx > 0) & (wy > 0))
+        keys_a, keys_b = np.array([t.key for t in rows]), np.array([t.key for t in cols])
+        same = np.array([t.label for t in rows])[i] == np.array([t.label for t in cols])[j]
+        keep = (keys_a[i] != keys_b[j]) & (same if same_label else True)
+        i, j, same = i[keep], j[keep], same[keep]
+        if i.size == 0:
+            return ok
+        w = np.minimum(hi_a[i], hi_b[j]) - np.maximum(lo_a[i], lo_b[j])
         np.maximum(w, 0.0, out=w)
-        both = w[..., 0] * w[..., 1] * w[..., 2]  # not clip().prod(axis=2): 2x slower on (n, m, 3)
-        vol_a, vol_b = ea.prod(axis=2), eb.prod(axis=2)
-        same = np.array([t.label for t in rows])[:, None] == np.array([t.label for t in cols])[None, :]
+        both = w[:, 0] * w[:, 1] * w[:, 2]
+        vol_a, vol_b = ea[i].prod(axis=1), eb[j].prod(axis=1)
         duplicate = (both > 0) & (both >= s.duplicate_overlap * np.minimum(vol_a, vol_b))
         misread = (both > 0) & (both >= s.misread_iou * (vol_a + vol_b - both))
-        ok: NDArray[np.bool_] = np.where(same, duplicate | _a_part(lo_a, hi_a, lo_b, hi_b), misread)
-        ok &= np.array([t.key for t in rows])[:, None] != np.array([t.key for t in cols])[None, :]
+        ok[i, j] = np.where(same, duplicate | _a_part(lo_a[i], hi_a[i], lo_b[j], hi_b[j]), misread)
         return ok
 
     def _merge_duplicates(self, keys: list[int], now: int) -> list[MapEvent]:
@@ -829,8 +855,7 @@ class MapCore:
         confirmed = [o for o in self._tracks.values() if o.id is not None and o.state != "held"]
         if not mine or len(confirmed) < 2:
             return []
-        same = np.array([t.label for t in mine])[:, None] == np.array([o.label for o in confirmed])[None, :]
-        maybe = (self._coincide(mine, confirmed) & same).any(axis=1)
+        maybe = self._coincide(mine, confirmed, same_label=True).any(axis=1)
         events: list[MapEvent] = []
         for t, m in zip(mine, maybe, strict=True):
             if m and self._tracks.get(t.key) is t:
@@ -892,8 +917,7 @@ class MapCore:
         old.logodds = max(new.logodds, self.settings.logodds_init)
         old.last_seen_ns = max(old.last_seen_ns, new.last_seen_ns)
         old.hits += new.hits
-        for c, v in new.colours.items():
-            old.colours[c] = old.colours.get(c, 0.0) + v
+        old.add_colours(new.colours)
         self._drop(new)
         log.info("%s moved (seen again as a new %s)", old.id, old.label)
         events += self._publish(
@@ -913,7 +937,7 @@ class MapCore:
             return []
         window_ns = self.settings.moved_window_s * 1e9
         here = self._bank.mean[old.slot]
-        colour = _colour(old)
+        colour = old.colour
         cands = [
             t
             for t in self._tracks.values()
@@ -923,7 +947,7 @@ class MapCore:
             and t.state == "present"
             and t.first_seen_ns >= old.last_seen_ns
             and now - t.first_seen_ns <= min(window_ns, self.settings.move_recent_s * 1e9)
-            and _same_colour(_colour(t), colour)
+            and _same_colour(t.colour, colour)
         ]
         if not cands:
             return []
@@ -947,7 +971,7 @@ class MapCore:
         assert t.id is not None
         mean = self._bank.mean[t.slot]
         std = self._bank.std[t.slot]
-        colour = _colour(t)
+        colour = t.colour
         state: ObjectState = "present" if t.state == TENTATIVE else t.state  # type: ignore[assignment]
         return MapObject(
             id=t.id,
@@ -1039,7 +1063,7 @@ class MapCore:
         out: NDArray[np.bool_] = fresh | moved | spread | confident | stale
         for k in np.flatnonzero(~out):
             t, p = tracks[int(k)], pubs[int(k)]
-            out[k] = p is not None and _colour(t) != p.attributes.get("colour")
+            out[k] = p is not None and t.colour != p.attributes.get("colour")
         return out
 
     def _changed(self, t: _Track, pub: MapObject) -> bool:
@@ -1055,7 +1079,7 @@ class MapCore:
             return True
         if t.last_seen_ns - pub.last_seen_ns >= s.publish_max_age_s * 1e9:
             return True
-        return _colour(t) != pub.attributes.get("colour")
+        return t.colour != pub.attributes.get("colour")
 
     def _emit(
         self,
@@ -1163,12 +1187,12 @@ def _a_part(lo_a: F64, hi_a: F64, lo_b: F64, hi_b: F64) -> NDArray[np.bool_]:
     return np.asarray(flat & (gap <= PART_GAP_M) & footprint)
 
 
-def _colour(t: _Track) -> str | None:
+def _best_colour(colours: dict[str, float]) -> str | None:
     """The colour with the most evidence (ties: alphabetical), or None."""
-    if not t.colours:
+    if not colours:
         return None
-    best = max(t.colours.values())
-    return min(c for c, v in t.colours.items() if v == best)
+    best = max(colours.values())
+    return min(c for c, v in colours.items() if v == best)
 
 
 def _same_colour(a: str | None, b: str | None) -> bool:
