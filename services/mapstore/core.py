@@ -7,6 +7,7 @@ event up to its revision (objects and relations are published records, refreshed
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from collections.abc import Callable, Sequence
@@ -104,7 +105,7 @@ class _Track:
         for c in self.colours:
             self.colours[c] *= decay
         self.colours[colour] = self.colours.get(colour, 0.0) + 1.0
-        self.colour = _best_colour(self.colours)
+        self.colour = colour if len(self.colours) == 1 else _best_colour(self.colours)
 
     def add_colours(self, colours: dict[str, float]) -> None:
         """Another track's colour evidence (the same object seen as a second track)."""
@@ -298,15 +299,15 @@ class MapCore:
             z = np.asarray([ents[di][0].centroid for _, di in upd], dtype=np.float64)
             depth_m = np.asarray([ents[di][1] for _, di in upd], dtype=np.float64)
             outcome = self._bank.update(slots, z, depth_m)
+            used = outcome.in_gate | outcome.reinit
+            measured = np.asarray([ents[di][0].extent for _, di in upd], dtype=np.float64)
+            old = np.asarray([t.extent for t, _ in upd])
+            extent = np.where(outcome.reinit[:, None], measured, 0.7 * old + 0.3 * measured)
             for k, (t, di) in enumerate(upd):
-                e = ents[di][0]
-                t.agreed = bool(outcome.in_gate[k] or outcome.reinit[k])
-                if outcome.reinit[k]:
-                    self._store_points(t.slot, e)
-                    t.extent = np.asarray(e.extent, dtype=np.float64)
-                elif outcome.in_gate[k]:
-                    self._store_points(t.slot, e)
-                    t.extent = 0.7 * t.extent + 0.3 * np.asarray(e.extent, dtype=np.float64)
+                t.agreed = bool(used[k])
+                if used[k]:
+                    self._store_points(t.slot, ents[di][0])
+                    t.extent = extent[k]
         for ti, di in pairs:
             t = cand[ti]
             e = ents[di][0]
@@ -704,14 +705,18 @@ class MapCore:
 
     def _store_points(self, slot: int, e: Entity) -> None:
         """Keep up to ``points_per_track`` of the entity's map-frame surface points (or its centroid)."""
-        pts = np.frombuffer(e.points, dtype="<f4").reshape(-1, 3).astype(np.float64)
-        if pts.shape[0] == 0:
-            pts = np.asarray([e.centroid], dtype=np.float64)
+        pts = np.frombuffer(e.points, dtype="<f4").reshape(-1, 3)
+        n = pts.shape[0]
         k = self.settings.points_per_track
-        if pts.shape[0] > k:
-            pts = pts[np.linspace(0, pts.shape[0] - 1, k).astype(np.int64)]
-        self._pts[slot, : pts.shape[0]] = pts
-        self._pts_n[slot] = pts.shape[0]
+        if n == 0:
+            self._pts[slot, 0] = e.centroid
+            n = 1
+        elif n > k:
+            self._pts[slot] = pts[_spread(n, k)]
+            n = k
+        else:
+            self._pts[slot, :n] = pts
+        self._pts_n[slot] = n
 
     def _points_of(self, slots: NDArray[np.int64]) -> tuple[F64, NDArray[np.bool_]]:
         pts = self._pts[slots]
@@ -1185,6 +1190,12 @@ def _a_part(lo_a: F64, hi_a: F64, lo_b: F64, hi_b: F64) -> NDArray[np.bool_]:
     area_b = (hi_b[..., 0] - lo_b[..., 0]) * (hi_b[..., 1] - lo_b[..., 1])
     footprint = (wx > 0) & (wy > 0) & (wx * wy >= PART_FOOTPRINT * np.minimum(area_a, area_b))
     return np.asarray(flat & (gap <= PART_GAP_M) & footprint)
+
+
+@functools.lru_cache(maxsize=1024)
+def _spread(n: int, k: int) -> NDArray[np.int64]:
+    """``k`` indices spread evenly over ``range(n)``, first and last included."""
+    return np.linspace(0, n - 1, k).astype(np.int64)
 
 
 def _best_colour(colours: dict[str, float]) -> str | None:

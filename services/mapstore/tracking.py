@@ -240,7 +240,8 @@ class ParticleBank:
                     Pr += self._rng.standard_normal(Pr.shape) * s.process_sigma_m
                 P[low] = Pr
                 W[low] = 1.0 / self.n
-            self.P[g], self.W[g] = P, W
+                self.P[g[low]] = Pr  # the particles of the others did not move: only their weights changed
+            self.W[g] = W
             self.mean[g], self.std[g] = weighted_mean_std(P, W)
             self.cand_n[g] = 0
         out = ~in_gate
