@@ -10,9 +10,11 @@ the baseline in the same run, GET /healthz (the cheapest route: what FastAPI + u
 cost alone). Detections -> MapEvent latency is the arrival time of each MapEvent minus the stamp of
 the frame that caused it (both on this host's clock). The HTTP clients run in their own process: in
 this one they would hold its interpreter lock while the probe publishes and receives, and the probe
-would time its own contention (that had added about 10 ms to the p50). It all runs twice: with
-mapping in the mapstore's child process (the default) and, as the baseline of the same run, with
-mapping in its HTTP process (``mapping_process = false``; under ``in_process`` in the JSON).
+would time its own contention (that had added about 10 ms to the p50). It all runs three times: with
+mapping in the mapstore's child process at its default priority (``mapping_nice``, -10; needs root or
+RLIMIT_NICE, else the service warns and the figure is that of nice 0), and, as baselines of the same
+run, in the child at nice 0 (``at_nice_0``) and in the HTTP process (``mapping_process = false``;
+``in_process``).
 The journal's cost per revision is measured in-process on a real SQLite file: ``journal_ms_per_revision``
 is a batch with the core state (written with structural events and every 200 revisions / 5 s),
 ``journal_events_only_ms`` a batch of events alone (the steady stream of object updates in between).
@@ -38,6 +40,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from services.mapstore.service import MapstoreSettings  # noqa: E402
 from services.mapstore.synthetic import Box, Renderer, look_at  # noqa: E402
 from services.supervisor import free_port, wait_for_port  # noqa: E402
 from shared.bus import Bus, TypedPublisher  # noqa: E402
@@ -156,12 +159,17 @@ def journal_cost(frames: list[Detections], n: int = 200) -> dict[str, float]:
     return timings
 
 
-def measure(args: argparse.Namespace, frames: list[Detections], mapping_process: bool) -> dict[str, Any]:
-    """One mapstore (mapping in a child process or in the HTTP process): latencies idle and under load."""
+def measure(
+    args: argparse.Namespace, frames: list[Detections], mapping_process: bool, nice: int | None = None
+) -> dict[str, Any]:
+    """One mapstore (mapping in a child process at ``nice``, default: the service's own default, or in the HTTP
+    process): latencies idle and under load."""
     tmp = Path(tempfile.mkdtemp(prefix="bench-mapstore-"))
     port, http_port = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     env = {**os.environ, "TIMESIGHT_MAPSTORE__MAPPING_PROCESS": "true" if mapping_process else "false"}
+    if nice is not None:
+        env["TIMESIGHT_MAPSTORE__MAPPING_NICE"] = str(nice)
     procs = [subprocess.Popen([sys.executable, "-m", "services", "router", "--listen", endpoint], cwd=ROOT)]
     try:
         wait_for_port(port, 30)
@@ -184,7 +192,7 @@ def measure(args: argparse.Namespace, frames: list[Detections], mapping_process:
             bus.subscribe(MAP_EVENTS, on_event)
             time.sleep(0.5)
             pub = bus.publisher(DETECTIONS)
-            where = "a child process" if mapping_process else "the HTTP process"
+            where = "the HTTP process" if not mapping_process else f"a child process (nice {nice})" if nice is not None else "a child process"
             print(f"mapping in {where}; warming up: mapping the 100 objects", flush=True)
             for i in range(30):
                 pub.put(msgspec.structs.replace(frames[i % len(frames)], seq=i, stamp_ns=time.time_ns()))
@@ -238,9 +246,11 @@ def measure(args: argparse.Namespace, frames: list[Detections], mapping_process:
 def run(args: argparse.Namespace) -> dict[str, object]:
     frames = render_frames(20)
     main = measure(args, frames, mapping_process=True)
+    plain = measure(args, frames, mapping_process=True, nice=0)
     base = measure(args, frames, mapping_process=False)
     samples, latencies = main.pop("samples"), main.pop("latencies")
-    base_latencies = base.pop("latencies")
+    plain_latencies, base_latencies = plain.pop("latencies"), base.pop("latencies")
+    plain.pop("samples")
     base.pop("samples")
     journal = journal_cost(frames)
     result: dict[str, object] = {
@@ -255,8 +265,17 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         "in_process": base,
         "detections_to_event_p50_over_in_process": main["detections_to_event_p50_ms"]
         / base["detections_to_event_p50_ms"],
+        # the same run with the child process at normal priority (mapping_nice = 0)
+        "mapping_nice": MapstoreSettings().mapping_nice,
+        "at_nice_0": plain,
+        "detections_to_event_p50_over_nice_0": main["detections_to_event_p50_ms"]
+        / plain["detections_to_event_p50_ms"],
     }
-    plot(samples, {"child process": latencies, "HTTP process": base_latencies}, RESULTS / "mapstore.png")
+    plot(
+        samples,
+        {"child process": latencies, "child process, nice 0": plain_latencies, "HTTP process": base_latencies},
+        RESULTS / "mapstore.png",
+    )
     return result
 
 
@@ -274,7 +293,7 @@ def plot(samples: dict[str, list[float]], latencies: dict[str, list[float]], pat
     axes[0].set_ylabel("ms")
     axes[0].set_title("HTTP latency, 100 objects, Detections at 10 Hz")
     axes[0].legend()
-    for (name, values), colour in zip(latencies.items(), ("#3a7", "#aaa"), strict=False):
+    for (name, values), colour in zip(latencies.items(), ("#3a7", "#e90", "#aaa"), strict=False):
         axes[1].hist(values, bins=40, color=colour, alpha=0.7, label=f"mapping in the {name}")
     axes[1].axvline(10, color="r", ls="--", label="target p50 10 ms")
     axes[1].set_xlabel("ms")

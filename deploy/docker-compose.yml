@@ -44,6 +44,8 @@ services:
     environment:
       <<: *zenoh-env
       TIMESIGHT_MAPSTORE__ADMIN_TOKEN: ${TIMESIGHT_ADMIN_TOKEN:?set TIMESIGHT_ADMIN_TOKEN in deploy/.env}
+    ulimits:
+      nice: 30 # lets the non-root mapping process raise itself to nice -10 (mapping_nice; docs/ARCHITECTURE.md)
     ports:
       - "8077:8077" # map API and viewer
     volumes:

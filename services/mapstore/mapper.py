@@ -104,6 +104,35 @@ Down = RemoveObject | Reset | Stop
 
 
 # ------------------------------------------------------------------------------------- the child
+def _raise_priority(nice: int) -> None:
+    """Run the mapping process (and every thread it starts later) at ``nice``.
+
+    Mapping a frame takes a few ms, at most at the Detections rate, so a higher priority costs the rest of
+    the host little; without it a CPU-busy host (HTTP clients, perception) queues each frame behind them.
+    Going below nice 0 needs CAP_SYS_NICE or a RLIMIT_NICE that allows it (deploy/docker-compose.yml sets
+    the latter); without either the process keeps the priority it has, with a warning.
+    """
+    current = os.getpriority(os.PRIO_PROCESS, 0)
+    if nice == current:
+        return
+    # Linux keeps a niceness per thread: set this one (the threads it starts inherit it) and those already
+    # running (numpy's BLAS pool)
+    tasks = Path("/proc/self/task")
+    threads = [int(t.name) for t in tasks.iterdir()] if tasks.is_dir() else [0]
+    try:
+        for tid in threads:
+            with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+    except OSError as e:
+        log.warning(
+            "mapping stays at nice %d: raising it to %d was refused (%s); it needs CAP_SYS_NICE or RLIMIT_NICE >= %d "
+            "(docker: ulimits nice), or set mapping_nice = %d. On a CPU-busy host MapEvents then wait longer",
+            current, nice, e.strerror, 20 - nice, current,
+        )  # fmt: skip
+        return
+    log.info("mapping runs at nice %d", nice)
+
+
 def _die_with_parent(parent: int) -> None:
     """Ask Linux to SIGKILL this process when the front dies (no-op elsewhere: end-of-pipe covers it)."""
     if sys.platform.startswith("linux"):
@@ -126,6 +155,7 @@ def child_main(conn: Connection, settings_json: bytes, parent: int) -> None:
 
     settings = msgspec.json.decode(settings_json, type=MapstoreSettings)
     setup_logging(settings.log_level)
+    _raise_priority(settings.mapping_nice)  # before any thread starts: they inherit it
     encoder = msgspec.msgpack.Encoder()
     decoder = msgspec.msgpack.Decoder(Down)
     send_lock = threading.Lock()

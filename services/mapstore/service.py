@@ -39,6 +39,9 @@ class MapstoreSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, 
     # map in a child process with its own interpreter lock (HTTP clients then cannot slow mapping down);
     # false: in the HTTP process (one process less, for debugging or a platform without process spawn)
     mapping_process: bool = True
+    # the mapping process's niceness (-20..19; only with mapping_process): a frame is mapped before HTTP
+    # clients and other work of the host get the CPU back. Below 0 needs CAP_SYS_NICE or RLIMIT_NICE
+    mapping_nice: Annotated[int, msgspec.Meta(ge=-20, le=19)] = -10
     # the core state is journalled at least every so many revisions and seconds (and with every event the
     # journal cannot redo); in between only events, which a restore re-applies on top of the state
     snapshot_every_revisions: Annotated[int, msgspec.Meta(gt=0)] = 200

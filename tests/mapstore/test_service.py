@@ -320,6 +320,49 @@ def test_a_dead_mapping_process_is_restarted_and_it_dies_with_the_service(
     wait_for(lambda: gone(second), 10)
 
 
+def nice_of_threads(pid: int) -> set[int]:
+    """The niceness of every thread of ``pid`` (field 19 of /proc/PID/task/TID/stat)."""
+    out = set()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):
+            out.add(int(task.joinpath("stat").read_text().rsplit(")", 1)[1].split()[16]))
+    return out
+
+
+def test_the_mapping_process_and_all_its_threads_run_at_mapping_nice(router: str, spawn: object, tmp_path: Path) -> None:
+    # 7, not the default -10: a niceness above the front's needs no privilege, so this runs as any user
+    ms = MapstoreProc(spawn, router, tmp_path / "map.sqlite", {"TIMESIGHT_MAPSTORE__MAPPING_NICE": "7"})
+    ms.wait_ready()
+    child = mapping_process(ms.proc.popen.pid)
+    assert child is not None
+    assert nice_of_threads(child) == {7}  # Zenoh's threads included: they start after the change
+    assert 7 not in nice_of_threads(ms.proc.popen.pid)  # the HTTP front keeps its own
+    assert feed(router, ms)  # and the map still works
+
+
+def test_a_refused_priority_leaves_the_mapping_process_as_it_was_with_a_warning(tmp_path: Path) -> None:
+    script = """
+import logging, os, sys
+from services.mapstore.mapper import _raise_priority
+if os.geteuid() == 0:
+    os.setuid(65534)  # an unprivileged user: lowering the niceness is refused
+logging.basicConfig(stream=sys.stdout, level=logging.INFO)
+before = os.getpriority(os.PRIO_PROCESS, 0)
+_raise_priority(before - 5)
+print("nice", before, os.getpriority(os.PRIO_PROCESS, 0))
+"""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=60, cwd=Path(__file__).parents[2]
+    )
+    assert out.returncode == 0, out.stderr
+    before, after = out.stdout.split("nice ")[-1].split()
+    assert before == after
+    assert "raising it to" in out.stdout and "RLIMIT_NICE" in out.stdout
+
+
 def test_mapping_in_the_http_process_serves_the_same_map(router: str, spawn: object, tmp_path: Path) -> None:
     ms = MapstoreProc(spawn, router, tmp_path / "map.sqlite", {"TIMESIGHT_MAPSTORE__MAPPING_PROCESS": "false"})
     ms.wait_ready()
