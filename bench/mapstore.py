@@ -192,7 +192,8 @@ def measure(
             bus.subscribe(MAP_EVENTS, on_event)
             time.sleep(0.5)
             pub = bus.publisher(DETECTIONS)
-            where = "the HTTP process" if not mapping_process else f"a child process (nice {nice})" if nice is not None else "a child process"
+            where = "the HTTP process" if not mapping_process else "a child process"
+            where += f" (nice {nice})" if nice is not None else ""
             print(f"mapping in {where}; warming up: mapping the 100 objects", flush=True)
             for i in range(30):
                 pub.put(msgspec.structs.replace(frames[i % len(frames)], seq=i, stamp_ns=time.time_ns()))
@@ -268,8 +269,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         # the same run with the child process at normal priority (mapping_nice = 0)
         "mapping_nice": MapstoreSettings().mapping_nice,
         "at_nice_0": plain,
-        "detections_to_event_p50_over_nice_0": main["detections_to_event_p50_ms"]
-        / plain["detections_to_event_p50_ms"],
+        "detections_to_event_p50_over_nice_0": main["detections_to_event_p50_ms"] / plain["detections_to_event_p50_ms"],
     }
     plot(
         samples,

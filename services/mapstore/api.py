@@ -52,11 +52,14 @@ class Health(msgspec.Struct, frozen=True):
     frames_applied: int
 
 
-def _schema(name: str) -> dict[str, Any]:
+Responses = dict[int | str, dict[str, Any]]  # FastAPI's ``responses=``: status -> OpenAPI response
+
+
+def _schema(name: str) -> Responses:
     return {200: {"content": {"application/json": {"schema": {"$ref": f"#/components/schemas/{name}"}}}}}
 
 
-def _list_schema(name: str) -> dict[str, Any]:
+def _list_schema(name: str) -> Responses:
     item = {"$ref": f"#/components/schemas/{name}"}
     return {200: {"content": {"application/json": {"schema": {"type": "array", "items": item}}}}}
 

@@ -260,7 +260,7 @@ class MapCore:
             sq_all = self._bank.mean[all_slots][:, None, :] - centroids[None, :, :]
             sq_all *= sq_all  # (tracks, detections, 3) squared offsets, reused for the gate below
             d_all = np.sqrt(sq_all[..., 0] + sq_all[..., 1] + sq_all[..., 2])
-            close = (d_all <= s.associate_max_m).any(axis=1)
+            close = np.asarray((d_all <= s.associate_max_m).any(axis=1))
             rows = [k for k, t in enumerate(tracks) if t.label in labels and (near[k] or close[k])]
             cand = [tracks[k] for k in rows]
         pairs: list[tuple[int, int]] = []
@@ -860,7 +860,7 @@ class MapCore:
         confirmed = [o for o in self._tracks.values() if o.id is not None and o.state != "held"]
         if not mine or len(confirmed) < 2:
             return []
-        maybe = self._coincide(mine, confirmed, same_label=True).any(axis=1)
+        maybe = np.asarray(self._coincide(mine, confirmed, same_label=True).any(axis=1))
         events: list[MapEvent] = []
         for t, m in zip(mine, maybe, strict=True):
             if m and self._tracks.get(t.key) is t:

@@ -329,7 +329,9 @@ def nice_of_threads(pid: int) -> set[int]:
     return out
 
 
-def test_the_mapping_process_and_all_its_threads_run_at_mapping_nice(router: str, spawn: object, tmp_path: Path) -> None:
+def test_the_mapping_process_and_all_its_threads_run_at_mapping_nice(
+    router: str, spawn: object, tmp_path: Path
+) -> None:
     # 7, not the default -10: a niceness above the front's needs no privilege, so this runs as any user
     ms = MapstoreProc(spawn, router, tmp_path / "map.sqlite", {"TIMESIGHT_MAPSTORE__MAPPING_NICE": "7"})
     ms.wait_ready()
