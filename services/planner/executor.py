@@ -25,7 +25,7 @@ from services.planner.ports import MapSource, MapUnavailable, RobotLink
 from services.planner.request import PlanRequest
 from services.planner.search import search_places, search_steps
 from services.planner.skill_planner import SkillPlanner, SkillPlanningError
-from services.planner.tasks import TERMINAL, StepRecord, TaskBook, TaskRecord
+from services.planner.tasks import FINAL, TERMINAL, StepRecord, TaskBook, TaskRecord
 from shared.messages import ActionFeedback, ActionGoal, ActionResult, Detections, MapEvent, MapObject, RobotState
 
 log = logging.getLogger("timesight.planner.executor")
@@ -191,6 +191,7 @@ class Executor:
             try:
                 self._run_task(task, stop)
                 self._last_run_ns = self._clock()
+                self._forget_if_final(task_id)
             except _Stopped:
                 log.info("stopped during task %s; it resumes when the planner restarts", task_id)
                 return
@@ -199,6 +200,14 @@ class Executor:
                 current = self.book.get(task_id)
                 if current is not None and current.state not in TERMINAL:
                     self.book.transition(task_id, "failed", f"planner error: {e}", error=f"planner error: {e}")
+
+    def _forget_if_final(self, task_id: str) -> None:
+        """Drop what was kept for one task (its start on the map clock, the objects it found absent) once it
+        can never run again; a task that asks a question keeps them for when it is answered."""
+        task = self.book.get(task_id)
+        if task is None or task.state in FINAL:
+            self._started_map_ns.pop(task_id, None)
+            self._absent.pop(task_id, None)
 
     def wake(self) -> None:
         with self._cond:

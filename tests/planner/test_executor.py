@@ -436,6 +436,10 @@ def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict)
         assert task.error is not None and "not found" in task.error
         assert [g.action for g in robot.goals].count("look_at") == 1
         assert any("search: skipping table-1 (no_path)" in e.message for e in planner.book.events(task_id))
+        deadline = time.monotonic() + 5
+        while task_id in planner.executor._started_map_ns and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert task_id not in planner.executor._started_map_ns  # nothing is kept for a task that ended
     finally:
         planner.close()
         robot.close()
