@@ -23,8 +23,9 @@ from the <room>" and, as soon as the task's first step is active, moves the targ
 support of another piece of furniture (``op=move`` with x, y, z drawn by the simulator's own
 placement rule, restricted to other furniture). The episode's seed fixes where it goes, so every
 arm sees the same episodes. An episode ends when the task does (succeeded / failed / cancelled /
-needs_clarification) or after ``--episode-timeout`` s (then it is cancelled: ``timeout``); a 422
-(the target is not in that arm's map) is a failure with its reason. Success is checked against
+needs_clarification) or after ``--episode-timeout`` s (then it is cancelled: ``timeout``); a target
+not in that arm's map is searched for from the start (a 422, a failure with its reason, only when the
+planner cannot search). Success is checked against
 the simulator: a task the planner calls succeeded whose handed-over object is not the target
 counts as ``wrong_object``. Time to success is wall seconds from POST /tasks to the end of the task.
 
@@ -35,7 +36,7 @@ the world's first arm (robust_replan by default) — this favours that arm sligh
 arm's map may lack a target by chance; each record says whether its arm's map held the target when
 the task was posted (``mapped``), and ``common`` success rates count only episodes whose target
 every arm's map held. When the map holds too few candidates, ground-truth candidates that it does
-not hold fill the rest (all arms then get the 422).
+not hold fill the rest (every arm then searches for them).
 
 The simulator runs ``--time-scale`` times faster than real time with a 320x240 camera
 (fx = fy = 262.5, the default 640x480/525 camera scaled; perception resizes to the model's 256x320

@@ -164,6 +164,19 @@ def create_app(core: PlannerCore) -> FastAPI:
 
 def _plan(core: PlannerCore, metrics: Metrics, instruction: str, answers: tuple[str, ...] = ()) -> PlanOutcome:
     """Blocking: snapshot the map and plan; raises 503 (map or backend down) or 422 (not groundable)."""
+    outcome = _outcome(core, metrics, instruction, answers)
+    metrics.submitted.labels(outcome.status).inc()
+    if outcome.status == "failed":
+        raise _refusal(outcome, instruction)
+    return outcome
+
+
+def _refusal(outcome: PlanOutcome, instruction: str) -> HTTPException:
+    return HTTPException(422, {"reason": outcome.error, "instruction": instruction, "attempts": outcome.attempts})
+
+
+def _outcome(core: PlannerCore, metrics: Metrics, instruction: str, answers: tuple[str, ...] = ()) -> PlanOutcome:
+    """Blocking: snapshot the map and plan; raises 503 (map or backend down)."""
     try:
         view = MapView(core.map_source.snapshot(), core.user_xy)
     except MapUnavailable as e:
@@ -185,11 +198,9 @@ def _plan(core: PlannerCore, metrics: Metrics, instruction: str, answers: tuple[
     t0 = time.perf_counter()
     outcome = core.planner.plan(request)
     metrics.planning.labels(outcome.backend).observe(time.perf_counter() - t0)
-    metrics.submitted.labels(outcome.status).inc()
     if outcome.status == "unavailable":
+        metrics.submitted.labels(outcome.status).inc()
         raise HTTPException(503, f"the planner backend is unavailable: {outcome.error}")
-    if outcome.status == "failed":
-        raise HTTPException(422, {"reason": outcome.error, "instruction": instruction, "attempts": outcome.attempts})
     return outcome
 
 
@@ -219,8 +230,20 @@ def _answer(core: PlannerCore, metrics: Metrics, task: TaskRecord, answer: str) 
 
 
 def _submit(core: PlannerCore, metrics: Metrics, instruction: str) -> MsgspecResponse:
-    """Blocking: snapshot, plan, create the task, queue it."""
-    outcome = _plan(core, metrics, instruction)
+    """Blocking: snapshot, plan, create the task, queue it. An object that no map object fits is searched
+    for (the task's first plan is a search: services/planner/search.py); refused with 422 when searching is
+    off or there is nowhere to look."""
+    outcome = _outcome(core, metrics, instruction)
+    if outcome.status == "failed" and outcome.missing is not None:
+        search = core.executor.search_plan(outcome.missing)
+        if search is not None:
+            metrics.submitted.labels("search").inc()
+            task = core.book.create(instruction, outcome.backend, search, search=True)
+            core.executor.submit(task.id)
+            return MsgspecResponse(task, status_code=202)
+    metrics.submitted.labels(outcome.status).inc()
+    if outcome.status == "failed":
+        raise _refusal(outcome, instruction)
     if outcome.status == "clarify":
         task = core.book.create(instruction, outcome.backend, state="needs_clarification", question=outcome.question)
         return MsgspecResponse(task, status_code=202)

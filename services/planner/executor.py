@@ -19,12 +19,14 @@ from dataclasses import dataclass, replace
 import msgspec
 
 from services.planner.explainer import Explainer, Explanation, Failure
+from services.planner.grounding import Referent
 from services.planner.mapview import MapView, Point2
 from services.planner.planning import TaskPlanner
 from services.planner.ports import MapSource, MapUnavailable, RobotLink
 from services.planner.request import PlanRequest
 from services.planner.search import search_places, search_steps
 from services.planner.skill_planner import SkillPlanner, SkillPlanningError
+from services.planner.skills import Step
 from services.planner.tasks import FINAL, TERMINAL, StepRecord, TaskBook, TaskRecord
 from shared.messages import ActionFeedback, ActionGoal, ActionResult, Detections, MapEvent, MapObject, RobotState
 
@@ -218,7 +220,8 @@ class Executor:
         self._approached.clear()
         self._avoid.clear()
         if task.state == "queued":
-            if task.updated_ns < self._last_run_ns and not self._refresh_plan(task):
+            # (a search needs no refresh: it plans the instruction again after every look anyway)
+            if task.updated_ns < self._last_run_ns and not task.searching and not self._refresh_plan(task):
                 return
             task = self.book.transition(task.id, "running", "started")
         elif task.state == "replanning" and not self._replan(
@@ -664,6 +667,16 @@ class Executor:
         self.book.transition(task.id, "running", f"plan {task.plans + 1}: searching for the {what} at {where}")
         return True
 
+    def search_plan(self, ref: Referent) -> list[Step] | None:
+        """For a new task whose object no map object fits: a search of the places it may be, the room the
+        instruction names first. None when searching is off or there is nowhere to look (raises
+        MapUnavailable when the map does not answer)."""
+        if self.config.search_places <= 0:
+            return None
+        view = MapView(self.map_source.snapshot(), self.user_xy)
+        places = search_places(view, list(self.landmarks.values()), None, ref.room, self.config.search_places)
+        return search_steps(places) or None
+
     def _plan_if_found(self, task_id: str, similar_colours: bool = False) -> bool:
         """During a search, after each look: plan the instruction again; a plan ends the search (True).
         An object of only a similar colour (a pink cup for a red one) ends it only once every place has
@@ -708,8 +721,9 @@ class Executor:
 
     def _search_failed(self, task: TaskRecord) -> None:
         looked = [s.target for s in task.current_steps() if s.skill == "LOOK_AT" and s.status == "succeeded"]
+        when = "it was not in the map when the task was given" if task.plans == 1 else "after it left the map"
         text = (
-            f"Looked for it at {len(looked)} places ({', '.join(looked)}) after it left the map, "
+            f"Looked for it at {len(looked)} places ({', '.join(looked)}) {when}, "
             "and no object in the map fits the instruction."
         )
         explanation = Explanation(

@@ -10,7 +10,7 @@ from typing import Literal
 
 from services.planner.mapview import MapView, Point2, is_furniture
 from shared.messages import MapObject
-from shared.vocabulary import COLOURS, THING_CLASSES
+from shared.vocabulary import COLOURS, OBJECT_CLASSES, THING_CLASSES
 
 DETERMINERS = {"the", "a", "an", "any", "some", "my", "that", "this", "your", "one", "our"}
 INDEFINITE = {"a", "an", "any", "some", "one"}
@@ -60,6 +60,20 @@ _TOKEN = re.compile(r"[a-z0-9']+")
 
 class GroundingError(ValueError):
     """An instruction names something the map does not hold; the message says what did not match."""
+
+
+class NotInMapError(GroundingError):
+    """No object of the map fits ``ref``, an object the robot could carry: it may be somewhere not yet seen
+    (the planner then searches for it; services/planner/search.py)."""
+
+    def __init__(self, message: str, ref: Referent) -> None:
+        super().__init__(message)
+        self.ref = ref
+
+
+def not_in_map(message: str, ref: Referent) -> GroundingError:
+    """The error for a referent that matches nothing: NotInMapError for a graspable object, else plain."""
+    return NotInMapError(message, ref) if ref.label in OBJECT_CLASSES else GroundingError(message)
 
 
 class AmbiguityError(GroundingError):
@@ -338,7 +352,7 @@ def ground(ref: Referent, view: MapView, robot_xy: Point2 | None = None, answers
     raises GroundingError (no match) or AmbiguityError."""
     found = matches(ref, view)
     if not found:
-        raise GroundingError(no_match_message(ref, view))
+        raise not_in_map(no_match_message(ref, view), ref)
     found = candidates(ref, found, answers, view)
     if len(found) == 1:
         return found[0]

@@ -10,7 +10,7 @@ from typing import Literal, Protocol
 
 import msgspec
 
-from services.planner.grounding import AmbiguityError, GroundingError
+from services.planner.grounding import AmbiguityError, GroundingError, NotInMapError, Referent
 from services.planner.mapview import MapView
 from services.planner.request import BackendError, BackendOutputError, PlanRequest, Rejection
 from services.planner.skills import Plan, Step
@@ -42,6 +42,7 @@ class PlanOutcome:
     question: str | None = None
     error: str | None = None
     issues: tuple[Issue, ...] = field(default_factory=tuple)
+    missing: Referent | None = None  # failed because no object in the map fits this one (it can be searched for)
 
 
 @dataclass(frozen=True)
@@ -82,7 +83,7 @@ class TaskPlanner:
             except AmbiguityError as e:
                 return done("clarify", attempt, question=e.question, error=str(e))
             except GroundingError as e:
-                return done("failed", attempt, error=str(e))
+                return done("failed", attempt, error=str(e), missing=e.ref if isinstance(e, NotInMapError) else None)
             except BackendOutputError as e:
                 log.info("%s attempt %d: %s", name, attempt, e)
                 rejections.append(Rejection(e.raw, (str(e),)))

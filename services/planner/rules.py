@@ -16,6 +16,7 @@ from services.planner.grounding import (
     ground_support,
     matches,
     no_match_message,
+    not_in_map,
     parse_referent,
 )
 from services.planner.mapview import MapView, is_furniture
@@ -225,7 +226,7 @@ class RulesBackend:
             obj = ground(ref, view, request.robot_xy, request.answers)
             if request.similar_colours or _colour_fits(ref, obj):
                 return obj
-            raise GroundingError(f"{no_match_message(ref, view)} in exactly that colour")
+            raise not_in_map(f"{no_match_message(ref, view)} in exactly that colour", ref)
         except AmbiguityError:
             raise
         except GroundingError:

@@ -82,9 +82,10 @@ class TaskRecord(msgspec.Struct, kw_only=True):
     @property
     def replans(self) -> int:
         """Plans made after a failure (what ``max_replans`` bounds): every plan after the first except a
-        search and the plan that ended it by finding the target, which follow the world, not a mistake."""
+        search and the plan that ended it by finding the target, which follow the world, not a mistake (a
+        first plan can be a search too: for an object not in the map when the task was given)."""
         found = sum(1 for p in self.search_plans if p < self.plans)
-        return self.plans - 1 - len(self.search_plans) - found
+        return self.plans - 1 - sum(1 for p in self.search_plans if p > 1) - found
 
     def current_steps(self) -> list[StepRecord]:
         return [s for s in self.steps if s.plan == self.plans]
@@ -164,8 +165,11 @@ class TaskBook:
         state: TaskState = "queued",
         question: str | None = None,
         error: str | None = None,
+        search: bool = False,
     ) -> TaskRecord:
+        """A new task with ``steps`` as its first plan; ``search``: that plan looks for the object first."""
         now = self._clock()
+        steps = list(steps)
         task = TaskRecord(
             id=new_task_id(),
             instruction=instruction,
@@ -177,6 +181,7 @@ class TaskBook:
             steps=steps_from_plan(steps, 1),
             question=question,
             error=error,
+            search_plans=[1] if search else [],
         )
         with self._cond:
             self._tasks[task.id] = task

@@ -60,8 +60,12 @@ def test_a_target_moved_during_the_task_is_followed_and_delivered(stack: Stack) 
 
 
 def test_a_target_taken_away_is_searched_for_then_the_task_fails_and_says_why(stack: Stack) -> None:
-    missing = stack.post_task("bring me the green banana")
-    assert missing.status_code == 422 and "green banana" in missing.json()["detail"]["reason"]
+    refused = stack.post_task("bring me the piano")  # no such thing: refused, with the reason
+    assert refused.status_code == 422 and "piano" in refused.json()["detail"]["reason"]
+    missing = stack.post_task("bring me the green banana")  # not in the map: searched for, first in the kitchen
+    assert missing.status_code == 202 and missing.json()["search_plans"] == [1], missing.text
+    assert stack.http.post(f"{stack.planner_url}/tasks/{missing.json()['id']}/cancel").status_code == 202
+    assert stack.wait_task(missing.json()["id"], ended, timeout_s=60)["state"] == "cancelled"
     r = stack.post_task(INSTRUCTION)
     assert r.status_code == 202, r.text
     task_id = r.json()["id"]

@@ -59,8 +59,11 @@ def test_two_robots_share_a_router_without_crossing(router: str, spawn: object, 
         labels1 = {o["label"] for o in httpx.get(map1 + "/objects", timeout=5).json()}
         labels2 = {o["label"] for o in httpx.get(map2 + "/objects", timeout=5).json()}
         assert labels1 == {"table", "bottle"} and labels2 == {"desk", "cup"}
-        # Each planner grounds in its own robot's map and commands only its own robot.
-        assert httpx.post(plan1 + "/tasks", json={"instruction": "pick the red cup"}, timeout=10).status_code == 422
+        # Each planner grounds in its own robot's map and commands only its own robot: r1's map holds no red
+        # cup (r2's does), so r1's planner would search for it (that task is cancelled again at once).
+        search = httpx.post(plan1 + "/tasks", json={"instruction": "pick the red cup"}, timeout=10).json()
+        assert search["search_plans"] == [1], search
+        assert httpx.post(f"{plan1}/tasks/{search['id']}/cancel", timeout=10).status_code == 202
         t1 = httpx.post(plan1 + "/tasks", json={"instruction": "pick the blue bottle"}, timeout=10)
         t2 = httpx.post(plan2 + "/tasks", json={"instruction": "pick the red cup"}, timeout=10)
         assert t1.status_code == 202 and t2.status_code == 202, (t1.text, t2.text)

@@ -7,11 +7,13 @@ The robot is the scripted peer on a real Zenoh router; the map is the golden-map
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import httpx
+import msgspec
 import pytest
 
 from shared.bus import Bus
@@ -93,8 +95,8 @@ def test_http_api_auth_grounding_sse_and_restart(stack: tuple[Stack, ScriptedRob
     body = {"instruction": "bring me the blue bottle"}
     assert http.post("/tasks", json=body).status_code == 401
     assert http.post("/tasks", json=body, headers={"Authorization": "Bearer nope"}).status_code == 403
-    bad = http.post("/tasks", json={"instruction": "bring me the green bottle"}, headers=AUTH)
-    assert bad.status_code == 422 and "no object matching 'green bottle'" in bad.json()["detail"]["reason"]
+    bad = http.post("/tasks", json={"instruction": "bring me the piano"}, headers=AUTH)
+    assert bad.status_code == 422 and "no room named 'piano'" in bad.json()["detail"]["reason"]
     ask = http.post("/tasks", json={"instruction": "bring me the bottle"}, headers=AUTH)
     assert ask.status_code == 202 and ask.json()["state"] == "needs_clarification"
     assert ask.json()["question"].startswith("Which bottle")
@@ -158,6 +160,65 @@ def test_a_clarification_is_answered_and_a_task_is_cancelled_over_http(stack: tu
         task = s.wait_state(ask["id"], {"succeeded", "failed", "cancelled"})
         assert task["state"] == "succeeded" and [p["target"] for p in task["plan"]] == ["bottle-3", "bottle-3"]
         assert http.post(f"/tasks/{ask['id']}/answer", json={"answer": "x"}, headers=AUTH).status_code == 409
+
+
+def test_an_object_not_in_the_map_is_searched_for_and_fetched_once_seen(
+    spawn: Any, module_router: str, tmp_path: Path
+) -> None:
+    router = module_router
+    with (
+        GoldenMapServer(snapshot("apartment")) as maps,
+        Bus.open(CommonSettings(zenoh=ZenohSettings(mode="client", connect=[router]))) as robot_bus,
+    ):
+        robot = ScriptedRobot(robot_bus)
+        port = free_port()
+        env = {"TIMESIGHT_PLANNER__LOOK_SETTLE_S": "0.3", "TIMESIGHT_PLANNER__SEARCH_PLACES": "4"}
+        user = scene("apartment")["user_xy"]
+        proc = spawn(["planner", "--connect", router, "--map-url", maps.url, "--port", str(port),
+                      "--database", str(tmp_path / "p.sqlite3"), "--user-position", str(user[0]), str(user[1])],
+                     env)  # fmt: skip
+        try:
+            wait_for_port(port, 30)
+            with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as http:
+                # nowhere in the map: searched for, and the search says so when it finds nothing
+                r = http.post("/tasks", json={"instruction": "bring me the purple banana"})
+                assert r.status_code == 202, (r.text, proc.log())
+                assert r.json()["search_plans"] == [1]
+                assert [s["skill"] for s in r.json()["plan"]][:2] == ["GOTO", "LOOK_AT"]
+                deadline = time.monotonic() + 60
+                while http.get(f"/tasks/{r.json()['id']}").json()["state"] != "failed":
+                    assert time.monotonic() < deadline, proc.log()
+                    time.sleep(0.2)
+                failed = http.get(f"/tasks/{r.json()['id']}").json()
+                assert "4 places" in failed["error"] and "not in the map when the task was given" in failed["error"]
+
+                # a green bottle the map has not seen: it turns up during the search, and is brought
+                r = http.post("/tasks", json={"instruction": "bring me the green bottle"})
+                assert r.status_code == 202 and r.json()["search_plans"] == [1], r.text
+                task_id = r.json()["id"]
+                looks = len([g for g in robot.goals if g.action == "look_at"])
+                deadline = time.monotonic() + 30
+                while len([g for g in robot.goals if g.action == "look_at"]) == looks:
+                    assert time.monotonic() < deadline, proc.log()
+                    time.sleep(0.05)
+                snap = maps.get()
+                cup = next(o for o in snap.objects if o.id == "cup-1")
+                green = msgspec.structs.replace(
+                    cup, id="bottle-9", label="bottle", attributes={"colour": "green"},
+                    first_seen_ns=snap.stamp_ns + 1, last_seen_ns=snap.stamp_ns + 1,
+                )  # fmt: skip
+                maps.set(msgspec.structs.replace(snap, revision=snap.revision + 1, objects=[*snap.objects, green]))
+                deadline = time.monotonic() + 60
+                while (task := http.get(f"/tasks/{task_id}").json())["state"] not in ("succeeded", "failed"):
+                    assert time.monotonic() < deadline, proc.log()
+                    time.sleep(0.2)
+            assert task["state"] == "succeeded", task
+            assert task["plans"] == 2 and task["search_plans"] == [1] and not task["explanations"]
+            assert [s["target"] for s in task["plan"]] == ["bottle-9", "bottle-9", "user", "user"]
+            pick = next(g for g in reversed(robot.goals) if g.action == "pick")
+            assert pick.label == "bottle" and pick.target is not None and pick.target.x == green.position[0]
+        finally:
+            robot.close()
 
 
 def test_the_openai_backend_plans_through_the_service(spawn: Any, module_router: str, tmp_path: Path) -> None:

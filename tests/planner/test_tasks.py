@@ -47,6 +47,14 @@ def test_a_search_and_the_plan_that_found_the_target_are_not_replans(tmp_path: P
     assert not found.searching and found.plans == 4 and found.replans == 1
     assert book.add_plan(task.id, STEPS).replans == 2  # its grasp failed: a replan again
 
+    looks = [Step(skill="GOTO", target="shelf"), Step(skill="LOOK_AT", target="shelf")]
+    first = book.create("bring me the green cup", "rules", looks, search=True)  # no green cup in the map yet
+    assert first.searching and first.search_plans == [1] and first.replans == 0
+    found = book.add_plan(first.id, STEPS)
+    assert not found.searching and found.replans == 0
+    assert book.add_plan(first.id, STEPS).replans == 1
+    assert book.get(first.id).search_plans == [1]  # type: ignore[union-attr]  # and it is stored
+
 
 def test_tasks_and_events_survive_a_reopen(tmp_path: Path) -> None:
     path = tmp_path / "t.sqlite3"
