@@ -92,6 +92,7 @@ class _Track:
     miss_cam: F64 | None = None  # camera position (map frame) at that miss
     colours: dict[str, float] = field(default_factory=dict)  # colour -> decayed evidence; change via add_colour(s)
     agreed: bool = False  # the last measurement agreed with the filter (a tentative track confirms only then)
+    seen_apparent: float | None = None  # the smallest apparent size (extent / image width) it was detected at
     held_from: list[float] | None = None
     held_from_room: str | None = None
     published: MapObject | None = None
@@ -136,6 +137,7 @@ class _TrackState(msgspec.Struct, frozen=True):
     agreed: bool = False
     miss_at_ns: int = -1
     miss_cam: list[float] | None = None
+    seen_apparent: float | None = None
 
 
 class _Grave(msgspec.Struct, frozen=True):
@@ -308,10 +310,12 @@ class MapCore:
                 if used[k]:
                     self._store_points(t.slot, ents[di][0])
                     t.extent = extent[k]
+        sizes = self._apparent_sizes(det, ents)
         for ti, di in pairs:
             t = cand[ti]
             e = ents[di][0]
             entity_track[e.index] = t
+            t.seen_apparent = sizes[di] if t.seen_apparent is None else min(t.seen_apparent, sizes[di])
             t.hits += 1
             t.last_seen_ns = now
             t.tentative_misses = 0
@@ -333,6 +337,7 @@ class MapCore:
                 held.last_seen_ns = now
                 continue
             t = self._new_track(e, depth_e, now)
+            t.seen_apparent = sizes[di]
             entity_track[e.index] = t
 
         # -- existence: hits up, visible misses down, occluded untouched
@@ -346,17 +351,21 @@ class MapCore:
             slots = np.asarray([t.slot for t in live], dtype=np.int64)
             pts, valid = self._points_of(slots)
             ext = np.asarray([t.extent for t in live]).max(axis=1)
+            # a miss is evidence of absence down to min_apparent_fraction, or down to the smallest size at
+            # which the detector has already seen this very object
+            seen = np.asarray([math.inf if t.seen_apparent is None else t.seen_apparent for t in live])
             vis = expected_visibility(
-                det.camera, T_cam_map, self._bank.mean[slots], pts, valid, ext, depth, grid, self._vis
-            )
+                det.camera, T_cam_map, self._bank.mean[slots], pts, valid, ext, depth, grid, self._vis,
+                min_apparent=np.minimum(s.min_apparent_fraction, seen),
+            )  # fmt: skip
             hit = np.asarray([t.key in matched_track for t in live], dtype=bool)
             counted = self._counted_misses(live, vis.visible & ~hit, T_map_cam[:3, 3], now)
             weight = np.ones(len(live))
             if counted.any():
                 depth_c = self._bank.mean[slots] @ T_cam_map[2, :3] + T_cam_map[2, 3]
-                weight = miss_weight(
-                    apparent_fraction(det.camera, depth_c, ext), s.min_apparent_fraction, s.miss_full_apparent_fraction
-                )
+                apparent = apparent_fraction(det.camera, depth_c, ext)
+                ramp = miss_weight(apparent, s.min_apparent_fraction, s.miss_full_apparent_fraction)
+                weight = np.where(apparent >= seen, 1.0, ramp)
             lo = update_logodds(
                 np.asarray([t.logodds for t in live]),
                 hit,
@@ -470,6 +479,15 @@ class MapCore:
             )
         return out
 
+    @staticmethod
+    def _apparent_sizes(det: Detections, ents: list[tuple[Entity, float]]) -> list[float]:
+        """Each usable entity's largest extent as a share of the image width, at its camera depth."""
+        if not ents:
+            return []
+        ext = np.asarray([max(e.extent) for e, _ in ents], dtype=np.float64)
+        depth = np.asarray([d for _, d in ents], dtype=np.float64)
+        return [float(a) for a in apparent_fraction(det.camera, depth, ext)]
+
     def _usable_entities(self, det: Detections, T_cam_map: F64) -> list[tuple[Entity, float]]:
         """Thing-class entities above the score, within range, with their camera depth (m)."""
         s = self.settings
@@ -582,6 +600,7 @@ class MapCore:
                     agreed=t.agreed,
                     miss_at_ns=t.miss_at_ns,
                     miss_cam=None if t.miss_cam is None else t.miss_cam.tolist(),
+                    seen_apparent=t.seen_apparent,
                 )
             )
         state = _CoreState(
@@ -646,6 +665,7 @@ class MapCore:
                 agreed=ts.agreed,
                 miss_at_ns=ts.miss_at_ns,
                 miss_cam=None if ts.miss_cam is None else np.asarray(ts.miss_cam, dtype=np.float64),
+                seen_apparent=ts.seen_apparent,
             )
         core._evidence.evidence = {(s, p, o): v for s, p, o, v in state.evidence}
         core._evidence.active = {(s, p, o) for s, p, o in state.active}

@@ -56,11 +56,14 @@ def expected_visibility(
     depth: NDArray[np.float32],
     grid: Grid,
     params: VisibilityParams,
+    min_apparent: F64 | float | None = None,
 ) -> Visibility:
     """Visibility of tracks with centroids (T, 3), surface points (T, K, 3) + ``valid`` (T, K), map frame.
 
-    ``depth`` is the coarse depth (rows, cols) on ``grid``; ``extent_max_m`` (T,) the largest extent.
+    ``depth`` is the coarse depth (rows, cols) on ``grid``; ``extent_max_m`` (T,) the largest extent;
+    ``min_apparent`` (T,) or scalar replaces ``params.min_apparent_fraction``.
     """
+    floor = params.min_apparent_fraction if min_apparent is None else min_apparent
     T = centroids.shape[0]
     if T == 0:
         empty = np.zeros(0, dtype=bool)
@@ -76,7 +79,7 @@ def expected_visibility(
             & (v < camera.height - m)
             & (z >= params.min_range_m)
             & (z <= params.max_range_m)
-            & (camera.fx * extent_max_m >= params.min_apparent_fraction * camera.width * z)
+            & (camera.fx * extent_max_m >= floor * camera.width * z)
         )
     pu, pv, pz = project_points(camera, T_camera_map, points)
     with np.errstate(invalid="ignore"):

@@ -335,6 +335,35 @@ def test_misses_from_changing_viewpoints_remove_it_within_seconds(rooms: list[Ro
     assert removed_at is not None and removed_at <= 20, removed_at
 
 
+def walk(sc: StillCamera, boxes: list[Box], frames: int, centre: Sequence[float] = EYE) -> list[MapEvent]:
+    """Frames from a new viewpoint each (along y around ``centre``), so that every miss counts."""
+    events: list[MapEvent] = []
+    for k in range(frames):
+        events += sc.frame(boxes, eye=(centre[0], centre[1] - 0.5 + 0.35 * (k % 6), centre[2]))
+    return events
+
+
+def removed(events: list[MapEvent], object_id: str) -> bool:
+    return any(e.kind == "object_removed" and e.payload.id == object_id for e in events)  # type: ignore[union-attr]
+
+
+def test_a_small_object_the_detector_saw_from_afar_is_found_gone_from_afar(rooms: list[Room], seed: int) -> None:
+    # the cup spans 3 % of the image width from EYE, under min_apparent_fraction (5 %): a detector that
+    # never sees a cup that small proves nothing by missing it, but this one has seen this cup from here
+    sc = still(rooms, seed)
+    walk(sc, [TABLE, BOTTLE, CUP], 6)
+    assert sc.ids("cup") == {"cup-1": "present"}
+    assert removed(walk(sc, [TABLE, BOTTLE], 40), "cup-1")
+
+
+def test_a_small_object_seen_only_up_close_is_not_found_gone_from_afar(rooms: list[Room], seed: int) -> None:
+    sc = still(rooms, seed)
+    walk(sc, [TABLE, BOTTLE, CUP], 6, centre=(1.2, 2.0, 1.3))  # 0.9 m from the cup: 7 % of the width
+    assert sc.ids("cup") == {"cup-1": "present"}
+    assert not removed(walk(sc, [TABLE, BOTTLE], 40), "cup-1")  # from EYE, 2 m away: 3 %
+    assert sc.ids("cup") == {"cup-1": "present"}
+
+
 def test_a_red_bottle_elsewhere_does_not_take_over_a_missing_blue_bottle(rooms: list[Room], seed: int) -> None:
     sc = still(rooms, seed)
     for _ in range(6):
