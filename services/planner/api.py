@@ -235,7 +235,10 @@ def _submit(core: PlannerCore, metrics: Metrics, instruction: str) -> MsgspecRes
     off or there is nowhere to look."""
     outcome = _outcome(core, metrics, instruction)
     if outcome.status == "failed" and outcome.missing is not None:
-        search = core.executor.search_plan(outcome.missing)
+        try:
+            search = core.executor.search_plan(outcome.missing)
+        except MapUnavailable as e:
+            raise HTTPException(503, f"the map is unavailable: {e}") from e
         if search is not None:
             metrics.submitted.labels("search").inc()
             task = core.book.create(instruction, outcome.backend, search, search=True)
