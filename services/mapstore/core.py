@@ -108,6 +108,11 @@ class _Track:
         self.colours[colour] = self.colours.get(colour, 0.0) + 1.0
         self.colour = colour if len(self.colours) == 1 else _best_colour(self.colours)
 
+    def saw(self, apparent: float | None) -> None:
+        """A detection of it at ``apparent`` size (largest extent / image width; None: no sighting)."""
+        if apparent is not None and (self.seen_apparent is None or apparent < self.seen_apparent):
+            self.seen_apparent = apparent
+
     def add_colours(self, colours: dict[str, float]) -> None:
         """Another track's colour evidence (the same object seen as a second track)."""
         for c, v in colours.items():
@@ -315,7 +320,7 @@ class MapCore:
             t = cand[ti]
             e = ents[di][0]
             entity_track[e.index] = t
-            t.seen_apparent = sizes[di] if t.seen_apparent is None else min(t.seen_apparent, sizes[di])
+            t.saw(sizes[di])
             t.hits += 1
             t.last_seen_ns = now
             t.tentative_misses = 0
@@ -337,7 +342,7 @@ class MapCore:
                 held.last_seen_ns = now
                 continue
             t = self._new_track(e, depth_e, now)
-            t.seen_apparent = sizes[di]
+            t.saw(sizes[di])
             entity_track[e.index] = t
 
         # -- existence: hits up, visible misses down, occluded untouched
@@ -832,11 +837,9 @@ class MapCore:
         """A confirmed object that tentative ``t`` is part of or coincides with (:func:`_coincide`); the same
         label first, then the one seen most."""
         others = [o for o in self._tracks.values() if o.id is not None and o.key != t.key and o.state != "held"]
-        if same_label_only:
-            others = [o for o in others if o.label == t.label]
         if not others:
             return None
-        ok = self._coincide([t], others)[0]
+        ok = self._coincide([t], others, same_label=same_label_only)[0]
         fits = [o for o, k in zip(others, ok, strict=True) if k]
         return max(fits, key=lambda o: (o.label == t.label, o.hits)) if fits else None
 
@@ -900,6 +903,7 @@ class MapCore:
         if gone.id is not None and keep.id is not None:
             self._evidence.rename(gone.id, keep.id)
         keep.hits += gone.hits
+        keep.saw(gone.seen_apparent)
         keep.last_seen_ns = max(keep.last_seen_ns, gone.last_seen_ns)
         log.info("%s and %s are one %s: keeping %s", keep.id, gone.id, keep.label, keep.id)
         self._drop(gone)
@@ -915,6 +919,8 @@ class MapCore:
         another class (a mug read as a bottle): ``known`` keeps its id and gets the sighting, ``t`` goes."""
         known.hits += t.hits if known.label == t.label else 0
         known.last_seen_ns = max(known.last_seen_ns, t.last_seen_ns)
+        if known.label == t.label:
+            known.saw(t.seen_apparent)
         self._drop(t)
         log.debug("a new %s coincides with %s: the same object", t.label, known.id)
         if known.label == t.label and known.state == "missing":
@@ -942,6 +948,7 @@ class MapCore:
         old.logodds = max(new.logodds, self.settings.logodds_init)
         old.last_seen_ns = max(old.last_seen_ns, new.last_seen_ns)
         old.hits += new.hits
+        old.saw(new.seen_apparent)
         old.add_colours(new.colours)
         self._drop(new)
         log.info("%s moved (seen again as a new %s)", old.id, old.label)
