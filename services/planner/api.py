@@ -164,7 +164,7 @@ def create_app(core: PlannerCore) -> FastAPI:
 
 def _plan(core: PlannerCore, metrics: Metrics, instruction: str, answers: tuple[str, ...] = ()) -> PlanOutcome:
     """Blocking: snapshot the map and plan; raises 503 (map or backend down) or 422 (not groundable)."""
-    outcome = _outcome(core, metrics, instruction, answers)
+    outcome, _ = _outcome(core, metrics, instruction, answers)
     metrics.submitted.labels(outcome.status).inc()
     if outcome.status == "failed":
         raise _refusal(outcome, instruction)
@@ -175,8 +175,10 @@ def _refusal(outcome: PlanOutcome, instruction: str) -> HTTPException:
     return HTTPException(422, {"reason": outcome.error, "instruction": instruction, "attempts": outcome.attempts})
 
 
-def _outcome(core: PlannerCore, metrics: Metrics, instruction: str, answers: tuple[str, ...] = ()) -> PlanOutcome:
-    """Blocking: snapshot the map and plan; raises 503 (map or backend down)."""
+def _outcome(
+    core: PlannerCore, metrics: Metrics, instruction: str, answers: tuple[str, ...] = ()
+) -> tuple[PlanOutcome, MapView]:
+    """Blocking: snapshot the map and plan on it; raises 503 (map or backend down)."""
     try:
         view = MapView(core.map_source.snapshot(), core.user_xy)
     except MapUnavailable as e:
@@ -201,7 +203,7 @@ def _outcome(core: PlannerCore, metrics: Metrics, instruction: str, answers: tup
     if outcome.status == "unavailable":
         metrics.submitted.labels(outcome.status).inc()
         raise HTTPException(503, f"the planner backend is unavailable: {outcome.error}")
-    return outcome
+    return outcome, view
 
 
 def _answer(core: PlannerCore, metrics: Metrics, task: TaskRecord, answer: str) -> MsgspecResponse:
@@ -233,12 +235,9 @@ def _submit(core: PlannerCore, metrics: Metrics, instruction: str) -> MsgspecRes
     """Blocking: snapshot, plan, create the task, queue it. An object that no map object fits is searched
     for (the task's first plan is a search: services/planner/search.py); refused with 422 when searching is
     off or there is nowhere to look."""
-    outcome = _outcome(core, metrics, instruction)
+    outcome, view = _outcome(core, metrics, instruction)
     if outcome.status == "failed" and outcome.missing is not None:
-        try:
-            search = core.executor.search_plan(outcome.missing)
-        except MapUnavailable as e:
-            raise HTTPException(503, f"the map is unavailable: {e}") from e
+        search = core.executor.search_plan(view, outcome.missing)
         if search is not None:
             metrics.submitted.labels("search").inc()
             task = core.book.create(instruction, outcome.backend, search, search=True)

@@ -651,14 +651,12 @@ class Executor:
     def _start_search(self, task: TaskRecord, failure: Failure, view: MapView) -> bool:
         """The target is gone and nothing in the map fits the instruction: look at the places it may be,
         its last room first (services/planner/search.py). False when there is nowhere to look."""
-        if self.config.search_places <= 0:
-            return False
         lost_id = failure.step.target if failure.step is not None else _tracked(task)
         last_known = (e.payload for e in reversed(self.history()) if isinstance(e.payload, MapObject))
         lost = view.objects.get(lost_id or "") or next((o for o in last_known if o.id == lost_id), None)
         xy = (lost.position[0], lost.position[1]) if lost is not None else None
         room = lost.room if lost is not None else None
-        places = search_places(view, list(self.landmarks.values()), xy, room, self.config.search_places)
+        places = self._search_places(view, xy, room)
         if not places:
             return False
         what = view.name(lost) if lost is not None else "target"
@@ -667,15 +665,16 @@ class Executor:
         self.book.transition(task.id, "running", f"plan {task.plans + 1}: searching for the {what} at {where}")
         return True
 
-    def search_plan(self, ref: Referent) -> list[Step] | None:
-        """For a new task whose object no map object fits: a search of the places it may be, the room the
-        instruction names first. None when searching is off or there is nowhere to look (raises
-        MapUnavailable when the map does not answer)."""
+    def search_plan(self, view: MapView, ref: Referent) -> list[Step] | None:
+        """For a new task whose object no object of ``view`` fits: a search of the places it may be, the room
+        the instruction names first. None when searching is off or there is nowhere to look."""
+        return search_steps(self._search_places(view, None, ref.room)) or None
+
+    def _search_places(self, view: MapView, xy: Point2 | None, room: str | None) -> list[MapObject]:
+        """The places a search looks at, in order, from ``xy`` in ``room`` (none with searching off)."""
         if self.config.search_places <= 0:
-            return None
-        view = MapView(self.map_source.snapshot(), self.user_xy)
-        places = search_places(view, list(self.landmarks.values()), None, ref.room, self.config.search_places)
-        return search_steps(places) or None
+            return []
+        return search_places(view, list(self.landmarks.values()), xy, room, self.config.search_places)
 
     def _plan_if_found(self, task_id: str, similar_colours: bool = False) -> bool:
         """During a search, after each look: plan the instruction again; a plan ends the search (True).
