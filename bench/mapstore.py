@@ -12,7 +12,8 @@ the frame that caused it (both on this host's clock). The HTTP clients run in th
 this one they would hold its interpreter lock while the probe publishes and receives, and the probe
 would time its own contention (that had added about 10 ms to the p50). It all runs three times: with
 mapping in the mapstore's child process at its default priority (``mapping_nice``, -10; needs root or
-RLIMIT_NICE, else the service warns and the figure is that of nice 0), and, as baselines of the same
+RLIMIT_NICE, else the service warns and runs at 0: each arm's ``mapping_nice`` in the JSON is the niceness
+read from /proc), and, as baselines of the same
 run, in the child at nice 0 (``at_nice_0``) and in the HTTP process (``mapping_process = false``;
 ``in_process``).
 The journal's cost per revision is measured in-process on a real SQLite file: ``journal_ms_per_revision``
@@ -159,6 +160,18 @@ def journal_cost(frames: list[Detections], n: int = 200) -> dict[str, float]:
     return timings
 
 
+def child_nice(pid: int) -> int | None:
+    """The niceness the mapstore ``pid``'s mapping child really runs at (None: no child), from /proc."""
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        for child in (task / "children").read_text().split():
+            try:
+                if b"spawn_main" in Path(f"/proc/{child}/cmdline").read_bytes():
+                    return int(Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[16])
+            except OSError:
+                continue
+    return None
+
+
 def measure(
     args: argparse.Namespace, frames: list[Detections], mapping_process: bool, nice: int | None = None
 ) -> dict[str, Any]:
@@ -199,6 +212,7 @@ def measure(
                 pub.put(msgspec.structs.replace(frames[i % len(frames)], seq=i, stamp_ns=time.time_ns()))
                 time.sleep(0.1)
             objects = len(httpx.get(url + "/objects", timeout=10).json())
+            nice_seen = child_nice(procs[1].pid)
             latencies.clear()
             i = stream(pub, frames, 30, args.idle_seconds, "with no HTTP load")
             time.sleep(0.5)
@@ -224,6 +238,7 @@ def measure(
             p.wait(20)
     return {
         "objects": objects,
+        "mapping_nice": nice_seen,  # the child's niceness as read from /proc (None: mapping in the HTTP process)
         "frames_streamed": i - 30,
         "frames_under_load": i - first,
         "final_revision": revision,
@@ -267,7 +282,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         "detections_to_event_p50_over_in_process": main["detections_to_event_p50_ms"]
         / base["detections_to_event_p50_ms"],
         # the same run with the child process at normal priority (mapping_nice = 0)
-        "mapping_nice": MapstoreSettings().mapping_nice,
+        "mapping_nice_setting": MapstoreSettings().mapping_nice,
         "at_nice_0": plain,
         "detections_to_event_p50_over_nice_0": main["detections_to_event_p50_ms"] / plain["detections_to_event_p50_ms"],
     }
