@@ -31,9 +31,8 @@ def start_robot(spawn: object, router: str, robot: str, world: str, tmp: Path) -
         ["mapstore", *common, "--world", world, "--port", str(map_port), "--database", str(tmp / f"{robot}-map.sqlite")]
     )  # type: ignore[operator]
     map_url = f"http://127.0.0.1:{map_port}"
-    # no searches: an object of the other robot's map is refused (422), not looked for
     spawn(["planner", *common, "--world", world, "--port", str(planner_port), "--map-url", map_url,  # type: ignore[operator]
-           "--database", str(tmp / f"{robot}-tasks.sqlite3")], {"TIMESIGHT_PLANNER__SEARCH_PLACES": "0"})  # fmt: skip
+           "--database", str(tmp / f"{robot}-tasks.sqlite3")])  # fmt: skip
     for port in (map_port, planner_port):
         wait_for_port(port, 60)
     return map_url, f"http://127.0.0.1:{planner_port}"
@@ -60,8 +59,11 @@ def test_two_robots_share_a_router_without_crossing(router: str, spawn: object, 
         labels1 = {o["label"] for o in httpx.get(map1 + "/objects", timeout=5).json()}
         labels2 = {o["label"] for o in httpx.get(map2 + "/objects", timeout=5).json()}
         assert labels1 == {"table", "bottle"} and labels2 == {"desk", "cup"}
-        # Each planner grounds in its own robot's map and commands only its own robot.
-        assert httpx.post(plan1 + "/tasks", json={"instruction": "pick the red cup"}, timeout=10).status_code == 422
+        # Each planner grounds in its own robot's map and commands only its own robot: r1's map holds no red
+        # cup (r2's does), so r1's planner would search for it (that task is cancelled again at once).
+        search = httpx.post(plan1 + "/tasks", json={"instruction": "pick the red cup"}, timeout=10).json()
+        assert search["search_plans"] == [1], search
+        assert httpx.post(f"{plan1}/tasks/{search['id']}/cancel", timeout=10).status_code == 202
         t1 = httpx.post(plan1 + "/tasks", json={"instruction": "pick the blue bottle"}, timeout=10)
         t2 = httpx.post(plan2 + "/tasks", json={"instruction": "pick the red cup"}, timeout=10)
         assert t1.status_code == 202 and t2.status_code == 202, (t1.text, t2.text)

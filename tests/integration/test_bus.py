@@ -82,7 +82,11 @@ def test_malformed_samples_are_counted_and_dropped(router: str, topic: object) -
         tx.session.put(key, b"\xc1 not msgpack")
         other = ActionGoal(goal_id="g", action="navigate") if not isinstance(valid, ActionGoal) else map_snapshot()
         tx.session.put(key, codec_for(type(other)).encode(other), encoding=zenoh.Encoding(type(other).encoding()))
-        tx.publisher(topic).put(valid)  # type: ignore[arg-type]
+        publisher = tx.publisher(topic)  # type: ignore[arg-type]
+        # a publisher declared a moment ago drops what it puts until it knows of the subscriber (after a
+        # busy test it took longer than the sleep above, and the valid sample was lost)
+        assert publisher.wait_matched(10)
+        publisher.put(valid)
         got = box.get(timeout=10)
         assert got == valid
         # Samples of different priorities may overtake each other: wait for the bad ones too.
