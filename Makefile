@@ -32,7 +32,7 @@ test-llm: venv  ## opt-in: planner openai backend vs a real server (TIMESIGHT_LL
 lint: venv
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
-	$(VENV)/bin/mypy shared
+	$(VENV)/bin/mypy shared services
 
 format: venv
 	$(VENV)/bin/ruff format .

@@ -279,9 +279,10 @@ class SceneGraphModel:
         """(H, W, 3) uint8 RGB of any size to the (1, 3, h, w) float32 0..255 input (resized, not padded)."""
         if image_rgb.ndim != 3 or image_rgb.shape[2] != 3:
             raise ValueError(f"image must be (H, W, 3) RGB, got shape {image_rgb.shape}")
-        if image_rgb.shape[:2] != (self.input_height, self.input_width):
-            image_rgb = cv2.resize(image_rgb, (self.input_width, self.input_height), interpolation=cv2.INTER_AREA)
-        chw = np.ascontiguousarray(image_rgb.transpose(2, 0, 1)[None], dtype=np.float32)
+        image: NDArray[np.integer[Any] | np.floating[Any]] = image_rgb
+        if image.shape[:2] != (self.input_height, self.input_width):
+            image = cv2.resize(image, (self.input_width, self.input_height), interpolation=cv2.INTER_AREA)
+        chw = np.ascontiguousarray(image.transpose(2, 0, 1)[None], dtype=np.float32)
         return chw
 
     def infer(self, image_rgb: NDArray[np.uint8]) -> RawOutputs:

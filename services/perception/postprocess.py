@@ -110,7 +110,7 @@ def softmax(logits: NDArray[np.floating], axis: int = -1) -> F32:
 
 def sigmoid(logits: NDArray[np.floating]) -> F32:
     x = np.clip(np.asarray(logits, dtype=np.float32), -60.0, 60.0)
-    out: F32 = 1.0 / (1.0 + np.exp(-x))
+    out: F32 = np.reciprocal(1.0 + np.exp(-x))
     return out
 
 

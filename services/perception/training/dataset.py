@@ -205,7 +205,7 @@ class PSGExport:
         raw_depth = self._image(index, "depth.png", cv2.IMREAD_UNCHANGED)
         depth = raw_depth.astype(np.float32) * np.float32(self.meta.depth_scale)
         depth[raw_depth == 0] = np.nan
-        segments = []
+        segments: list[Segment] = []
         keep: dict[int, int] = {}
         for k, (cid, isthing, seg) in enumerate(merged):
             mask = seg_map == k

@@ -71,7 +71,7 @@ class SceneGraphEvaluator:
             np.stack([upsample_mask(e.mask, h, w) for e in sg.entities]) if sg.entities else np.zeros((0, h, w), bool)
         )
         pr_cls = np.array([e.class_id for e in sg.entities], dtype=np.int64)
-        void = ~gt_masks.any(axis=0)
+        void: Bool = np.logical_not(gt_masks.any(axis=0))
         self._panoptic(gt_masks, gt_cls, pr_masks, pr_cls, void, frame)
         self._semantic(gt_masks, gt_cls, pr_masks, pr_cls)
         self._relations(frame, sg, gt_masks, gt_cls, pr_masks, pr_cls)

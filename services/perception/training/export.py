@@ -89,7 +89,7 @@ def export_onnx(net: SceneGraphNet, path: Path, height: int, width: int, meta: d
     # contract wants; the tracer warns about each, and the legacy (TorchScript) exporter is chosen on purpose
     # (opset 17, as measured in NOTES.md), so both warnings are expected here.
     with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)  # type: ignore[attr-defined]
         warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"torch\.onnx|typing_extensions")
         warnings.filterwarnings("ignore", message="You are using the legacy TorchScript-based ONNX export")
         torch.onnx.export(
@@ -123,9 +123,8 @@ def calibration_images(roots: list[Path], height: int, width: int, count: int, s
     out = []
     for i in range(count):
         ds = exports[i % len(exports)]
-        rgb = ds.rgb(int(rng.integers(len(ds))))
-        rgb = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
-        out.append(np.ascontiguousarray(rgb.transpose(2, 0, 1)[None], dtype=np.float32))
+        small = cv2.resize(ds.rgb(int(rng.integers(len(ds)))), (width, height), interpolation=cv2.INTER_AREA)
+        out.append(np.ascontiguousarray(small.transpose(2, 0, 1)[None], dtype=np.float32))
     return out
 
 

@@ -110,12 +110,17 @@ class DecoderLayer(nn.Module):
     def forward(self, q: Tensor, q_pos: Tensor, mem: Tensor, mem_pos: Tensor) -> Tensor:
         q = self.n1(q + self.cross(q + q_pos, mem + mem_pos, mem, need_weights=False)[0])
         q = self.n2(q + self.self_attn(q + q_pos, q + q_pos, q, need_weights=False)[0])
-        return self.n3(q + self.ffn(q))
+        out: Tensor = self.n3(q + self.ffn(q))
+        return out
 
 
 class SceneGraphNet(nn.Module):
     """forward(image [B,3,H,W] 0..255) -> entity_logits [B,E,C+1], mask_logits [B,E,H/4,W/4], rel_pairs [R,2],
     rel_logits [B,R,P+1]; with ``aux=True`` also the per-layer (entity_logits, mask_logits, rel_logits)."""
+
+    mean: Tensor  # buffers (register_buffer below)
+    std: Tensor
+    rel_pairs: Tensor
 
     def __init__(self, cfg: NetConfig) -> None:
         super().__init__()
@@ -154,7 +159,7 @@ class SceneGraphNet(nn.Module):
     def pixel_features(self, feats: list[Tensor]) -> Tensor:
         """Top-down FPN from stride 32 to stride 4; returns [B, fpn_dim, H/4, W/4]."""
         lat = [conv(f) for conv, f in zip(self.lateral, feats[1:], strict=True)]  # strides 4..32
-        x = lat[-1]
+        x: Tensor = lat[-1]
         for level in (2, 1, 0):
             x = lat[level] + F.interpolate(x, size=lat[level].shape[-2:], mode="nearest")
             x = self.smooth[level](x)

@@ -210,7 +210,7 @@ def train(args: argparse.Namespace) -> Checkpoint:
             for a_cls, a_masks, a_rel in aux:
                 loss = loss + set_loss(a_cls, a_masks, pairs, a_rel, targets, weights)[0]
             opt.zero_grad(set_to_none=True)
-            loss.backward()
+            loss.backward()  # type: ignore[no-untyped-call]
             torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
             opt.step()
             step += 1
