@@ -24,6 +24,7 @@ from services.planner.mapview import MapView, Point2
 from services.planner.planning import TaskPlanner
 from services.planner.ports import MapSource, MapUnavailable, RobotLink
 from services.planner.request import PlanRequest
+from services.planner.rules import referents
 from services.planner.search import search_places, search_steps
 from services.planner.skill_planner import SkillPlanner, SkillPlanningError
 from services.planner.skills import Step
@@ -110,6 +111,8 @@ class Executor:
         self._started_map_ns: dict[str, int] = {}  # task id -> map time of its first step (objects seen later are new)
         # task id -> object id -> (position, last_seen_ns) where a PICK right after a LOOK_AT found nothing
         self._absent: dict[str, dict[str, tuple[list[float], int]]] = {}
+        # task id -> what the map said of the instruction's kinds of object when a search's look last planned
+        self._search_asked: dict[str, frozenset[tuple[object, ...]]] = {}
         self._holding: str | None = None  # map id of the object in the gripper, as last known
         self._state_seq = 0  # RobotStates received
         self._holding_seq = -1  # _state_seq when _holding was last set by a step's effect
@@ -210,6 +213,7 @@ class Executor:
         if task is None or task.state in FINAL:
             self._started_map_ns.pop(task_id, None)
             self._absent.pop(task_id, None)
+            self._search_asked.pop(task_id, None)
 
     def wake(self) -> None:
         with self._cond:
@@ -690,6 +694,11 @@ class Executor:
         state = self.robot_state()
         self._sync_holding(view, state)
         view, prompt = self._believed(task_id, view)
+        seen = _candidates_key(task.instruction, view, self._holding)
+        if not similar_colours and seen is not None:
+            if self._search_asked.get(task_id) == seen:
+                return False  # nothing the instruction could name has changed since the last look planned
+            self._search_asked[task_id] = seen
         request = PlanRequest(
             instruction=task.instruction,
             view=view,
@@ -823,3 +832,22 @@ def _effect_holds(goal: ActionGoal, state: RobotState) -> bool:
     if goal.action == "navigate" and goal.target is not None:
         return math.hypot(state.T_map_base[3] - goal.target.x, state.T_map_base[7] - goal.target.y) < ARRIVED_M
     return goal.action == "look_at"
+
+
+def _candidates_key(instruction: str, view: MapView, holding: str | None) -> frozenset[tuple[object, ...]] | None:
+    """What a plan of ``instruction`` can depend on while a search runs: each object of a kind the
+    instruction names, with its state, colour, room and support (and what the gripper holds). A search
+    plans the instruction again after every look; when this is unchanged, the answer is too, and an LLM
+    backend is not asked again for nothing. None when the rules grammar cannot parse the instruction
+    (then every look plans)."""
+    labels = {ref.label for readings in referents(instruction, view) for ref in readings if ref.kind == "object"}
+    labels.discard(None)
+    if not labels:
+        return None
+    out: set[tuple[object, ...]] = {("holding", holding)}
+    for o in view.objects.values():
+        if o.label in labels:
+            support = view.support_of(o.id)
+            where = tuple(round(v, 1) for v in o.position)  # "the cup near the sink" depends on it
+            out.add((o.id, o.state, o.attributes.get("colour"), o.room, support.id if support else None, where))
+    return frozenset(out)

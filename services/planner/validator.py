@@ -58,6 +58,8 @@ def validate(plan: Plan, request: PlanRequest) -> list[Issue]:
         elif step.skill in ("PLACE", "HANDOVER"):
             holding = None
     issues.extend(_ambiguities(plan, request))
+    if not request.similar_colours:
+        issues.extend(_colour_mismatches(plan, request))
     return issues
 
 
@@ -103,6 +105,34 @@ def _check_step(
         need(target == USER, "wrong_argument", f"HANDOVER to {target}: only the user can take objects")
         need(view.user_xy is not None, "precondition", "HANDOVER: the user's position is unknown")
     need(at == target, "precondition", f"{skill} at {target}: the robot is not there (GOTO {target} first)")
+    return out
+
+
+def _colour_mismatches(plan: Plan, request: PlanRequest) -> list[Issue]:
+    """PICKs of an object that reads another colour than the instruction names for its label, when the
+    request wants the exact colour (PlanRequest.similar_colours is off while a lost object is searched for:
+    a cup of a similar colour is then more often another cup). The rules backend grounds that way itself;
+    this holds an LLM's plan to it too."""
+    wanted: dict[str, set[str]] = {}
+    for readings in referents(request.instruction, request.view):
+        for ref in readings:
+            if ref.kind == "object" and ref.label and ref.colour:
+                wanted.setdefault(ref.label, set()).add(ref.colour)
+    out: list[Issue] = []
+    for i, step in enumerate(plan.steps):
+        obj = request.view.objects.get(step.target) if step.skill == "PICK" else None
+        if obj is None or obj.label not in wanted or obj.attributes.get("colour") in wanted[obj.label]:
+            continue
+        colour = obj.attributes.get("colour", "no colour")
+        asked = " or ".join(sorted(wanted[obj.label]))
+        out.append(
+            Issue(
+                "wrong_argument",
+                i,
+                f"PICK {step.target}: it reads {colour}, and the instruction's {obj.label} is {asked}"
+                " (while it is searched for, a similar colour does not count)",
+            )
+        )
     return out
 
 

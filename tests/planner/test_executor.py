@@ -333,10 +333,22 @@ def test_a_vanished_target_is_searched_for_from_its_last_room_and_found_elsewher
 
 def test_a_search_takes_an_object_of_only_a_similar_colour_once_every_place_is_seen(world: dict) -> None:  # type: ignore[type-arg]
     # a purple bottle (blue's similar colour) turns up as soon as the blue one is lost: it is more often
-    # another bottle, so the search looks at all its places for a blue one before it settles for it
+    # another bottle, so the search looks at all its places for a blue one before it settles for it. The
+    # map stays the same from look to look, so only the first look asks the backend (an LLM call each)
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
     planner = Planner(world["router"], world["maps"].url, world["db"])
     planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=3)
+    asked: list[bool] = []  # each backend call's similar_colours
+    rules = planner.planner.backend
+
+    class Counting:
+        name = rules.name
+
+        def propose(self, request: PlanRequest, rejections: list) -> object:  # type: ignore[type-arg]
+            asked.append(request.similar_colours)
+            return rules.propose(request, rejections)
+
+    planner.planner.backend = Counting()  # type: ignore[assignment]
     events = world["robot_bus"].publisher(MAP_EVENTS)
     try:
         task_id = planner.submit("bring me the blue bottle from the kitchen")
@@ -356,6 +368,9 @@ def test_a_search_takes_an_object_of_only_a_similar_colour_once_every_place_is_s
         assert pick.target is not None and (pick.target.x, pick.target.y) == (8.7, 2.4)
         messages = [e.message for e in planner.book.events(task_id)]
         assert any("only an object of a similar colour" in m for m in messages), messages
+        # exact colour: the replan that started the search and the first look; then the search's end
+        assert asked.count(False) == 2, asked
+        assert asked[-1] is True, asked
     finally:
         planner.close()
         robot.close()

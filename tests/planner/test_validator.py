@@ -61,6 +61,21 @@ def test_guessing_one_of_three_bottles_is_ambiguous() -> None:
     assert qualified == []
 
 
+def test_a_similar_colour_is_refused_when_the_request_wants_the_exact_one() -> None:
+    # no orange cup in the map; the red cup-1 is a similar colour: fine for a first plan, not during a search
+    plan = Plan(steps=[Step(skill="GOTO", target="cup-1"), Step(skill="PICK", target="cup-1")])
+    assert validate(plan, PlanRequest("pick up the orange cup", view("apartment"))) == []
+    exact = PlanRequest("pick up the orange cup", view("apartment"), similar_colours=False)
+    issues = validate(plan, exact)
+    assert [(i.code, i.step) for i in issues] == [("wrong_argument", 1)]
+    assert "reads red, and the instruction's cup is orange" in issues[0].message
+    assert validate(plan, PlanRequest("pick up the red cup", view("apartment"), similar_colours=False)) == []
+    uncoloured = "pick up the cup-1"
+    assert validate(plan, PlanRequest(uncoloured, view("apartment"), similar_colours=False)) == validate(
+        plan, PlanRequest(uncoloured, view("apartment"))
+    )
+
+
 def test_questions_and_empty_plans() -> None:
     request = PlanRequest("bring me the bottle", view("apartment"))
     assert validate(Plan(question="Which bottle?"), request) == []
