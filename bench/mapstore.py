@@ -19,6 +19,8 @@ run, in the child at nice 0 (``at_nice_0``) and in the HTTP process (``mapping_p
 The journal's cost per revision is measured in-process on a real SQLite file: ``journal_ms_per_revision``
 is a batch with the core state (written with structural events and every 200 revisions / 5 s),
 ``journal_events_only_ms`` a batch of events alone (the steady stream of object updates in between).
+``apply_ms_back_to_back`` and ``apply_ms_at_10hz`` are the p50 of MapCore.apply_detections alone, in-process,
+on the same frames in a tight loop and at the sensor's pace: the share of the latency that is mapping.
 """
 
 from __future__ import annotations
@@ -160,6 +162,35 @@ def journal_cost(frames: list[Detections], n: int = 200) -> dict[str, float]:
     return timings
 
 
+def apply_cost(frames: list[Detections], reps: int = 6) -> dict[str, float]:
+    """p50 ms of MapCore.apply_detections in this process, frames back to back and paced at 10 Hz.
+
+    The service maps at the sensor's pace and idles in between; on this host (a VM) a core that went idle
+    comes back with its caches cold, and the same code takes longer than in a tight loop.
+    """
+    from services.mapstore.core import MapCore
+    from services.mapstore.settings import CoreSettings
+    from shared.world import load_world
+
+    core = MapCore(load_world("apartment").rooms(), CoreSettings(), np.random.default_rng(0))
+    out: dict[str, list[float]] = {"back_to_back": [], "at_10hz": []}
+    seq = 0
+    for rep in range(reps):
+        for paced in (False, True):
+            for f in frames:
+                seq += 1
+                frame = msgspec.structs.replace(f, seq=seq, stamp_ns=10**18 + seq * 100_000_000)
+                t0 = time.perf_counter()
+                core.apply_detections(frame)
+                dt = (time.perf_counter() - t0) * 1000
+                if rep > 0:  # the first round maps the objects
+                    out["at_10hz" if paced else "back_to_back"].append(dt)
+                if paced:
+                    time.sleep(max(0.0, 0.1 - dt / 1000))
+        print(f"apply cost: round {rep + 1}/{reps}", flush=True)
+    return {k: pct(v, 50) for k, v in out.items()}
+
+
 def child_nice(pid: int) -> int | None:
     """The niceness the mapstore ``pid``'s mapping child really runs at (None: no child), from /proc."""
     for task in Path(f"/proc/{pid}/task").iterdir():
@@ -269,6 +300,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     plain.pop("samples")
     base.pop("samples")
     journal = journal_cost(frames)
+    apply = apply_cost(frames)
     result: dict[str, object] = {
         "clients": args.clients,
         **main,
@@ -276,6 +308,9 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         "journal_events_only_ms": journal["events_only"],
         "export_state_ms": journal["export_state"],
         "state_bytes": journal["state_bytes"],
+        # MapCore.apply_detections alone, in this process: what the mapping child spends of the latency
+        "apply_ms_back_to_back": apply["back_to_back"],
+        "apply_ms_at_10hz": apply["at_10hz"],
         "get_map_p99_over_healthz_p99": main["get_map_p99_ms"] / main["baseline_healthz_p99_ms"],
         # the same run with mapping in the HTTP process (mapping_process = false), as the baseline
         "in_process": base,

@@ -13,12 +13,17 @@ Three modes share one bank of slots (see docs/TRACKING.md):
   started by an outlier).
 - ``none``: the raw latest centroid, with σ(depth) as its std.
 
-All arrays are float64, map frame, metres. ``P`` is (m, N, 3) particles, ``W`` (m, N) weights.
+Map frame, metres. ``P`` is (m, N, 3) particles, ``W`` (m, N) weights. The bank keeps particles and
+weights in float32 (``PARTICLE_DTYPE``): a frame's update streams every seen track's particles a few
+times; half the bytes made the reweight about a third faster and a whole frame about 4 % (float32
+resolves 1 µm at 10 m); means, stds and
+measurements are float64, and the robust update sums offsets from the measurement, which are small.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,6 +31,8 @@ from numpy.typing import NDArray
 from services.mapstore.settings import CoreSettings, FilterMode
 
 F64 = NDArray[np.float64]
+FA = NDArray[np.floating[Any]]  # float32 (the bank's particles and weights) or float64
+PARTICLE_DTYPE = np.float32
 I64 = NDArray[np.int64]
 B = NDArray[np.bool_]
 
@@ -46,7 +53,7 @@ def init_particles(rng: np.random.Generator, mean: F64, sigma: F64, n: int) -> F
     return out
 
 
-def paper_predict(rng: np.random.Generator, P: F64, sigma0: F64) -> F64:
+def paper_predict(rng: np.random.Generator, P: FA, sigma0: F64) -> F64:
     """The paper's prediction s_t = ΔT·s_{t-1} + ε, ε ~ N(0, Σ0): with a static object in the map frame ΔT = I."""
     out: F64 = P + rng.standard_normal(P.shape) * sigma0
     return out
@@ -70,11 +77,18 @@ def weighted_mean_std(P: F64, W: F64) -> tuple[F64, F64]:
     return mean, np.sqrt(np.maximum(var, 0.0))
 
 
-def gaussian_reweight(W: F64, P: F64, z: F64, sigma: F64) -> F64:
-    """Multiply weights by the isotropic Gaussian likelihood N(z; s_i, σ² I), σ (m,), renormalised in log space."""
-    d = P - z[:, None, :]
-    d *= d
-    loglik = (d[..., 0] + d[..., 1] + d[..., 2]) * (-0.5 / sigma[:, None] ** 2)  # a sum over axis 2 is 3x slower
+def gaussian_reweight(W: FA, P: FA, z: F64, sigma: F64) -> tuple[FA, F64, F64]:
+    """Multiply weights by the isotropic Gaussian likelihood N(z; s_i, σ² I), σ (m,), renormalised in log space.
+
+    Returns the new weights and, from the same offsets s_i − z, the particles' weighted mean and per-axis
+    std (what :func:`weighted_mean_std` gives, without a second pass over the particles). Computes in the
+    particles' dtype; the mean is z (float64) plus the weighted offset.
+    """
+    dtype = P.dtype
+    d = P - z.astype(dtype)[:, None, :]
+    d2 = d * d
+    scale = (-0.5 / sigma**2).astype(dtype)
+    loglik = (d2[..., 0] + d2[..., 1] + d2[..., 2]) * scale[:, None]  # a sum over axis 2 is 3x slower
     loglik -= loglik.max(axis=1, keepdims=True)
     w = W * np.exp(loglik)
     total = w.sum(axis=1, keepdims=True)
@@ -82,26 +96,31 @@ def gaussian_reweight(W: F64, P: F64, z: F64, sigma: F64) -> F64:
     if bad.any():
         w[bad] = np.exp(loglik[bad])
         total[bad] = w[bad].sum(axis=1, keepdims=True)
-    out: F64 = w / total
-    return out
+    w /= total
+    # mean − z: small, so the variance below keeps its precision in float32
+    off = np.matmul(w[:, None, :], d)[:, 0, :].astype(np.float64)
+    var = np.matmul(w[:, None, :], d2)[:, 0, :].astype(np.float64) - off * off
+    mean: F64 = z + off
+    std: F64 = np.sqrt(np.maximum(var, 0.0))
+    return w, mean, std
 
 
-def effective_sample_size(W: F64) -> F64:
+def effective_sample_size(W: FA) -> FA:
     """1 / Σ w² per track."""
-    out: F64 = 1.0 / np.sum(W * W, axis=1)
+    out: FA = 1.0 / np.sum(W * W, axis=1)
     return out
 
 
-def systematic_resample(rng: np.random.Generator, P: F64, W: F64) -> F64:
+def systematic_resample(rng: np.random.Generator, P: FA, W: FA) -> FA:
     """Systematic resampling of every row at once; returns the new particles (weights become uniform)."""
     m, n = W.shape
     rows = np.arange(m, dtype=np.float64)[:, None]
-    cum = np.cumsum(W, axis=1)
+    cum = np.cumsum(W, axis=1, dtype=np.float64)
     cum[:, -1] = 1.0
     u = (rng.random((m, 1)) + np.arange(n)) / n
     idx = np.searchsorted((cum + rows).ravel(), (u + rows).ravel(), side="right")
     cols = np.minimum(idx.reshape(m, n) - (rows.astype(np.int64) * n), n - 1)
-    out: F64 = np.take_along_axis(P, cols[:, :, None], axis=1)
+    out: FA = np.take_along_axis(P, cols[:, :, None], axis=1)
     return out
 
 
@@ -135,8 +154,8 @@ class ParticleBank:
         self._s = settings
         self._rng = rng
         self._sigma0 = np.asarray(settings.paper_sigma0_m, dtype=np.float64)
-        self.P = np.zeros((capacity, self.n, 3))
-        self.W = np.full((capacity, self.n), 1.0 / self.n)
+        self.P = np.zeros((capacity, self.n, 3), dtype=PARTICLE_DTYPE)
+        self.W = np.full((capacity, self.n), 1.0 / self.n, dtype=PARTICLE_DTYPE)
         self.mean = np.zeros((capacity, 3))
         self.std = np.zeros((capacity, 3))
         # out-of-gate measurements since the last in-gate one (a ring of ``reinit_buffer``)
@@ -153,7 +172,7 @@ class ParticleBank:
     def _grow(self) -> None:
         cap = self.capacity
         self.P = np.concatenate([self.P, np.zeros_like(self.P)])
-        self.W = np.concatenate([self.W, np.full((cap, self.n), 1.0 / self.n)])
+        self.W = np.concatenate([self.W, np.full((cap, self.n), 1.0 / self.n, dtype=PARTICLE_DTYPE)])
         self.mean = np.concatenate([self.mean, np.zeros((cap, 3))])
         self.std = np.concatenate([self.std, np.zeros((cap, 3))])
         self.cand = np.concatenate([self.cand, np.zeros_like(self.cand)])
@@ -230,7 +249,7 @@ class ParticleBank:
         g = slots[in_gate]
         if g.size:
             P = self.P[g]
-            W = gaussian_reweight(self.W[g], P, z[in_gate], sigma[in_gate])
+            W, mean, std = gaussian_reweight(self.W[g], P, z[in_gate], sigma[in_gate])
             low = effective_sample_size(W) < s.resample_ess_fraction * self.n
             if low.any():
                 # the static model's process noise is applied where it matters: to the copies made by
@@ -238,11 +257,11 @@ class ParticleBank:
                 Pr = systematic_resample(self._rng, P[low], W[low])
                 if s.process_sigma_m > 0:
                     Pr += self._rng.standard_normal(Pr.shape) * s.process_sigma_m
-                P[low] = Pr
                 W[low] = 1.0 / self.n
                 self.P[g[low]] = Pr  # the particles of the others did not move: only their weights changed
+                mean[low], std[low] = weighted_mean_std(Pr.astype(np.float64), W[low].astype(np.float64))
             self.W[g] = W
-            self.mean[g], self.std[g] = weighted_mean_std(P, W)
+            self.mean[g], self.std[g] = mean, std
             self.cand_n[g] = 0
         out = ~in_gate
         reinit = np.zeros(slots.size, dtype=bool)

@@ -10,6 +10,7 @@ from services.mapstore.synthetic import TABLE1_TRUE, BleedNoise
 from services.mapstore.tracking import (
     ParticleBank,
     effective_sample_size,
+    gaussian_reweight,
     measurement_sigma,
     paper_weights,
     systematic_resample,
@@ -42,6 +43,27 @@ def test_weighted_mean_std_per_axis() -> None:
     mean, std = weighted_mean_std(P, np.array([[0.5, 0.5]]))
     np.testing.assert_allclose(mean[0], [1.0, 0.0, 1.0])
     np.testing.assert_allclose(std[0], [1.0, 0.0, 0.0])
+
+
+def test_gaussian_reweight_gives_the_reweighted_particles_moments(rng: np.random.Generator) -> None:
+    P = rng.normal(size=(4, 300, 3)) * 0.03 + rng.uniform(0, 9, size=(4, 1, 3))  # map-frame metres
+    W = rng.dirichlet(np.ones(300), size=4)
+    z = P.mean(axis=1) + 0.02
+    sigma = np.array([0.01, 0.02, 0.05, 1e-4])  # the last one underflows every weighted particle
+    w, mean, std = gaussian_reweight(W, P, z, sigma)
+    np.testing.assert_allclose(w.sum(axis=1), 1.0)
+    expected = np.exp(-0.5 * ((P[0] - z[0]) ** 2).sum(axis=1) / sigma[0] ** 2) * W[0]
+    np.testing.assert_allclose(w[0], expected / expected.sum())
+    want_mean, want_std = weighted_mean_std(P, w)
+    np.testing.assert_allclose(mean, want_mean, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(std, want_std, rtol=1e-9, atol=1e-12)
+    # the bank's float32 particles: the same moments to 10 µm (a measurement's σ is at least a centimetre;
+    # a filter collapsed onto one particle reads a std of about 1 µm instead of 0)
+    w32, mean32, std32 = gaussian_reweight(W.astype(np.float32), P.astype(np.float32), z, sigma)
+    assert w32.dtype == np.float32 and mean32.dtype == np.float64
+    np.testing.assert_allclose(w32, w, atol=1e-5)
+    np.testing.assert_allclose(mean32, want_mean, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(std32, want_std, rtol=0, atol=1e-5)
 
 
 def test_systematic_resampling_copies_in_proportion_to_weight(rng: np.random.Generator) -> None:
