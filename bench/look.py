@@ -4,14 +4,16 @@ stands: is it in sight, does the model detect it, does the map confirm it under 
 For each trial, the simulator puts one of the world's objects on a random support (its own placement
 rule, the one the disturber uses), the planner's skill planner gives the approach pose for the search
 landmark that covers that spot (services/planner/worldmap.py: the part of the surface, the board), and
-the robot's camera looks at the landmark. ``--frames`` noisy frames go through the real perception
-model and node lifting into three fresh map cores (robust, paper and no filter). Counted per trial:
+the robot's camera looks at the landmark as the planner's search does (three frames, then three more
+with the head turned for its glance: ``--frames``, ``--gaze``). The noisy frames go through the real
+perception model and node lifting into three fresh map cores (robust, paper and no filter). Counted per trial:
 whether the support is a top board above the camera (nothing on it can be seen), the object's pixels
 in the rendered image, the frames with a detection of its label within 0.2 m, and whether each core
 then holds an object of its label within 0.2 m. All three worlds; the model's held-out world (office)
 included. ``--baseline`` runs a second model on the same frames.
 
-    .venv/bin/python bench/look.py [--trials 25] [--frames 4] [--model M.onnx] [--baseline B.onnx]
+    .venv/bin/python bench/look.py [--trials 25] [--model M.onnx] [--baseline B.onnx]
+    .venv/bin/python bench/look.py --frames 3 --gaze 0:0      # one view of three frames, no glance
 
 Writes bench/results/look.json (``detected_rate_visible``, ``out_of_sight``, ``confirmed_rate_visible``
 per filter) and bench/results/look.png.
@@ -70,8 +72,8 @@ class Looker:
         self.renderer = Renderer(self.camera, SimSettings().sensor.model())
         self.height_m = SimSettings().camera.height_m
 
-    def look_pose(self, base: tuple[float, float, float]) -> tuple[str, Any] | None:
-        """The landmark covering ``base`` (nearest part, then nearest board) and the camera looking at it."""
+    def look_pose(self, base: tuple[float, float, float]) -> tuple[str, RobotPose] | None:
+        """The landmark covering ``base`` (nearest part, then nearest board) and the robot looking at it."""
         near = [m for m in self.marks if all(abs(m.position[k] - base[k]) <= m.extent[k] / 2 + 0.05 for k in (0, 1))]
         if not near:
             return None
@@ -80,13 +82,15 @@ class Looker:
         )
         start = (float(self.world.robot.pose[0]), float(self.world.robot.pose[1]))
         try:
-            goal = self.planner.goal(Step(skill="GOTO", target=mark.id), self.view, "g", robot_xy=start).target
+            goal = self.planner.goal(
+                Step(skill="GOTO", target=mark.id), self.view, "g", robot_xy=start, look=True
+            ).target
         except SkillPlanningError:
             return None
         assert goal is not None
         pose = RobotPose(goal.x, goal.y, 0.0)
         yaw, tilt = head_angles_to(pose, (mark.position[0], mark.position[1], mark.position[2]), self.height_m)
-        return mark.id, T_map_camera(RobotPose(goal.x, goal.y, yaw).with_head(tilt=tilt), self.height_m)
+        return mark.id, RobotPose(goal.x, goal.y, yaw).with_head(tilt=tilt)
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -107,7 +111,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             found = looker.look_pose(base)
             if found is None:
                 continue
-            mark, T = found
+            mark, pose = found
             scene = looker.sim.scene()
             seg = scene.segment_of_object(oid)
             record: dict[str, Any] = {
@@ -124,6 +128,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             }
             hits = dict.fromkeys(models, 0)
             for f in range(args.frames):
+                pan, tilt = args.gaze[f % len(args.gaze)]
+                T = T_map_camera(
+                    RobotPose(pose.x, pose.y, pose.yaw + pan).with_head(tilt=pose.tilt + tilt), looker.height_m
+                )
                 r = looker.renderer.render(scene, T, noise=True, rng=np.random.default_rng([args.seed, trial, f]))
                 record["pixels"] = max(record["pixels"], int((r.instance == seg).sum()))
                 depth = (np.round(r.depth_m * 1000) / 1000).astype(np.float32)  # the bridge's 16UC1 millimetres
@@ -169,7 +177,8 @@ def summarise(records: list[dict[str, Any]], models: list[str], args: argparse.N
         "models": {},
         "records": records,
         "settings": {"trials_per_world": args.trials, "seed": args.seed, "model": str(args.model),
-                     "baseline": str(args.baseline) if args.baseline else None},
+                     "baseline": str(args.baseline) if args.baseline else None,
+                     "gaze_deg": [[round(math.degrees(a), 2) for a in g] for g in args.gaze]},
     }  # fmt: skip
     for m in models:
         detected = [r for r in visible if r[m]["frames_detected"] > 0]
@@ -215,13 +224,32 @@ def plot(result: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def parse_gaze(text: str) -> list[tuple[float, float]]:
+    """'0:0,5:-7' -> [(0, 0), (5°, -7°)] in radians."""
+    out = []
+    for item in text.split(","):
+        pan, _, tilt = item.partition(":")
+        out.append((math.radians(float(pan)), math.radians(float(tilt or 0))))
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--trials", type=int, default=25, help="objects placed per world")
-    ap.add_argument("--frames", type=int, default=4, help="frames per look (the planner's look_frames)")
+    ap.add_argument(
+        "--frames", type=int, default=6, help="frames per look (the planner's: look_frames 3, then 3 of its glance)"
+    )
     ap.add_argument("--model", type=Path, default=DEFAULT_MODEL_PATH)
     ap.add_argument("--baseline", type=Path, help="a second model, run on the same frames")
     ap.add_argument("--seed", type=int, default=5)
+    ap.add_argument(
+        "--gaze",
+        type=parse_gaze,
+        default=parse_gaze("0:0,0:0,0:0,8:6,8:6,8:6"),
+        help="frame k looks at the landmark turned by the k-th 'pan:tilt' (degrees, comma-separated, cycled; "
+        "pan > 0 looks left, tilt > 0 lower), e.g. 0:0,0:7,0:-7; the default is the planner's search look "
+        "with its glance (glance_deg [8, 6]): 0:0,0:0,0:0,8:6,8:6,8:6",
+    )
     ap.add_argument("--out", type=Path, default=RESULTS / "look.json")
     args = ap.parse_args()
     result = run(args)

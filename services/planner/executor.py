@@ -29,7 +29,16 @@ from services.planner.search import search_places, search_steps
 from services.planner.skill_planner import SkillPlanner, SkillPlanningError
 from services.planner.skills import Step
 from services.planner.tasks import FINAL, TERMINAL, StepRecord, TaskBook, TaskRecord
-from shared.messages import ActionFeedback, ActionGoal, ActionResult, Detections, MapEvent, MapObject, RobotState
+from shared.messages import (
+    ActionFeedback,
+    ActionGoal,
+    ActionResult,
+    Detections,
+    MapEvent,
+    MapObject,
+    RobotState,
+    Target,
+)
 
 log = logging.getLogger("timesight.planner.executor")
 
@@ -52,6 +61,9 @@ class ExecutorConfig:
     look_frames: int = 3  # ... which ends once this many Detections arrived after the look (0: wait the full time)
     history_len: int = 2000  # map events kept for the explainer
     search_places: int = 60  # looks a search for a lost target makes at most (0: never search)
+    # after each look of a search, a second view with the head turned this much (left, down; 0, 0: none)
+    glance_deg: tuple[float, float] = (8.0, 6.0)
+    camera_height_m: float = 1.4  # the robot's camera above the floor (the glance's tilt is about it)
     map_wait_s: float = 30.0  # how long a step waits for an unreachable map (a mapstore restarting) before failing
 
 
@@ -284,7 +296,8 @@ class Executor:
             return self._fail_step(task, step, moved)
         try:
             avoid = self._avoid.get(step.target, []) if step.skill == "GOTO" else []
-            goal = self.skills.goal(step.to_step(), view, goal_id, robot_xy, holding_label, now, avoid)
+            look = task.searching and step.skill == "GOTO"  # a search plan's GOTOs are only to look
+            goal = self.skills.goal(step.to_step(), view, goal_id, robot_xy, holding_label, now, avoid, look)
         except SkillPlanningError as e:
             return self._fail_step(task, step, Failure(e.reason, str(e), step.to_step(), None, now))
         watch = None
@@ -370,6 +383,8 @@ class Executor:
         if step.skill == "LOOK_AT":
             self.book.log(task.id, "log", f"looked at {step.target}; waiting for the map to report it")
             self._settle(step.target, search=task.searching)
+            if task.searching:
+                self._glance(task, step, goal)
 
         def done(t: TaskRecord) -> str:
             s = _find(t, step)
@@ -402,6 +417,32 @@ class Executor:
                 if remaining <= 0:
                     return
                 self._cond.wait(min(remaining, 0.1))
+
+    def _glance(self, task: TaskRecord, step: StepRecord, goal: ActionGoal) -> None:
+        """A search's second view of the place it just looked at, the head turned by ``glance_deg``. Whether
+        the model detects a small object changes with the view: in bench/look.py two views of two frames
+        each confirmed 6 objects of 131 in sight that one view of three frames missed, and lost 1 (58 % ->
+        62 %). It costs a head turn and ``look_frames`` more frames. A glance that fails is let go."""
+        pan, tilt = (math.radians(a) for a in self.config.glance_deg)
+        state = self.robot_state()
+        if (pan == 0 and tilt == 0) or state is None or goal.target is None:
+            return
+        target = glance_target(goal.target, (state.T_map_base[3], state.T_map_base[7]),
+                               self.config.camera_height_m, pan, tilt)  # fmt: skip
+        glance = msgspec.structs.replace(goal, goal_id=goal.goal_id + "-glance", target=target, stamp_ns=self._clock())
+        self.robot.send_goal(glance)
+        self.goals_sent += 1
+        deadline = time.monotonic() + glance.timeout_s + self.config.result_grace_s
+        with self._cond:
+            while glance.goal_id not in self._results and not self._stop.is_set():
+                current = self.book.get(task.id)
+                if time.monotonic() > deadline or (current is not None and current.cancel_requested):
+                    self.robot.cancel_goal(glance.goal_id)
+                    return
+                self._cond.wait(0.1)
+            result = self._results.pop(glance.goal_id, None)
+        if result is not None and result.status == "succeeded":
+            self._settle(step.target, search=True)
 
     def _apply_effect(self, step: StepRecord) -> None:
         if step.skill == "PICK":
@@ -832,6 +873,20 @@ def _effect_holds(goal: ActionGoal, state: RobotState) -> bool:
     if goal.action == "navigate" and goal.target is not None:
         return math.hypot(state.T_map_base[3] - goal.target.x, state.T_map_base[7] - goal.target.y) < ARRIVED_M
     return goal.action == "look_at"
+
+
+def glance_target(
+    target: Target, base_xy: tuple[float, float], camera_height_m: float, pan: float, tilt: float
+) -> Target:
+    """The point a look_at must aim at for the camera to look ``pan`` radians to the left (anticlockwise
+    seen from above) and ``tilt`` radians lower than at ``target``, from a base at ``base_xy``."""
+    dx, dy = target.x - base_xy[0], target.y - base_xy[1]
+    d = max(math.hypot(dx, dy), 1e-3)
+    yaw = math.atan2(dy, dx) + pan
+    down = min(math.atan2(camera_height_m - target.z, d) + tilt, math.radians(80))
+    return Target(
+        x=base_xy[0] + d * math.cos(yaw), y=base_xy[1] + d * math.sin(yaw), z=camera_height_m - d * math.tan(down)
+    )
 
 
 def _candidates_key(instruction: str, view: MapView, holding: str | None) -> frozenset[tuple[object, ...]] | None:

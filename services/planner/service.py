@@ -94,6 +94,7 @@ def build_core(settings: PlannerSettings, map_source: Any, robot: Any) -> Planne
     geometry = Geometry(
         approach_distance_m=settings.approach_distance_m,
         reach_m=settings.reach_m,
+        look_standoff_m=settings.look_standoff_m,
         robot_radius_m=settings.robot_radius_m,
         goal_timeout_s=settings.goal_timeout_s,
     )
@@ -112,6 +113,8 @@ def build_core(settings: PlannerSettings, map_source: Any, robot: Any) -> Planne
         look_frames=settings.look_frames,
         search_places=settings.search_places,
         map_wait_s=settings.map_wait_s,
+        glance_deg=(settings.glance_deg[0], settings.glance_deg[1]),
+        camera_height_m=settings.camera_height_m,
     )
     visit = landmarks(world, settings.camera_height_m) if world is not None else []
     executor = Executor(book, planner, skills, explainer, map_source, robot, user_xy, config, landmarks=visit)

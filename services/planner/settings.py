@@ -54,6 +54,7 @@ class PlannerSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, k
     moved_tolerance_m: PositiveFloat = 0.10  # a target displaced more than this aborts the step
     approach_distance_m: PositiveFloat = 0.6  # base-to-object distance of an approach pose
     reach_m: PositiveFloat = 0.88  # the farthest approach pose accepted for pick and place (the sim's arm: 0.9)
+    look_standoff_m: Annotated[float, Meta(ge=0.0, le=2.0)] = 0.2  # a search look stands this much farther back
     camera_height_m: PositiveFloat = 1.4  # the robot's camera above the floor: a search skips boards 0.2 m above it
     robot_radius_m: PositiveFloat = 0.25  # clearance from walls and furniture
     goal_timeout_s: PositiveFloat = 120.0  # per ActionGoal
@@ -62,4 +63,8 @@ class PlannerSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, k
     map_wait_s: Annotated[float, Meta(ge=0.0)] = 30.0  # a step waits this long for an unreachable mapstore
     look_settle_s: Annotated[float, Meta(ge=0.0)] = 2.0  # after LOOK_AT, the longest wait for the map to see it
     look_frames: Annotated[int, Meta(ge=0, le=100)] = 3  # ... ended once this many Detections arrived (0: never)
+    # after each look of a search, a second view with the head turned left and down by these degrees
+    glance_deg: Annotated[list[Annotated[float, Meta(ge=-30.0, le=30.0)]], Meta(min_length=2, max_length=2)] = (
+        msgspec.field(default_factory=lambda: [8.0, 6.0])
+    )  # [0, 0]: one view per look
     search_places: Annotated[int, Meta(ge=0, le=100)] = 60  # looks a search for a lost target makes at most (0: none)

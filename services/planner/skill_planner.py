@@ -32,6 +32,9 @@ class Geometry:
 
     approach_distance_m: float = 0.6
     reach_m: float = 0.88
+    # a search's look at a piece of furniture stands this much farther back than an approach to act on it
+    # (bench/look.py: 0.2 m more let the model detect 9-10 points more of the objects in sight)
+    look_standoff_m: float = 0.2
     robot_radius_m: float = 0.25
     goal_timeout_s: float = 120.0
     clearance_margin_m: float = 0.05  # beyond the radius, for the robot's own occupancy-grid rounding
@@ -66,13 +69,15 @@ class SkillPlanner:
         holding_label: str | None = None,
         stamp_ns: int = 0,
         avoid_xy: Sequence[Point2] = (),
+        look: bool = False,
     ) -> ActionGoal:
         """The ActionGoal for ``step``; ``avoid_xy`` are base positions that already failed for it
-        (no path, out of reach). Raises SkillPlanningError when no geometry fits."""
+        (no path, out of reach). ``look``: a GOTO to furniture only to look at it (a search's), which
+        stands ``look_standoff_m`` farther back. Raises SkillPlanningError when no geometry fits."""
         spec = SKILLS_BY_NAME.get(step.skill)
         if spec is None:
             raise SkillPlanningError("invalid_goal", f"unknown skill {step.skill!r}")
-        target, label = self._target(step, view, robot_xy, holding_label, avoid_xy)
+        target, label = self._target(step, view, robot_xy, holding_label, avoid_xy, look)
         return ActionGoal(
             goal_id=goal_id,
             action=spec.action,  # type: ignore[arg-type]
@@ -90,6 +95,7 @@ class SkillPlanner:
         robot_xy: Point2 | None,
         holding_label: str | None,
         avoid_xy: Sequence[Point2],
+        look: bool = False,
     ) -> tuple[Target, str | None]:
         if step.skill == "GOTO":
             if step.target == USER:
@@ -97,7 +103,7 @@ class SkillPlanner:
             if step.target in view.rooms:
                 return self._room_point(view, step.target), None
             obj = self._object(view, step.target)
-            return self._approach(view, obj, robot_xy, avoid_xy), None
+            return self._approach(view, obj, robot_xy, avoid_xy, look), None
         if step.skill in ("LOOK_AT", "PICK"):
             obj = self._object(view, step.target)
             x, y, z = obj.position
@@ -133,12 +139,15 @@ class SkillPlanner:
     def _polygon(self, view: MapView, room: str | None) -> list[list[float]] | None:
         return view.rooms[room].polygon if room in view.rooms else None
 
-    def _approach(self, view: MapView, obj: MapObject, robot_xy: Point2 | None, avoid_xy: Sequence[Point2]) -> Target:
+    def _approach(
+        self, view: MapView, obj: MapObject, robot_xy: Point2 | None, avoid_xy: Sequence[Point2], look: bool = False
+    ) -> Target:
         g = self.geometry
         room = view.room_of(obj)
         if is_furniture(obj):
             half = (obj.extent[0] / 2, obj.extent[1] / 2)
-            standoff, limit, exclude = g.robot_radius_m + 0.15, g.robot_radius_m + 0.5, obj.id
+            back = g.look_standoff_m if look else 0.0
+            standoff, limit, exclude = g.robot_radius_m + 0.15 + back, g.robot_radius_m + 0.5 + back, obj.id
         else:
             half, standoff, limit, exclude = (0.0, 0.0), g.approach_distance_m, g.reach_m, None
         facing = self._facing(obj)

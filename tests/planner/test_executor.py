@@ -24,7 +24,7 @@ from services.planner.store import TaskStore
 from services.planner.tasks import TERMINAL, TaskBook, TaskRecord
 from shared.bus import Bus, TypedPublisher
 from shared.config import CommonSettings, ZenohSettings
-from shared.messages import MapEvent, MapObject
+from shared.messages import ActionGoal, MapEvent, MapObject
 from shared.topics import ACTION_FEEDBACK, ACTION_RESULT, DETECTIONS, MAP_EVENTS, STATE
 from tests.planner.golden import scene, snapshot
 from tests.planner.map_server import GoldenMapServer
@@ -271,6 +271,11 @@ def test_the_pick_after_a_look_uses_the_position_the_look_refreshed(world: dict)
         robot.close()
 
 
+def looks(goals: list[ActionGoal]) -> list[ActionGoal]:
+    """The look_at goals of LOOK_AT steps (a search's glances left out)."""
+    return [g for g in goals if g.action == "look_at" and not g.goal_id.endswith("-glance")]
+
+
 def take_away(world: dict, events: TypedPublisher[MapEvent], object_id: str) -> MapObject:  # type: ignore[type-arg]
     """Someone took ``object_id``: the map lets it go (snapshot without it, and an ``object_removed`` event)."""
     snap = world["maps"].get()
@@ -363,7 +368,7 @@ def test_a_search_takes_an_object_of_only_a_similar_colour_once_every_place_is_s
         robot.release()
         task = planner.wait(task_id, ended)
         assert task.state == "succeeded", task
-        assert [g.action for g in robot.goals].count("look_at") == 3, robot.goals
+        assert len(looks(robot.goals)) == 3, robot.goals
         pick = next(g for g in robot.goals if g.action == "pick")
         assert pick.target is not None and (pick.target.x, pick.target.y) == (8.7, 2.4)
         messages = [e.message for e in planner.book.events(task_id)]
@@ -449,8 +454,18 @@ def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict)
         assert task.explanations[-1].reason == "not_found"
         assert "1 places (counter-1)" in task.explanations[-1].text, task.explanations[-1]
         assert task.error is not None and "not found" in task.error
-        assert [g.action for g in robot.goals].count("look_at") == 1
+        [look] = looks(robot.goals)
         assert any("search: skipping table-1 (no_path)" in e.message for e in planner.book.events(task_id))
+        # the look is followed by a glance: the head turned 8° left and 6° lower, from where the robot stood
+        [glance] = [g for g in robot.goals if g.goal_id == look.goal_id + "-glance"]
+        assert robot.goals.index(glance) == robot.goals.index(look) + 1
+        stood = next(g for g in reversed(robot.goals[: robot.goals.index(look)]) if g.action == "navigate")
+        assert look.target is not None and glance.target is not None and stood.target is not None
+        x, y, h = stood.target.x, stood.target.y, 1.4
+        turn = math.atan2(glance.target.y - y, glance.target.x - x) - math.atan2(look.target.y - y, look.target.x - x)
+        tilt = math.atan2(h - glance.target.z, math.hypot(glance.target.x - x, glance.target.y - y))
+        tilt -= math.atan2(h - look.target.z, math.hypot(look.target.x - x, look.target.y - y))
+        assert math.degrees(turn) == pytest.approx(8.0) and math.degrees(tilt) == pytest.approx(6.0)
         deadline = time.monotonic() + 5
         while task_id in planner.executor._started_map_ns and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -496,7 +511,8 @@ def test_a_search_look_ends_once_perception_has_delivered_look_frames(world: dic
         task = planner.wait(task_id, ended, timeout_s=30.0)
         assert task.state == "failed" and task.explanations[-1].reason == "not_found", task
         assert "2 places" in task.explanations[-1].text
-        assert [g.action for g in robot.goals].count("look_at") == 2
+        assert len(looks(robot.goals)) == 2
+        assert len(robot.goals) - robot.goals.index(looks(robot.goals)[0]) == 5  # look, glance, GOTO, look, glance
     finally:
         stop.set()
         camera.join(2)

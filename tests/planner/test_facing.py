@@ -30,7 +30,8 @@ CAMERA_HEIGHT_M = SimSettings().camera.height_m
 
 def cup_pixels(world_name: str, use_facings: bool) -> dict[str, int]:
     """Pixels of a cup on the support each seat and shelf landmark looks at, seen from the GOTO goal
-    the skill planner gives for that landmark to a robot standing 1.5 m behind the furniture."""
+    the skill planner gives for a search's look at that landmark to a robot standing 1.5 m behind the
+    furniture."""
     w = load_world(world_name)
     sim = Simulation(w, SimSettings())
     for oid, _ in sim.movable_objects():
@@ -54,7 +55,7 @@ def cup_pixels(world_name: str, use_facings: bool) -> dict[str, int]:
         cup = sim.add_object("cup", "red", base=(mark.position[0], mark.position[1], support.centre[2]))
         front = fronts[f.id].front
         behind = (f.position[0] - 1.5 * front[0], f.position[1] - 1.5 * front[1])
-        goal = planner.goal(Step(skill="GOTO", target=mark.id), view, "g", robot_xy=behind).target
+        goal = planner.goal(Step(skill="GOTO", target=mark.id), view, "g", robot_xy=behind, look=True).target
         assert goal is not None
         pose = RobotPose(goal.x, goal.y, 0.0)
         yaw, tilt = head_angles_to(pose, tuple(mark.position), CAMERA_HEIGHT_M)

@@ -80,6 +80,30 @@ def test_goto_furniture_stands_outside_its_footprint() -> None:
     assert abs(t.x - table.position[0]) > table.extent[0] / 2 + 0.2 or abs(t.y - table.position[1]) > 0.6
 
 
+def edge_distance(t, obj) -> float:  # type: ignore[no-untyped-def]
+    """From a base position to the nearest point of a piece of furniture's footprint."""
+    dx = max(abs(t.x - obj.position[0]) - obj.extent[0] / 2, 0.0)
+    dy = max(abs(t.y - obj.position[1]) - obj.extent[1] / 2, 0.0)
+    return math.hypot(dx, dy)
+
+
+def test_a_search_look_at_furniture_stands_farther_back_than_an_approach_to_act() -> None:
+    v = view("apartment")
+    planner = SkillPlanner(GEOMETRY)
+    table = v.objects["table-1"]
+    act = planner.goal(Step(skill="GOTO", target="table-1"), v, "g", robot_xy=(3.0, 1.0)).target
+    look = planner.goal(Step(skill="GOTO", target="table-1"), v, "g", robot_xy=(3.0, 1.0), look=True).target
+    assert act is not None and look is not None
+    near, far = edge_distance(act, table), edge_distance(look, table)
+    assert GEOMETRY.look_standoff_m > 0
+    assert far - near == pytest.approx(GEOMETRY.look_standoff_m, abs=0.06), (near, far)
+    # an object is approached to reach it, look or not
+    cup = next(o for o in v.objects.values() if o.label == "cup")
+    a = planner.goal(Step(skill="GOTO", target=cup.id), v, "g", robot_xy=(1.0, 1.0)).target
+    b = planner.goal(Step(skill="GOTO", target=cup.id), v, "g", robot_xy=(1.0, 1.0), look=True).target
+    assert a == b
+
+
 def test_an_object_boxed_in_by_furniture_has_no_approach() -> None:
     v = view("apartment")
     planner = SkillPlanner(GEOMETRY, static_boxes=np.array([[0.0, 0.0, 4.0, 4.0]]))  # the kitchen is full
