@@ -204,11 +204,17 @@ class SceneGraphModel:
         self._postprocess = POSTPROCESSORS[spec.postprocess]
 
     @classmethod
-    def load(cls, path: Path, providers: list[str] | None = None, intra_op_threads: int = 2) -> SceneGraphModel:
+    def load(
+        cls, path: Path, providers: list[str] | None = None, intra_op_threads: int = 2, spinning: bool = False
+    ) -> SceneGraphModel:
         """Open ``path``, validate inputs, outputs and metadata, and run one probe inference (blocks).
 
         ``providers``: None = CPU; ``["auto"]`` = TensorRT/CUDA when this onnxruntime has them; else the
-        listed names that are available, CPU last. Raises ModelContractError naming what is wrong.
+        listed names that are available, CPU last. ``spinning``: onnxruntime's pool threads busy-wait for
+        work between and after runs (its default). Off here: at perception's 10 frames/s the shipped model
+        kept a whole core busy with it (0.3 of a core without), taking it from the services beside it, and
+        ran 20 ms a frame instead of 24-28 (back to back, 13.5-17 ms either way).
+        Raises ModelContractError naming what is wrong.
         """
         path = Path(path)
         if not path.is_file():
@@ -218,6 +224,7 @@ class SceneGraphModel:
         options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         options.intra_op_num_threads = intra_op_threads
         options.inter_op_num_threads = 1
+        options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
         try:
             session = ort.InferenceSession(str(path), options, providers=resolve_providers(providers))
         except Exception as e:  # onnxruntime raises its own untyped errors for unreadable graphs

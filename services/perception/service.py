@@ -39,6 +39,7 @@ class PerceptionSettings(CommonSettings, frozen=True, forbid_unknown_fields=True
         default_factory=list
     )  # empty: the best available (TensorRT, CUDA, then CPU); e.g. ["CPUExecutionProvider"]
     intra_op_threads: int = 2
+    intra_op_spinning: bool = False  # onnxruntime's threads busy-wait for work (~1 core at 10 Hz; 0.3 without)
     thresholds: dict[str, float] = msgspec.field(
         default_factory=dict
     )  # post-processing overrides, e.g. {"entity_score": 0.6}
@@ -119,7 +120,9 @@ class Perception:
         self.bus = bus
         self.settings = settings
         path = Path(settings.model_path) if settings.model_path else DEFAULT_MODEL_PATH
-        self.model = SceneGraphModel.load(path, settings.providers or ["auto"], settings.intra_op_threads)
+        self.model = SceneGraphModel.load(
+            path, settings.providers or ["auto"], settings.intra_op_threads, settings.intra_op_spinning
+        )
         base = self.model.default_thresholds
         self.thresholds = msgspec.structs.replace(base, **settings.thresholds) if settings.thresholds else base
         self.frames: Inbox[RGBDFrame] = bus.inbox(RGBD, capacity=1)

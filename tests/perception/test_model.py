@@ -129,6 +129,13 @@ def test_maskformer_model_loads_infers_any_size_and_postprocesses(tmp_path: Path
     assert [(r.subject_idx, r.predicate, r.object_idx) for r in sg.relations] == [(0, "on", 1)]
 
 
+def test_onnxruntime_threads_do_not_busy_wait_unless_asked(tmp_path: Path) -> None:
+    path = write_model(tmp_path / "m.onnx", maskformer_outputs(), metadata())
+    for kwargs, want in [({}, "0"), ({"spinning": True}, "1")]:
+        options = SceneGraphModel.load(path, **kwargs)._session.get_session_options()  # type: ignore[arg-type]
+        assert options.get_session_config_entry("session.intra_op.allow_spinning") == want
+
+
 def test_psgtr_model_layout(tmp_path: Path) -> None:
     model = SceneGraphModel.load(
         write_model(tmp_path / "p.onnx", psgtr_outputs(), metadata(postprocess="psgtr")), intra_op_threads=1
