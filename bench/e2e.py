@@ -50,7 +50,8 @@ takes 20-45 s;
 ``--episode-timeout`` (60 s) bounds each task. ``--episodes 3 --arms robust_replan robust_noreplan``
 took 3.0 min. In session 6 (step-24608 model, up to 36 looks a search) the default took 28.7 min;
 in session 7 (step-27882 model) 33.9 min, and in session 8 (looks from farther back, with a glance)
-36.4 min, over the issue's 30: a search that finds nothing takes 40-60 s.
+36.4 min, and 34.5 min once perception's threads stopped busy-waiting: over the issue's 30. A search
+that finds nothing takes 40-60 s.
 
     .venv/bin/python bench/e2e.py                     # the default: 30 episodes, 10 per world
     .venv/bin/python bench/e2e.py --episodes 6        # 2 per world, every arm
