@@ -433,16 +433,19 @@ class Executor:
         self.robot.send_goal(glance)
         self.goals_sent += 1
         deadline = time.monotonic() + glance.timeout_s + self.config.result_grace_s
-        with self._cond:
-            while glance.goal_id not in self._results and not self._stop.is_set():
-                current = self.book.get(task.id)
-                if time.monotonic() > deadline or (current is not None and current.cancel_requested):
-                    self.robot.cancel_goal(glance.goal_id)
-                    return
-                self._cond.wait(0.1)
-            result = self._results.pop(glance.goal_id, None)
-        if result is not None and result.status == "succeeded":
-            self._settle(step.target, search=True)
+        while not self._stop.is_set():
+            with self._cond:
+                result = self._results.pop(glance.goal_id, None)
+                if result is None:
+                    self._cond.wait(0.1)
+            if result is not None:
+                if result.status == "succeeded":
+                    self._settle(step.target, search=True)
+                return
+            current = self.book.get(task.id)  # (outside the lock, as in _await)
+            if time.monotonic() > deadline or (current is not None and current.cancel_requested):
+                self.robot.cancel_goal(glance.goal_id)
+                return
 
     def _apply_effect(self, step: StepRecord) -> None:
         if step.skill == "PICK":
