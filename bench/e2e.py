@@ -14,8 +14,9 @@ For each world (apartment, office, hospital) and arm the stack is started once a
 surveys the world (``services.demo.viewpoints``: navigate, look at, ``--dwell`` s for frames to
 reach the map). Then the world's episodes run in sequence. ``--jobs`` (2) stacks run at once, each
 with its own robot id on the one router; a world's first arm chooses the targets after its survey,
-and that world's other arms wait for them. One stack keeps about 0.9 of the host's 2 cores busy
-(``vmstat``: 44 % of the CPU), so two fit.
+and that world's other arms wait for them. One stack keeps about 0.8 of the host's 2 cores busy
+(``ps`` CPU times in session 8, during a survey: perception 0.39 core, the simulator 0.32, planner
+0.05, mapstore 0.03), so two fit.
 
 Each episode resets the simulator (``op=reset``, the episode's seed: the world as written, the
 robot at its start; the map is *not* reset and has to adapt), posts "bring me the <colour> <label>
