@@ -39,7 +39,8 @@ from services.mapstore.core import MapCore  # noqa: E402
 from services.mapstore.settings import CoreSettings, FilterMode  # noqa: E402
 from services.perception.model import DEFAULT_MODEL_PATH, SceneGraphModel  # noqa: E402
 from services.perception.nodes import Frame, NodeSettings, build_nodes, depth_coarse  # noqa: E402
-from services.planner.mapview import MapView  # noqa: E402
+from services.planner.executor import ExecutorConfig, glance_target  # noqa: E402
+from services.planner.mapview import MapView, Point2  # noqa: E402
 from services.planner.skill_planner import Geometry, SkillPlanner, SkillPlanningError  # noqa: E402
 from services.planner.skills import Step  # noqa: E402
 from services.planner.worldmap import SEE_ABOVE_M, facings, furniture_boxes, landmarks, map_from_world, user_xy  # noqa: E402
@@ -49,7 +50,7 @@ from services.robotsim.robot import RobotPose, T_map_camera, head_angles_to  # n
 from services.robotsim.settings import SimSettings  # noqa: E402
 from services.robotsim.sim import Simulation  # noqa: E402
 from shared.geometry import pose_to_list  # noqa: E402
-from shared.messages import Detections  # noqa: E402
+from shared.messages import Detections, Target  # noqa: E402
 from shared.world import World, load_world  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results"
@@ -72,8 +73,9 @@ class Looker:
         self.renderer = Renderer(self.camera, SimSettings().sensor.model())
         self.height_m = SimSettings().camera.height_m
 
-    def look_pose(self, base: tuple[float, float, float]) -> tuple[str, RobotPose] | None:
-        """The landmark covering ``base`` (nearest part, then nearest board) and the robot looking at it."""
+    def look_pose(self, base: tuple[float, float, float]) -> tuple[str, Point2, Target] | None:
+        """The landmark covering ``base`` (nearest part, then nearest board), where the robot stands to look
+        at it, and the point it looks at."""
         near = [m for m in self.marks if all(abs(m.position[k] - base[k]) <= m.extent[k] / 2 + 0.05 for k in (0, 1))]
         if not near:
             return None
@@ -88,9 +90,15 @@ class Looker:
         except SkillPlanningError:
             return None
         assert goal is not None
-        pose = RobotPose(goal.x, goal.y, 0.0)
-        yaw, tilt = head_angles_to(pose, (mark.position[0], mark.position[1], mark.position[2]), self.height_m)
-        return mark.id, RobotPose(goal.x, goal.y, yaw).with_head(tilt=tilt)
+        x, y, z = mark.position
+        return mark.id, (goal.x, goal.y), Target(x=x, y=y, z=z)
+
+    def camera_pose(self, base: Point2, target: Target, pan: float, tilt: float) -> Any:
+        """T_map_camera of the robot at ``base`` after a look_at at the planner's glance target for
+        (``pan``, ``tilt``) (the simulator turns the base and tilts the head: head_angles_to)."""
+        aim = glance_target(target, base, self.height_m, pan, tilt) if pan or tilt else target
+        yaw, head_tilt = head_angles_to(RobotPose(*base, 0.0), (aim.x, aim.y, aim.z), self.height_m)
+        return T_map_camera(RobotPose(*base, yaw).with_head(tilt=head_tilt), self.height_m)
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -111,7 +119,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             found = looker.look_pose(base)
             if found is None:
                 continue
-            mark, pose = found
+            mark, base_xy, target = found
             scene = looker.sim.scene()
             seg = scene.segment_of_object(oid)
             record: dict[str, Any] = {
@@ -128,10 +136,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             }
             hits = dict.fromkeys(models, 0)
             for f in range(args.frames):
-                pan, tilt = args.gaze[f % len(args.gaze)]
-                T = T_map_camera(
-                    RobotPose(pose.x, pose.y, pose.yaw + pan).with_head(tilt=pose.tilt + tilt), looker.height_m
-                )
+                T = looker.camera_pose(base_xy, target, *args.gaze[f % len(args.gaze)])
                 r = looker.renderer.render(scene, T, noise=True, rng=np.random.default_rng([args.seed, trial, f]))
                 record["pixels"] = max(record["pixels"], int((r.instance == seg).sum()))
                 depth = (np.round(r.depth_m * 1000) / 1000).astype(np.float32)  # the bridge's 16UC1 millimetres
@@ -236,8 +241,11 @@ def parse_gaze(text: str) -> list[tuple[float, float]]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--trials", type=int, default=25, help="objects placed per world")
+    planner = ExecutorConfig()
+    glance = ":".join(f"{a:g}" for a in planner.glance_deg)
+    views = ["0:0"] * planner.look_frames + [glance] * planner.look_frames
     ap.add_argument(
-        "--frames", type=int, default=6, help="frames per look (the planner's: look_frames 3, then 3 of its glance)"
+        "--frames", type=int, default=len(views), help="frames per look (the planner's: look_frames, twice)"
     )
     ap.add_argument("--model", type=Path, default=DEFAULT_MODEL_PATH)
     ap.add_argument("--baseline", type=Path, help="a second model, run on the same frames")
@@ -245,10 +253,10 @@ def main() -> int:
     ap.add_argument(
         "--gaze",
         type=parse_gaze,
-        default=parse_gaze("0:0,0:0,0:0,8:6,8:6,8:6"),
+        default=parse_gaze(",".join(views)),
         help="frame k looks at the landmark turned by the k-th 'pan:tilt' (degrees, comma-separated, cycled; "
-        "pan > 0 looks left, tilt > 0 lower), e.g. 0:0,0:7,0:-7; the default is the planner's search look "
-        "with its glance (glance_deg [8, 6]): 0:0,0:0,0:0,8:6,8:6,8:6",
+        "pan > 0 looks left, tilt > 0 lower; the planner's glance_target), e.g. 0:0,0:7,0:-7; the default "
+        f"is the planner's search look with its glance: {','.join(views)}",
     )
     ap.add_argument("--out", type=Path, default=RESULTS / "look.json")
     args = ap.parse_args()

@@ -33,7 +33,7 @@ class Geometry:
     approach_distance_m: float = 0.6
     reach_m: float = 0.88
     # a search's look at a piece of furniture stands this much farther back than an approach to act on it
-    # (bench/look.py: 0.2 m more let the model detect 9-10 points more of the objects in sight)
+    # (bench/look.py, three seeds: of the looks whose outcome changed, 35 gained the object, 20 lost it)
     look_standoff_m: float = 0.2
     robot_radius_m: float = 0.25
     goal_timeout_s: float = 120.0
