@@ -14,9 +14,16 @@ included. ``--baseline`` runs a second model on the same frames.
 
     .venv/bin/python bench/look.py [--trials 25] [--model M.onnx] [--baseline B.onnx]
     .venv/bin/python bench/look.py --frames 3 --gaze 0:0      # one view of three frames, no glance
+    .venv/bin/python bench/look.py --baseline-thresholds '{"entity_score": 0.3}'   # the model at another threshold
 
 Writes bench/results/look.json (``detected_rate_visible``, ``out_of_sight``, ``confirmed_rate_visible``
-per filter) and bench/results/look.png.
+and ``spurious_per_look`` per filter: objects the map holds with no object of their label in the truth
+near them) and bench/results/look.png.
+
+A lower entity threshold does not find more: on seed 5, 0.3 against the model's 0.4 detected 49 of 67
+objects in sight against 48, the map confirmed 45 against 46, and held 0.44 spurious objects a look
+against 0.35. What the model misses it misses outright, mostly views of books and remotes on shelves
+and chairs, and objects in the office (the world left out of training).
 """
 
 from __future__ import annotations
@@ -103,8 +110,13 @@ class Looker:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     models = {"model": SceneGraphModel.load(args.model, ["auto"], 2)}
-    if args.baseline:
-        models["baseline"] = SceneGraphModel.load(args.baseline, ["auto"], 2)
+    if args.baseline or args.baseline_thresholds:
+        models["baseline"] = SceneGraphModel.load(args.baseline or args.model, ["auto"], 2)
+    thresholds = {
+        "model": msgspec.structs.replace(models["model"].default_thresholds, **args.thresholds),
+        **({"baseline": msgspec.structs.replace(models["baseline"].default_thresholds, **args.baseline_thresholds)}
+           if "baseline" in models else {}),
+    }  # fmt: skip
     records: list[dict[str, Any]] = []
     t0 = time.monotonic()
     for name in WORLDS:
@@ -142,7 +154,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 depth = (np.round(r.depth_m * 1000) / 1000).astype(np.float32)  # the bridge's 16UC1 millimetres
                 frame = Frame(rgb=r.rgb, depth_m=depth, camera=looker.camera, T_map_camera=T)
                 for m, model in models.items():
-                    entities, relations, _ = build_nodes(model.postprocess(model.infer(r.rgb)), frame, NodeSettings())
+                    graph = model.postprocess(model.infer(r.rgb), thresholds[m])
+                    entities, relations, _ = build_nodes(graph, frame, NodeSettings())
                     hits[m] += any(e.label == obj.label and math.dist(e.centroid, truth) < NEAR_M for e in entities)
                     det = Detections(
                         robot="r1", seq=f, stamp_ns=10**18 + f * 100_000_000, camera=looker.camera,
@@ -151,10 +164,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     )  # fmt: skip
                     for core in cores[m].values():
                         core.apply_detections(det)
+            everything = [(o.label, looker.sim.object_position(o)) for o in looker.sim.objects.values()]
             for m in models:
                 record[m] = {
                     "frames_detected": hits[m],
                     "confirmed": {mode: holds(core, obj.label, truth) for mode, core in cores[m].items()},
+                    "spurious": {mode: spurious(core, everything) for mode, core in cores[m].items()},
                 }  # fmt: skip
             records.append(record)
             print(
@@ -169,6 +184,16 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 def holds(core: MapCore, label: str, truth: list[float]) -> bool:
     """Whether the map holds an object of ``label`` within ``NEAR_M`` of ``truth``."""
     return any(o.label == label and math.dist(o.position, truth) < NEAR_M for o in core.snapshot().objects)
+
+
+def spurious(core: MapCore, truth: list[tuple[str, list[float]]]) -> int:
+    """Objects the map holds with no object of their label within ``NEAR_M`` in the simulator's truth:
+    what a lower detection threshold costs (furniture is not in the truth list, nor counted)."""
+    movable = {label for label, _ in truth}
+    return sum(
+        o.label in movable and not any(lb == o.label and math.dist(o.position, p) < NEAR_M for lb, p in truth)
+        for o in core.snapshot().objects
+    )
 
 
 def summarise(records: list[dict[str, Any]], models: list[str], args: argparse.Namespace) -> dict[str, Any]:
@@ -198,6 +223,10 @@ def summarise(records: list[dict[str, Any]], models: list[str], args: argparse.N
             "confirmed_rate_visible": {
                 mode.value: sum(r[m]["confirmed"][mode.value] for r in visible) / max(len(visible), 1) for mode in MODES
             },
+            "spurious_per_look": {
+                mode.value: sum(r[m]["spurious"][mode.value] for r in records) / max(len(records), 1) for mode in MODES
+            },
+            "thresholds": args.thresholds if m == "model" else args.baseline_thresholds,
             "per_class": {c: {"in_sight": v[0], "detected": v[1]} for c, v in sorted(per_class.items())},
         }
     return out
@@ -229,6 +258,14 @@ def plot(result: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def thresholds_arg(text: str) -> dict[str, float]:
+    """A JSON object of post-processing thresholds (services.perception.postprocess.Thresholds fields)."""
+    value = json.loads(text)
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError('thresholds are a JSON object, e.g. {"entity_score": 0.3}')
+    return value
+
+
 def parse_gaze(text: str) -> list[tuple[float, float]]:
     """'0:0,5:-7' -> [(0, 0), (5°, -7°)] in radians."""
     out = []
@@ -249,6 +286,18 @@ def main() -> int:
     )
     ap.add_argument("--model", type=Path, default=DEFAULT_MODEL_PATH)
     ap.add_argument("--baseline", type=Path, help="a second model, run on the same frames")
+    ap.add_argument(
+        "--thresholds",
+        type=thresholds_arg,
+        default={},
+        help="post-processing overrides of the model's own, e.g. '{\"entity_score\": 0.3}'",
+    )
+    ap.add_argument(
+        "--baseline-thresholds",
+        type=thresholds_arg,
+        default={},
+        help="the same for the baseline (given alone, the baseline is the model itself)",
+    )
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument(
         "--gaze",
@@ -271,7 +320,8 @@ def main() -> int:
     for m, res in result["models"].items():
         confirmed = ", ".join(f"{k} {v:.0%}" for k, v in res["confirmed_rate_visible"].items())
         print(f"  {m}: detected {res['detected_visible']}/{result['visible']} ({res['detected_rate_visible']:.0%}); "
-              f"confirmed by the map: {confirmed}")  # fmt: skip
+              f"confirmed by the map: {confirmed}; spurious objects a look: "
+              f"{res['spurious_per_look']['robust']:.2f} (robust)")  # fmt: skip
     print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
     return 0
 
