@@ -51,8 +51,10 @@ takes 20-45 s;
 ``--episode-timeout`` (60 s) bounds each task. ``--episodes 3 --arms robust_replan robust_noreplan``
 took 3.0 min. In session 6 (step-24608 model, up to 36 looks a search) the default took 28.7 min;
 in session 7 (step-27882 model) 33.9 min, and in session 8 (looks from farther back, with a glance)
-36.4 min, and 34.5 min once perception's threads stopped busy-waiting: over the issue's 30. A search
-that finds nothing takes 40-60 s.
+36.4 min, and 34.5 min once perception's threads stopped busy-waiting: over the issue's 30. Most of a
+search's time was the robot driving (a look takes about 0.6 s, both views; a GOTO 0.2-3.8 s at 6x), so
+the default time scale went from 6 to 10 in session 9: the same three apartment episodes ended the same
+way, a full apartment search took 40 s instead of 53, and the default run took 26.3 min.
 
     .venv/bin/python bench/e2e.py                     # the default: 30 episodes, 10 per world
     .venv/bin/python bench/e2e.py --episodes 6        # 2 per world, every arm
@@ -652,7 +654,7 @@ def main() -> int:
     )
     ap.add_argument("--arms", nargs="+", choices=list(ARMS), default=list(ARMS))
     ap.add_argument("--worlds", nargs="+", choices=list(WORLDS), default=list(WORLDS))
-    ap.add_argument("--time-scale", type=float, default=6.0, help="simulated seconds per wall second")
+    ap.add_argument("--time-scale", type=float, default=10.0, help="simulated seconds per wall second")
     ap.add_argument("--dwell", type=float, default=1.0, help="wall seconds at each survey viewpoint")
     ap.add_argument("--episode-timeout", type=float, default=60.0, help="wall seconds before a task is cancelled")
     ap.add_argument("--start-timeout", type=float, default=90.0, help="wall seconds for the services to come up")
