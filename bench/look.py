@@ -24,6 +24,12 @@ A lower entity threshold does not find more: on seed 5, 0.3 against the model's 
 objects in sight against 48, the map confirmed 45 against 46, and held 0.44 spurious objects a look
 against 0.35. What the model misses it misses outright, mostly views of books and remotes on shelves
 and chairs, and objects in the office (the world left out of training).
+
+Nor does a second round of looks from another stand find much more (``--second-look M``: the same
+frames again from M m behind the plain approach, the glance turned the other way). Seed 5, of 67 in
+sight: the first look confirmed 46 (69 %); with a second look from the plain approach (0), 0.4 m
+behind it or 0.1 m in front of it, 48 (72 %) each time, while detections rose to 50, 50 and 52. A
+second round of the whole search costs as long as the first; the planner does not make one.
 """
 
 from __future__ import annotations
@@ -80,9 +86,11 @@ class Looker:
         self.renderer = Renderer(self.camera, SimSettings().sensor.model())
         self.height_m = SimSettings().camera.height_m
 
-    def look_pose(self, base: tuple[float, float, float]) -> tuple[str, Point2, Target] | None:
+    def look_pose(
+        self, base: tuple[float, float, float], standoff_m: float | None = None
+    ) -> tuple[str, Point2, Target] | None:
         """The landmark covering ``base`` (nearest part, then nearest board), where the robot stands to look
-        at it, and the point it looks at."""
+        at it (a search's: ``look_standoff_m`` farther back, or ``standoff_m``), and the point it looks at."""
         near = [m for m in self.marks if all(abs(m.position[k] - base[k]) <= m.extent[k] / 2 + 0.05 for k in (0, 1))]
         if not near:
             return None
@@ -90,10 +98,13 @@ class Looker:
             near, key=lambda m: (round(math.dist(m.position[:2], base[:2]), 3), abs(m.position[2] - base[2] - 0.1))
         )
         start = (float(self.world.robot.pose[0]), float(self.world.robot.pose[1]))
+        planner = self.planner
+        if standoff_m is not None:
+            planner = SkillPlanner(
+                Geometry(look_standoff_m=standoff_m), furniture_boxes(self.world), facings(self.world)
+            )
         try:
-            goal = self.planner.goal(
-                Step(skill="GOTO", target=mark.id), self.view, "g", robot_xy=start, look=True
-            ).target
+            goal = planner.goal(Step(skill="GOTO", target=mark.id), self.view, "g", robot_xy=start, look=True).target
         except SkillPlanningError:
             return None
         assert goal is not None
@@ -132,6 +143,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             if found is None:
                 continue
             mark, base_xy, target = found
+            views = [(base_xy, args.gaze[f % len(args.gaze)]) for f in range(args.frames)]
+            if args.second_look is not None:  # the search's second round: another stand, the glance mirrored
+                again = looker.look_pose(base, standoff_m=args.second_look)
+                if again is None:
+                    continue
+                views += [(again[1], (-pan, tilt)) for _, (pan, tilt) in views]
             scene = looker.sim.scene()
             seg = scene.segment_of_object(oid)
             record: dict[str, Any] = {
@@ -147,8 +164,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 for m in models
             }
             hits = dict.fromkeys(models, 0)
-            for f in range(args.frames):
-                T = looker.camera_pose(base_xy, target, *args.gaze[f % len(args.gaze)])
+            first: dict[str, dict[str, bool]] = {}
+            for f, (stand, gaze) in enumerate(views):
+                if f == args.frames:
+                    first = {m: {mode: holds(c, obj.label, truth) for mode, c in cores[m].items()} for m in models}
+                T = looker.camera_pose(stand, target, *gaze)
                 r = looker.renderer.render(scene, T, noise=True, rng=np.random.default_rng([args.seed, trial, f]))
                 record["pixels"] = max(record["pixels"], int((r.instance == seg).sum()))
                 depth = (np.round(r.depth_m * 1000) / 1000).astype(np.float32)  # the bridge's 16UC1 millimetres
@@ -170,6 +190,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     "frames_detected": hits[m],
                     "confirmed": {mode: holds(core, obj.label, truth) for mode, core in cores[m].items()},
                     "spurious": {mode: spurious(core, everything) for mode, core in cores[m].items()},
+                    **({"confirmed_first_look": first[m]} if first else {}),
                 }  # fmt: skip
             records.append(record)
             print(
@@ -208,7 +229,8 @@ def summarise(records: list[dict[str, Any]], models: list[str], args: argparse.N
         "records": records,
         "settings": {"trials_per_world": args.trials, "seed": args.seed, "model": str(args.model),
                      "baseline": str(args.baseline) if args.baseline else None,
-                     "gaze_deg": [[round(math.degrees(a), 2) for a in g] for g in args.gaze]},
+                     "gaze_deg": [[round(math.degrees(a), 2) for a in g] for g in args.gaze],
+                     "second_look_standoff_m": args.second_look},
     }  # fmt: skip
     for m in models:
         detected = [r for r in visible if r[m]["frames_detected"] > 0]
@@ -227,6 +249,17 @@ def summarise(records: list[dict[str, Any]], models: list[str], args: argparse.N
                 mode.value: sum(r[m]["spurious"][mode.value] for r in records) / max(len(records), 1) for mode in MODES
             },
             "thresholds": args.thresholds if m == "model" else args.baseline_thresholds,
+            **(
+                {
+                    "confirmed_rate_visible_first_look": {
+                        mode.value: sum(r[m]["confirmed_first_look"][mode.value] for r in visible)
+                        / max(len(visible), 1)
+                        for mode in MODES
+                    }
+                }
+                if args.second_look is not None
+                else {}
+            ),
             "per_class": {c: {"in_sight": v[0], "detected": v[1]} for c, v in sorted(per_class.items())},
         }
     return out
@@ -307,6 +340,13 @@ def main() -> int:
         "pan > 0 looks left, tilt > 0 lower; the planner's glance_target), e.g. 0:0,0:7,0:-7; the default "
         f"is the planner's search look with its glance: {','.join(views)}",
     )
+    ap.add_argument(
+        "--second-look",
+        type=float,
+        metavar="M",
+        help="after the look, the same frames again from a stand M m behind the plain approach "
+        "(the planner's second round: 0), with the glance turned the other way",
+    )
     ap.add_argument("--out", type=Path, default=RESULTS / "look.json")
     args = ap.parse_args()
     result = run(args)
@@ -322,6 +362,8 @@ def main() -> int:
         print(f"  {m}: detected {res['detected_visible']}/{result['visible']} ({res['detected_rate_visible']:.0%}); "
               f"confirmed by the map: {confirmed}; spurious objects a look: "
               f"{res['spurious_per_look']['robust']:.2f} (robust)")  # fmt: skip
+        if "confirmed_rate_visible_first_look" in res:
+            print(f"    after the first look alone: robust {res['confirmed_rate_visible_first_look']['robust']:.0%}")
     print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
     return 0
 
