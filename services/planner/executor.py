@@ -491,7 +491,7 @@ class Executor:
         if event.kind == "object_removed":
             watch.alert = Failure("target_vanished", f"{obj.label} {obj.id} left the map", None, None, event.stamp_ns)
         elif event.kind in ("object_moved", "object_updated") and obj.state != "held":
-            shift = math.dist(obj.position, watch.position)
+            shift = displacement(obj, watch.position)
             if shift > self.config.moved_tolerance_m:
                 watch.alert = Failure(
                     "target_moved", f"{obj.label} {obj.id} moved {shift:.2f} m", None, None, event.stamp_ns
@@ -505,7 +505,7 @@ class Executor:
             return None
         if obj is None:
             return Failure("target_vanished", f"{step.target} left the map", step.to_step(), None, self._clock())
-        shift = math.dist(obj.position, before)
+        shift = displacement(obj, before)
         if obj.state != "held" and shift > self.config.moved_tolerance_m:
             return Failure("target_moved", f"{obj.label} {obj.id} moved {shift:.2f} m", step.to_step(), None,
                            self._clock())  # fmt: skip
@@ -656,7 +656,7 @@ class Executor:
             if (
                 obj is not None
                 and obj.last_seen_ns <= seen_ns
-                and math.dist(obj.position, position) <= self.config.moved_tolerance_m
+                and displacement(obj, position) <= self.config.moved_tolerance_m
             ):
                 gone.add(oid)
         if not gone:
@@ -876,6 +876,15 @@ def _effect_holds(goal: ActionGoal, state: RobotState) -> bool:
     if goal.action == "navigate" and goal.target is not None:
         return math.hypot(state.T_map_base[3] - goal.target.x, state.T_map_base[7] - goal.target.y) < ARRIVED_M
     return goal.action == "look_at"
+
+
+def displacement(obj: MapObject, before: Sequence[float]) -> float:
+    """How far ``obj`` has moved from ``before`` (its map position then), counting only the part of a height
+    change beyond its own height: from a step nearer, the camera sees a bottle's top more and its side less,
+    and the map's centroid rises (0.12 m in a demo run), while the bottle stands where it stood. A move to
+    another board of a shelf still counts."""
+    dz = max(0.0, abs(obj.position[2] - before[2]) - obj.extent[2])
+    return math.hypot(obj.position[0] - before[0], obj.position[1] - before[1], dz)
 
 
 def glance_target(
