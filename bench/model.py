@@ -2,7 +2,10 @@
 
 Evaluates the shipped model (and, as the in-run baseline, its fp32 sibling) on the held-out world and on
 new seeds of the training worlds, exported on the fly with ``timesight sim export`` unless ``--data`` is
-given. Writes bench/results/model.json and bench/results/model.png.
+given. Then runs the shipped model at the camera's pace (``--paced-hz``, 10) for ``--paced-seconds``
+with onnxruntime's pool threads spinning between runs (its default) and not (perception's): latency
+and the CPU the process used (``at_sensor_rate``). Writes bench/results/model.json and
+bench/results/model.png.
 
     .venv/bin/python bench/model.py [--model M.onnx] [--baseline B.onnx] [--frames 200] [--data NAME=DIR ...]
 """
@@ -59,6 +62,32 @@ def evaluate(model: SceneGraphModel, root: Path) -> tuple[dict[str, Any], list[f
     return ev.summary(), infer_ms, post_ms
 
 
+def at_sensor_rate(path: Path, threads: int, images: list[Any], hz: float, seconds: float) -> dict[str, Any]:
+    """Inference paced at ``hz`` (perception's camera rate), with onnxruntime's pool threads spinning
+    between runs (its default) and not (ours): latency and the CPU the process used meanwhile, in cores
+    (process CPU time over wall time)."""
+    out: dict[str, Any] = {"hz": hz, "seconds": seconds}
+    for spinning in (False, True):
+        model = SceneGraphModel.load(path, intra_op_threads=threads, spinning=spinning)
+        model.infer(images[0])
+        latencies = []
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        k = 0
+        while time.perf_counter() - wall0 < seconds:
+            t0 = time.perf_counter()
+            model.infer(images[k % len(images)])
+            latencies.append((time.perf_counter() - t0) * 1e3)
+            k += 1
+            time.sleep(max(0.0, wall0 + k / hz - time.perf_counter()))
+        cores = (time.process_time() - cpu0) / (time.perf_counter() - wall0)
+        out["spinning_on" if spinning else "spinning_off"] = {
+            "latency_p50_ms": pct(latencies, 50), "latency_p99_ms": pct(latencies, 99), "cpu_cores": cores,
+            "frames": len(latencies),
+        }  # fmt: skip
+        del model
+    return out
+
+
 def pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
@@ -99,6 +128,8 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=150, help="frames per split when rendering")
     parser.add_argument("--size", default="480x640", help="render size HxW (the robot camera's)")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--paced-hz", type=float, default=10.0, help="the camera rate of the paced run")
+    parser.add_argument("--paced-seconds", type=float, default=10.0, help="each paced run (0: none)")
     parser.add_argument("--out", type=Path, default=RESULTS / "model.json")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -131,6 +162,11 @@ def main() -> int:
             entry["latency_samples_ms"] = [round(v, 3) for v in latencies]
             entry["input_size"] = f"{model.input_height}x{model.input_width}"
             results["models"][name] = entry
+            if name == "shipped" and args.paced_seconds > 0:
+                print(f"inference at {args.paced_hz:g} Hz, threads spinning and not ...", flush=True)
+                ds = PSGExport(Path(splits["held_out"]), model.class_names, model.predicate_names)
+                images = [ds.rgb(i) for i in range(min(len(ds), 20))]
+                entry["at_sensor_rate"] = at_sensor_rate(path, args.threads, images, args.paced_hz, args.paced_seconds)
 
     shipped = results["models"]["shipped"]
     held = shipped["held_out"]
@@ -150,6 +186,7 @@ def main() -> int:
             "rel_recall_at_20_seen_worlds_new_seeds": shipped["seen"]["rel_recall_at_20"],
             "inference_p50_ms": shipped["inference_p50_ms"],
             "inference_p99_ms": shipped["inference_p99_ms"],
+            "at_sensor_rate": shipped.get("at_sensor_rate"),
             "threads": args.threads,
             "targets": {"pq": 0.70, "rel_recall_at_20": 0.60, "inference_p50_ms": 50.0},
         }
@@ -176,6 +213,12 @@ def main() -> int:
             f"post-processing p50 {entry['postprocess_p50_ms']:.2f} ms ({entry['input_size']}, {args.threads} threads, "
             f"{entry['size_mb']:.1f} MB)"
         )
+        for mode in ("spinning_off", "spinning_on"):
+            paced = entry.get("at_sensor_rate", {}).get(mode)
+            if paced:
+                what = mode.replace("_", " ")
+                print(f"{name:<15}at {args.paced_hz:g} Hz, {what}: p50 {paced['latency_p50_ms']:.1f} ms, "
+                      f"{paced['cpu_cores']:.2f} cores")  # fmt: skip
     print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
     return 0
 
