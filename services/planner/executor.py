@@ -661,7 +661,7 @@ class Executor:
                 gone.add(oid)
         if not gone:
             return view, self._prompt()
-        return _without(view, gone), None
+        return view.without(gone), None
 
     def _end(self, task: TaskRecord, error: str) -> None:
         task = self.book.get(task.id) or task
@@ -850,16 +850,6 @@ def _tracked(task: TaskRecord) -> str | None:
 
 def _with_object(view: MapView, obj: MapObject) -> MapView:
     snapshot = msgspec.structs.replace(view.snapshot, objects=[*view.snapshot.objects, obj])
-    return MapView(snapshot, view.user_xy, view.now_ns)
-
-
-def _without(view: MapView, ids: set[str]) -> MapView:
-    snapshot = view.snapshot
-    snapshot = msgspec.structs.replace(
-        snapshot,
-        objects=[o for o in snapshot.objects if o.id not in ids],
-        relations=[r for r in snapshot.relations if r.subject not in ids and r.object not in ids],
-    )
     return MapView(snapshot, view.user_xy, view.now_ns)
 
 

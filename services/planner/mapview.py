@@ -6,6 +6,7 @@ import math
 from collections import defaultdict
 from collections.abc import Iterable
 
+import msgspec
 import numpy as np
 
 from services.planner.skills import USER
@@ -38,6 +39,15 @@ class MapView:
         self._relations: dict[str, list[MapRelation]] = defaultdict(list)
         for rel in snapshot.relations:
             self._relations[rel.subject].append(rel)
+
+    def without(self, ids: set[str]) -> MapView:
+        """The same view with the objects ``ids`` (and their relations) left out."""
+        snapshot = msgspec.structs.replace(
+            self.snapshot,
+            objects=[o for o in self.snapshot.objects if o.id not in ids],
+            relations=[r for r in self.snapshot.relations if r.subject not in ids and r.object not in ids],
+        )
+        return MapView(snapshot, self.user_xy, self.now_ns)
 
     # ----------------------------------------------------------------------- lookups
     @property

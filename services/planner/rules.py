@@ -235,8 +235,11 @@ class RulesBackend:
                 raise
         # The object left the place the instruction names: one of its kind that the map first saw after
         # that may be it (one it knew before is another object), nearest first.
+        # (matched among the new ones alone: a known one of the exact colour elsewhere, another object, does
+        # not hide a new one of a similar colour)
         anywhere = replace(ref, room=None, support=None, near=None)
-        new = [o for o in matches(anywhere, view) if o.state != "missing" and o.first_seen_ns >= since]
+        known = {o.id for o in view.objects.values() if o.state == "missing" or o.first_seen_ns < since}
+        new = matches(anywhere, view.without(known))
         if not request.similar_colours:
             new = [o for o in new if _colour_fits(ref, o)]
         if not new:
