@@ -520,32 +520,6 @@ def test_a_search_look_ends_once_perception_has_delivered_look_frames(world: dic
         robot.close()
 
 
-def test_a_rise_in_place_during_the_pick_does_not_abort_the_grasp(world: dict) -> None:  # type: ignore[type-arg]
-    # from the pick's stand the camera sees more of the bottle's top: the map's centroid rises 0.12 m
-    # (a demo run), over moved_tolerance_m, while the bottle stands where it stood
-    robot = ScriptedRobot(world["robot_bus"], hold={"pick"})
-    planner = Planner(world["router"], world["maps"].url, world["db"])
-    events = world["robot_bus"].publisher(MAP_EVENTS)
-    try:
-        task_id = planner.submit("bring me the blue bottle")
-        pick = robot.wait_goals(2)[1]
-        assert pick.action == "pick"
-        old = world["maps"].get()
-        bottle = next(o for o in old.objects if o.id == "bottle-1")
-        risen = msgspec.structs.replace(bottle, position=[*bottle.position[:2], bottle.position[2] + 0.12])
-        assert math.dist(risen.position, bottle.position) > ExecutorConfig().moved_tolerance_m
-        events.put(MapEvent(revision=old.revision + 1, kind="object_moved", payload=risen, stamp_ns=old.stamp_ns,
-                            from_position=bottle.position, from_room=bottle.room))  # fmt: skip
-        time.sleep(0.5)  # the controller has seen it
-        robot.release()
-        task = planner.wait(task_id, ended)
-        assert task.state == "succeeded" and task.plans == 1, task
-        assert pick.goal_id not in robot.cancels
-    finally:
-        planner.close()
-        robot.close()
-
-
 def test_displacement_counts_a_height_change_only_beyond_the_objects_height() -> None:
     bottle = MapObject(id="b", label="bottle", position=[1.0, 2.0, 0.9], std=[0.01] * 3, extent=[0.07, 0.07, 0.25],
                        room="kitchen", state="present", confidence=0.9, first_seen_ns=0, last_seen_ns=0,
@@ -555,7 +529,14 @@ def test_displacement_counts_a_height_change_only_beyond_the_objects_height() ->
     assert displacement(bottle, [1.3, 2.4, 0.9]) == pytest.approx(0.5)  # along the table
 
 
-def test_a_removal_reported_during_the_pick_does_not_abort_the_grasp(world: dict) -> None:  # type: ignore[type-arg]
+@pytest.mark.parametrize("news", ["removed", "risen"])
+def test_news_of_the_target_during_the_pick_that_is_not_a_move_does_not_abort_the_grasp(
+    world: dict,  # type: ignore[type-arg]
+    news: str,
+) -> None:
+    # removed: at the object, the grasp is better evidence than a detector missing it at close range.
+    # risen: from the pick's stand the camera sees more of the bottle's top and the map's centroid rises
+    # 0.12 m (a demo run), over moved_tolerance_m, while the bottle stands where it stood
     robot = ScriptedRobot(world["robot_bus"], hold={"pick"})
     planner = Planner(world["router"], world["maps"].url, world["db"])
     events = world["robot_bus"].publisher(MAP_EVENTS)
@@ -565,7 +546,14 @@ def test_a_removal_reported_during_the_pick_does_not_abort_the_grasp(world: dict
         assert pick.action == "pick"
         old = world["maps"].get()
         bottle = next(o for o in old.objects if o.id == "bottle-1")
-        events.put(MapEvent(revision=old.revision + 1, kind="object_removed", payload=bottle, stamp_ns=old.stamp_ns))
+        if news == "removed":
+            event = MapEvent(revision=old.revision + 1, kind="object_removed", payload=bottle, stamp_ns=old.stamp_ns)
+        else:
+            risen = msgspec.structs.replace(bottle, position=[*bottle.position[:2], bottle.position[2] + 0.12])
+            assert math.dist(risen.position, bottle.position) > ExecutorConfig().moved_tolerance_m
+            event = MapEvent(revision=old.revision + 1, kind="object_moved", payload=risen, stamp_ns=old.stamp_ns,
+                             from_position=bottle.position, from_room=bottle.room)  # fmt: skip
+        events.put(event)
         time.sleep(0.5)  # the controller has seen it
         robot.release()
         task = planner.wait(task_id, ended)
