@@ -54,7 +54,8 @@ in session 7 (step-27882 model) 33.9 min, and in session 8 (looks from farther b
 36.4 min, and 34.5 min once perception's threads stopped busy-waiting: over the issue's 30. Most of a
 search's time was the robot driving (a look takes about 0.6 s, both views; a GOTO 0.2-3.8 s at 6x), so
 the default time scale went from 6 to 10 in session 9: the same three apartment episodes ended the same
-way, a full apartment search took 40 s instead of 53, and the default run took 26.3 min.
+way, a full apartment search took 40 s instead of 53, and the default run took 26.3 and 25.2 min in
+two runs.
 
     .venv/bin/python bench/e2e.py                     # the default: 30 episodes, 10 per world
     .venv/bin/python bench/e2e.py --episodes 6        # 2 per world, every arm
