@@ -121,13 +121,10 @@ class Looker:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     models = {"model": SceneGraphModel.load(args.model, ["auto"], 2)}
-    if args.baseline or args.baseline_thresholds:
+    if args.baseline or args.baseline_thresholds is not None:
         models["baseline"] = SceneGraphModel.load(args.baseline or args.model, ["auto"], 2)
-    thresholds = {
-        "model": msgspec.structs.replace(models["model"].default_thresholds, **args.thresholds),
-        **({"baseline": msgspec.structs.replace(models["baseline"].default_thresholds, **args.baseline_thresholds)}
-           if "baseline" in models else {}),
-    }  # fmt: skip
+    overrides = {"model": args.thresholds, "baseline": args.baseline_thresholds or {}}
+    thresholds = {m: msgspec.structs.replace(model.default_thresholds, **overrides[m]) for m, model in models.items()}
     records: list[dict[str, Any]] = []
     t0 = time.monotonic()
     for name in WORLDS:
@@ -328,7 +325,7 @@ def main() -> int:
     ap.add_argument(
         "--baseline-thresholds",
         type=thresholds_arg,
-        default={},
+        default=None,
         help="the same for the baseline (given alone, the baseline is the model itself)",
     )
     ap.add_argument("--seed", type=int, default=5)
