@@ -6,8 +6,7 @@ given. Per split, ``object_labels``: for each ground-truth object segment, the c
 segment that overlaps it at a mask IoU of at least 0.5, or "missed". Then runs the shipped model at
 the camera's pace (``--paced-hz``, 10) for ``--paced-seconds`` with onnxruntime's pool threads
 spinning between runs (its default) and not (perception's): latency and the CPU the process used
-(``at_sensor_rate``). Writes bench/results/model.json and
-bench/results/model.png.
+(``at_sensor_rate``). Writes bench/results/model.json and bench/results/model.png.
 
     .venv/bin/python bench/model.py [--model M.onnx] [--baseline B.onnx] [--frames 200] [--data NAME=DIR ...]
 """
