@@ -62,7 +62,11 @@ two runs.
     .venv/bin/python bench/e2e.py --arms robust_replan --worlds office --episodes 2
 
 Writes bench/results/e2e.json (arms.<arm>.success_rate, time_to_success_s, episodes, per-episode
-records, wall time, settings) and bench/results/e2e.png.
+records, wall time, settings) and bench/results/e2e.png. A failed episode's record holds ``seen_there``:
+the map's objects where the target was put, each marked ``new`` when first seen during the episode;
+``arms.<arm>.failed_with_new_object_at_target`` counts failures by whether a new object there had the
+target's label (``same_label``: read in another colour), only other labels (``other_label``: the model
+named it something else), or there was none (``nothing_new``: not detected).
 """
 
 from __future__ import annotations
@@ -118,6 +122,7 @@ SIM_ENV = {
 }
 ENDED = ("succeeded", "failed", "cancelled", "needs_clarification")
 MATCH_M = 0.5  # a mapped object this close to a truth object of its label, colour and room is that object
+SEEN_THERE_M = 0.35  # after a failure, map objects this close to where the target was put are recorded
 
 
 class StackError(RuntimeError):
@@ -316,12 +321,13 @@ def destination(world: World, truth: GroundTruth, obj: TruthObject, rng: np.rand
 # ------------------------------------------------------------------ one episode
 
 
-def episode(s: Stack, world: World, target: Candidate, seed: int, timeout_s: float) -> dict[str, Any]:
+def episode(s: Stack, world: World, target: Candidate, seed: int, timeout_s: float, scale: float) -> dict[str, Any]:
     """Reset, post the instruction, move the target once the first step is active, follow to the end."""
     truth = s.control(op="reset", seed=str(seed))
     obj = next(o for o in truth.objects if o.id == target.id)
     record: dict[str, Any] = {
         "target": target.id,
+        "label": target.label,
         "instruction": target.instruction,
         "seed": seed,
         "from": {"furniture": furniture_under(world, obj), "room": obj.room},
@@ -361,6 +367,8 @@ def episode(s: Stack, world: World, target: Candidate, seed: int, timeout_s: flo
     if state == "succeeded" and target.id not in handed:
         state = "wrong_object"
     explanations = [{"reason": e.get("reason"), "text": e.get("text")} for e in task["explanations"]]
+    if state != "succeeded" and moved is not None:
+        record["seen_there"] = seen_there(s.objects(), moved["position"], seconds, scale)
     return record | {
         "state": state,
         "seconds": seconds,
@@ -379,6 +387,23 @@ def episode(s: Stack, world: World, target: Candidate, seed: int, timeout_s: flo
         ],
         "moved": moved,
     }
+
+
+def seen_there(objects: list[dict[str, Any]], where: list[float], seconds: float, scale: float) -> list[dict[str, Any]]:
+    """After a failed episode: the map's objects (not furniture) where the target was put, and whether each
+    was first seen during the episode (``new``; the map's clock is the simulator's, ``scale`` times wall
+    time). A new object there of another label or colour is the target seen as something else."""
+    now = max((o["last_seen_ns"] for o in objects), default=0)
+    out = []
+    for o in objects:
+        if o["label"] not in OBJECT_CLASSES or o.get("state") == "held":
+            continue
+        if math.dist(o["position"][:2], where[:2]) > SEEN_THERE_M or abs(o["position"][2] - where[2]) > 0.4:
+            continue
+        new = (now - o["first_seen_ns"]) / 1e9 <= (seconds + 1.0) * scale
+        out.append({"id": o["id"], "label": o["label"], "colour": o.get("attributes", {}).get("colour"),
+                    "state": o.get("state"), "new": new})  # fmt: skip
+    return out
 
 
 def disturb(s: Stack, world: World, oid: str, to: list[float] | None) -> dict[str, Any]:
@@ -417,12 +442,31 @@ def summarise(records: list[dict[str, Any]], common: set[tuple[str, int]]) -> di
         "goals_mean": statistics.fmean(r["goals"] for r in records) if records else None,
         "states": states,
         "failure_reasons": failure_reasons(records),
+        "failed_with_new_object_at_target": seen_as(records),
         "per_world": {
             w: sum(r["state"] == "succeeded" for r in records if r["world"] == w)
             / max(1, sum(r["world"] == w for r in records))
             for w in sorted({r["world"] for r in records})
         },
     }
+
+
+def seen_as(records: list[dict[str, Any]]) -> dict[str, int]:
+    """Failed episodes with a target that was moved, by what the map first saw during the episode where the
+    target was put (``seen_there``): the target's label (in another colour), only other labels, or nothing."""
+    out = {"same_label": 0, "other_label": 0, "nothing_new": 0}
+    for r in records:
+        if "seen_there" not in r:
+            continue
+        new = [o for o in r["seen_there"] if o["new"]]
+        label = r["label"]
+        if any(o["label"] == label for o in new):
+            out["same_label"] += 1
+        elif new:
+            out["other_label"] += 1
+        else:
+            out["nothing_new"] += 1
+    return out
 
 
 def failure_reasons(records: list[dict[str, Any]]) -> dict[str, int]:
@@ -562,7 +606,7 @@ def run_job(job: Job, endpoint: str, log_dir: Path, args: argparse.Namespace, pe
             for k, target in enumerate(targets.get(job.world)):
                 seed = args.seed * 1000 + job.world_index * 100 + k
                 try:
-                    rec = episode(s, world, target, seed, args.episode_timeout)
+                    rec = episode(s, world, target, seed, args.episode_timeout, args.time_scale)
                 except (StackError, BusError, httpx.HTTPError) as e:
                     rec = {"target": target.id, "instruction": target.instruction, "seed": seed, "state": "error",
                            "seconds": 0.0, "plans": 0, "goals": 0, "failed_goals": 0, "error": str(e)[-2000:],
@@ -696,6 +740,7 @@ def main() -> int:
             f"{x['goals_mean']:>6.1f}  {x['states']}")  # fmt: skip
     for arm, x in result["arms"].items():
         say(f"  {arm} failures: {x['failure_reasons']}")
+        say(f"  {arm} failed, where the target was put the map first saw: {x['failed_with_new_object_at_target']}")
     say(f"wall {result['wall_s'] / 60:.1f} min ({result['seconds_per_episode']:.1f} s per arm-episode); "
         f"wrote {args.out} and {args.out.with_suffix('.png')}; logs in {log_dir}")  # fmt: skip
     if result["settings"]["model_changed_during_run"]:
