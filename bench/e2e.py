@@ -122,7 +122,8 @@ SIM_ENV = {
 }
 ENDED = ("succeeded", "failed", "cancelled", "needs_clarification")
 MATCH_M = 0.5  # a mapped object this close to a truth object of its label, colour and room is that object
-SEEN_THERE_M = 0.35  # after a failure, map objects this close to where the target was put are recorded
+SEEN_THERE_M = 0.35  # after a failure, map objects this close to where the target was put are recorded ...
+SEEN_THERE_DZ_M = 0.4  # ... and within this height of it
 
 
 class StackError(RuntimeError):
@@ -398,7 +399,7 @@ def seen_there(objects: list[dict[str, Any]], where: list[float], seconds: float
     for o in objects:
         if o["label"] not in OBJECT_CLASSES or o.get("state") == "held":
             continue
-        if math.dist(o["position"][:2], where[:2]) > SEEN_THERE_M or abs(o["position"][2] - where[2]) > 0.4:
+        if math.dist(o["position"][:2], where[:2]) > SEEN_THERE_M or abs(o["position"][2] - where[2]) > SEEN_THERE_DZ_M:
             continue
         new = (now - o["first_seen_ns"]) / 1e9 <= (seconds + 1.0) * scale
         out.append({"id": o["id"], "label": o["label"], "colour": o.get("attributes", {}).get("colour"),

@@ -35,6 +35,7 @@ second round of the whole search costs as long as the first; the planner does no
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
@@ -98,11 +99,7 @@ class Looker:
             near, key=lambda m: (round(math.dist(m.position[:2], base[:2]), 3), abs(m.position[2] - base[2] - 0.1))
         )
         start = (float(self.world.robot.pose[0]), float(self.world.robot.pose[1]))
-        planner = self.planner
-        if standoff_m is not None:
-            planner = SkillPlanner(
-                Geometry(look_standoff_m=standoff_m), furniture_boxes(self.world), facings(self.world)
-            )
+        planner = self.planner if standoff_m is None else self._planner_at(standoff_m)
         try:
             goal = planner.goal(Step(skill="GOTO", target=mark.id), self.view, "g", robot_xy=start, look=True).target
         except SkillPlanningError:
@@ -110,6 +107,10 @@ class Looker:
         assert goal is not None
         x, y, z = mark.position
         return mark.id, (goal.x, goal.y), Target(x=x, y=y, z=z)
+
+    @functools.cache  # noqa: B019 (one Looker a world, alive for the run)
+    def _planner_at(self, standoff_m: float) -> SkillPlanner:
+        return SkillPlanner(Geometry(look_standoff_m=standoff_m), furniture_boxes(self.world), facings(self.world))
 
     def camera_pose(self, base: Point2, target: Target, pan: float, tilt: float) -> Any:
         """T_map_camera of the robot at ``base`` after a look_at at the planner's glance target for

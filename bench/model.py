@@ -23,14 +23,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from services.perception.model import DEFAULT_MODEL_PATH, SceneGraphModel
-from services.perception.postprocess import SceneGraph
-from services.perception.training.dataset import Frame, PSGExport
+from services.perception.training.dataset import PSGExport
 from services.perception.training.evaluate import SceneGraphEvaluator
-from shared.vocabulary import OBJECT_CLASSES
 
 log = logging.getLogger("bench.model")
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -51,7 +48,6 @@ def evaluate(model: SceneGraphModel, root: Path) -> tuple[dict[str, Any], list[f
     """Metrics on every frame of ``root``, plus per-frame inference and post-processing times (ms)."""
     ds = PSGExport(root, model.class_names, model.predicate_names)
     ev = SceneGraphEvaluator(model.class_names, model.predicate_names, set(model.thing_class_ids), ds.meta.camera)
-    confusion: dict[str, dict[str, int]] = {}
     infer_ms, post_ms = [], []
     model.infer(ds.rgb(0))  # warm-up
     for i in range(len(ds)):
@@ -64,33 +60,7 @@ def evaluate(model: SceneGraphModel, root: Path) -> tuple[dict[str, Any], list[f
         infer_ms.append((t1 - t0) * 1e3)
         post_ms.append((t2 - t1) * 1e3)
         ev.add(frame, sg)
-        count_labels(frame, sg, confusion)
-    summary = ev.summary()
-    summary["object_labels"] = {
-        gt: dict(sorted(row.items(), key=lambda kv: -kv[1])) for gt, row in sorted(confusion.items())
-    }
-    return summary, infer_ms, post_ms
-
-
-def count_labels(frame: Frame, sg: SceneGraph, out: dict[str, dict[str, int]]) -> None:
-    """For each ground-truth object segment, the label of the predicted segment that overlaps it best at a mask
-    IoU of at least 0.5 (``"missed"`` when none does): which classes the model gives the objects a planner
-    asks for, and which it confuses (a mug read as a cup)."""
-    h, w = frame.rgb.shape[:2]
-    preds = [(e.label, cv2.resize(e.mask.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0)
-             for e in sg.entities]  # fmt: skip
-    for seg in frame.segments:
-        if seg.label not in OBJECT_CLASSES:
-            continue
-        best, label = 0.0, "missed"
-        for name, mask in preds:
-            inter = int(np.count_nonzero(mask & seg.mask))
-            if inter:
-                iou = inter / int(np.count_nonzero(mask | seg.mask))
-                if iou >= 0.5 and iou > best:
-                    best, label = iou, name
-        row = out.setdefault(seg.label, {})
-        row[label] = row.get(label, 0) + 1
+    return ev.summary(), infer_ms, post_ms
 
 
 def at_sensor_rate(path: Path, threads: int, images: list[Any], hz: float, seconds: float) -> dict[str, Any]:

@@ -132,6 +132,11 @@ def test_evaluator_scores_ground_truth_as_perfect(export_dir: Path) -> None:
     assert good["per_class_iou"]["table"] == pytest.approx(1.0)
     assert good["centroid_error_m_mean"] == pytest.approx(0.0, abs=1e-9)
     assert bad["pq"] == 0.0 and bad["rel_recall_at_20"] == 0.0
+    # every object read as itself, or missed by a model that sees nothing
+    assert good["object_labels"] and all(list(row) == [gt] for gt, row in good["object_labels"].items())
+    assert {gt: list(row) for gt, row in bad["object_labels"].items()} == {
+        gt: ["missed"] for gt in good["object_labels"]
+    }
 
 
 def test_train_resume_export_and_quantise(export_dir: Path, tmp_path: Path) -> None:

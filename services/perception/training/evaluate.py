@@ -19,6 +19,7 @@ from services.perception.postprocess import SceneGraph, mask_iou_matrix, upsampl
 from services.perception.training.dataset import Frame
 from shared.geometry import backproject, transform_points
 from shared.messages import CameraInfo
+from shared.vocabulary import OBJECT_CLASSES
 
 Bool = NDArray[np.bool_]
 
@@ -51,6 +52,7 @@ class SceneGraphEvaluator:
     recall: dict[int, list[float]] = field(init=False)
     pred_recall: dict[int, dict[int, list[float]]] = field(init=False)
     centroid_errors: list[float] = field(init=False)
+    object_labels: dict[str, dict[str, int]] = field(init=False)
     frames: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
@@ -60,6 +62,7 @@ class SceneGraphEvaluator:
         self.recall = {k: [] for k in self.ks}
         self.pred_recall = {k: defaultdict(list) for k in self.ks}
         self.centroid_errors = []
+        self.object_labels = {}
 
     def add(self, frame: Frame, sg: SceneGraph) -> None:
         """Score one frame; predicted masks are upsampled to the frame's resolution."""
@@ -72,9 +75,23 @@ class SceneGraphEvaluator:
         )
         pr_cls = np.array([e.class_id for e in sg.entities], dtype=np.int64)
         void: Bool = np.logical_not(gt_masks.any(axis=0))
+        iou = mask_iou_matrix(gt_masks, pr_masks) if pr_masks.shape[0] else np.zeros((gt_masks.shape[0], 0))
         self._panoptic(gt_masks, gt_cls, pr_masks, pr_cls, void, frame)
         self._semantic(gt_masks, gt_cls, pr_masks, pr_cls)
-        self._relations(frame, sg, gt_masks, gt_cls, pr_masks, pr_cls)
+        self._relations(frame, sg, gt_cls, pr_cls, iou)
+        self._labels(frame, sg, iou)
+
+    def _labels(self, frame: Frame, sg: SceneGraph, iou: NDArray[np.floating[Any]]) -> None:
+        """Each ground-truth object segment (``OBJECT_CLASSES``): the label of the prediction overlapping it best
+        at a mask IoU of at least 0.5, whatever its class, or ``"missed"``: what the model calls the objects a
+        planner asks for, and which classes it confuses (a mug read as a cup)."""
+        for g, seg in enumerate(frame.segments):
+            if seg.label not in OBJECT_CLASSES:
+                continue
+            p = int(np.argmax(iou[g])) if iou.shape[1] else -1
+            label = sg.entities[p].label if p >= 0 and iou[g, p] >= 0.5 else "missed"
+            row = self.object_labels.setdefault(seg.label, {})
+            row[label] = row.get(label, 0) + 1
 
     def _panoptic(
         self, gt: Bool, gt_cls: NDArray[np.int64], pr: Bool, pr_cls: NDArray[np.int64], void: Bool, frame: Frame
@@ -115,14 +132,18 @@ class SceneGraphEvaluator:
             self.union[c] += np.count_nonzero(g | p)
 
     def _relations(
-        self, frame: Frame, sg: SceneGraph, gt: Bool, gt_cls: NDArray[np.int64], pr: Bool, pr_cls: NDArray[np.int64]
+        self,
+        frame: Frame,
+        sg: SceneGraph,
+        gt_cls: NDArray[np.int64],
+        pr_cls: NDArray[np.int64],
+        iou: NDArray[np.floating[Any]],
     ) -> None:
         if not frame.relations:
             return
         gt_trip = np.array(frame.relations, dtype=np.int64)  # (G, 3) subject, predicate, object
         rels = sorted(sg.relations, key=lambda r: -r.score)
         pred_idx = {n: i for i, n in enumerate(self.predicate_names)}
-        iou = mask_iou_matrix(gt, pr) if pr.shape[0] else np.zeros((gt.shape[0], 0), np.float32)
         for k in self.ks:
             hit = np.zeros(len(gt_trip), bool)
             for r in rels[:k]:
@@ -176,4 +197,7 @@ class SceneGraphEvaluator:
         out["centroid_error_m_mean"] = float(errs.mean()) if errs.size else None
         out["centroid_error_m_median"] = float(np.median(errs)) if errs.size else None
         out["centroid_matches"] = int(errs.size)
+        out["object_labels"] = {
+            gt: dict(sorted(row.items(), key=lambda kv: -kv[1])) for gt, row in sorted(self.object_labels.items())
+        }
         return out
