@@ -66,7 +66,9 @@ records, wall time, settings) and bench/results/e2e.png. A failed episode's reco
 the map's objects where the target was put, each marked ``new`` when first seen during the episode;
 ``arms.<arm>.failed_with_new_object_at_target`` counts failures by whether a new object there had the
 target's label (``same_label``: read in another colour), only other labels (``other_label``: the model
-named it something else), or there was none (``nothing_new``: not detected).
+named it something else), or there was none (``nothing_new``: not detected); ``named_by_planner`` counts
+those whose explanation named a new object there (a failed search lists what it saw in the instruction's
+colour under another name).
 """
 
 from __future__ import annotations
@@ -367,7 +369,10 @@ def episode(s: Stack, world: World, target: Candidate, seed: int, timeout_s: flo
     handed = [o.id for o in s.control(op="truth").objects if o.attributes.get("holder") == "user"]
     if state == "succeeded" and target.id not in handed:
         state = "wrong_object"
-    explanations = [{"reason": e.get("reason"), "text": e.get("text")} for e in task["explanations"]]
+    explanations = [
+        {"reason": e.get("reason"), "text": e.get("text"), "objects": e.get("objects", [])}
+        for e in task["explanations"]
+    ]
     if state != "succeeded" and moved is not None:
         record["seen_there"] = seen_there(s.objects(), moved["position"], seconds, scale)
     return record | {
@@ -454,12 +459,16 @@ def summarise(records: list[dict[str, Any]], common: set[tuple[str, int]]) -> di
 
 def seen_as(records: list[dict[str, Any]]) -> dict[str, int]:
     """Failed episodes with a target that was moved, by what the map first saw during the episode where the
-    target was put (``seen_there``): the target's label (in another colour), only other labels, or nothing."""
-    out = {"same_label": 0, "other_label": 0, "nothing_new": 0}
+    target was put (``seen_there``): the target's label (in another colour), only other labels, or nothing;
+    and ``named_by_planner``: those whose failure explanation named one of the new objects there (the planner's
+    "under another name" sightings, services/planner/executor.py)."""
+    out = {"same_label": 0, "other_label": 0, "nothing_new": 0, "named_by_planner": 0}
     for r in records:
         if "seen_there" not in r:
             continue
         new = [o for o in r["seen_there"] if o["new"]]
+        named = set(r["explanations"][-1].get("objects", [])) if r["explanations"] else set()
+        out["named_by_planner"] += any(o["id"] in named for o in new)
         label = r["label"]
         if any(o["label"] == label for o in new):
             out["same_label"] += 1

@@ -19,8 +19,8 @@ from dataclasses import dataclass, replace
 import msgspec
 
 from services.planner.explainer import Explainer, Explanation, Failure
-from services.planner.grounding import Referent
-from services.planner.mapview import MapView, Point2
+from services.planner.grounding import SIMILAR_COLOURS, Referent
+from services.planner.mapview import MapView, Point2, is_furniture
 from services.planner.planning import TaskPlanner
 from services.planner.ports import MapSource, MapUnavailable, RobotLink
 from services.planner.request import PlanRequest
@@ -778,16 +778,55 @@ class Executor:
             f"Looked for it at {len(looked)} places ({', '.join(looked)}) {when}, "
             "and no object in the map fits the instruction."
         )
+        suggestion = "Ask the user where it is now."
+        try:
+            view = self._view()
+        except MapUnavailable:
+            view = None
+        seen, coloured = ([], False) if view is None else self._sightings(task, view)
+        if view is not None and seen:
+            what = "in that colour but under another name" if coloured else "under another name"
+            text += (
+                f" New in the map since the task began, {what}: "
+                f"{'; '.join(f'{view.describe(o.id)} ({o.id})' for o in seen)}. The detector may have "
+                "named it so."
+            )
+            suggestion = "Ask the user where it is now, or whether it is one of those."
         explanation = Explanation(
             reason="not_found",
             text=text,
-            suggestion="Ask the user where it is now.",
+            suggestion=suggestion,
             hint="give_up",
-            objects=[],
+            objects=[o.id for o in seen],
             stamp_ns=self._clock(),
         )
         self.book.add_explanation(task.id, explanation)
         self._end(task, f"{task.instruction!r}: not found. {text}")
+
+    def _sightings(self, task: TaskRecord, view: MapView, limit: int = 3) -> tuple[list[MapObject], bool]:
+        """After a search found nothing: objects the map first saw during the task, of another object class
+        than the instruction's, in its colour (or a similar one, SIMILAR_COLOURS): the target seen and
+        named as something else. The model's mistakes follow shape and keep the colour: in bench/e2e.py's
+        failed searches a yellow plate stood where the orange book or the yellow banana had been put, a grey
+        mug where the white cup was. The exact colour first, then the newest; at most ``limit``; and
+        whether the instruction named a colour they were matched on."""
+        since = self._started_map_ns.get(task.id)
+        refs = [ref for ref in (referents(task.instruction, view) or [[]])[0] if ref.label is not None]
+        if since is None or not refs:
+            return [], False
+        labels = {ref.label for ref in refs}
+        exact = {ref.colour for ref in refs if ref.colour is not None}
+        similar = set().union(*(SIMILAR_COLOURS.get(c, frozenset()) for c in exact)) - exact
+        found = [
+            o
+            for o in view.objects.values()
+            if not is_furniture(o)
+            and o.label not in labels
+            and o.first_seen_ns >= since
+            and (not exact or o.attributes.get("colour") in exact | similar)
+        ]
+        found.sort(key=lambda o: (o.attributes.get("colour") not in exact, -o.first_seen_ns, o.id))
+        return found[:limit], bool(exact)
 
     # ----------------------------------------------------------------------- helpers
     def _view(self) -> MapView:
