@@ -816,14 +816,14 @@ class Executor:
             return [], False
         labels = {ref.label for ref in refs}
         exact = {ref.colour for ref in refs if ref.colour is not None}
-        similar = set().union(*(SIMILAR_COLOURS.get(c, frozenset()) for c in exact)) - exact
+        fits = exact.union(*(SIMILAR_COLOURS.get(c, frozenset()) for c in exact))
         found = [
             o
             for o in view.objects.values()
             if not is_furniture(o)
             and o.label not in labels
             and o.first_seen_ns >= since
-            and (not exact or o.attributes.get("colour") in exact | similar)
+            and (not exact or o.attributes.get("colour") in fits)
         ]
         found.sort(key=lambda o: (o.attributes.get("colour") not in exact, -o.first_seen_ns, o.id))
         return found[:limit], bool(exact)

@@ -476,23 +476,23 @@ def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict)
 
 
 def test_a_failed_search_names_new_objects_of_the_colour_under_another_name(world: dict) -> None:  # type: ignore[type-arg]
-    # while it searches, the map gains a blue mug and a red plate (new), next to the blue cup and blue book it
-    # knew before: the failure names the blue mug alone, the detector's likely name for the blue bottle
+    # a blue mug and a red plate first seen after the task began (their first_seen_ns is later than the map's
+    # stamp when it starts), beside the blue cup and blue book the map knew before: the failure names the blue
+    # mug alone, the detector's likely name for the blue bottle
+    snap = world["maps"].get()
+    cup = next(o for o in snap.objects if o.id == "cup-2")
+    later = snap.stamp_ns + 1_000_000_000
+    new = [
+        msgspec.structs.replace(cup, id=oid, label=label, attributes={"colour": colour}, first_seen_ns=later)
+        for oid, label, colour in (("mug-9", "mug", "blue"), ("plate-9", "plate", "red"))
+    ]
+    world["maps"].set(msgspec.structs.replace(snap, revision=snap.revision + 1, objects=[*snap.objects, *new]))
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
     planner = Planner(world["router"], world["maps"].url, world["db"])
     planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=2)
     events = world["robot_bus"].publisher(MAP_EVENTS)
     try:
         task_id = lose_the_bottle_during_the_first_goto(planner, robot, world, events)
-        snap = world["maps"].get()
-        cup = next(o for o in snap.objects if o.id == "cup-2")
-        later = snap.stamp_ns + 1_000_000_000
-        new = [
-            msgspec.structs.replace(cup, id=oid, label=label, attributes={"colour": colour}, first_seen_ns=later)
-            for oid, label, colour in (("mug-9", "mug", "blue"), ("plate-9", "plate", "red"))
-        ]
-        world["maps"].set(msgspec.structs.replace(snap, revision=snap.revision + 1, objects=[*snap.objects, *new]))
-        robot.release()
         task = planner.wait(task_id, ended)
         assert task.state == "failed", task
         why = task.explanations[-1]
