@@ -22,7 +22,9 @@ Each episode resets the simulator (``op=reset``, the episode's seed: the world a
 robot at its start; the map is *not* reset and has to adapt), posts "bring me the <colour> <label>
 from the <room>" and, as soon as the task's first step is active, moves the target to a random
 support of another piece of furniture (``op=move`` with x, y, z drawn by the simulator's own
-placement rule, restricted to other furniture). The episode's seed fixes where it goes, so every
+placement rule, restricted to other furniture and to spots the robot can reach: ``Reach``; 2-6 % of
+the shipped worlds' support area is not, mostly the far edges of beds, desks and sofas against a
+wall). The episode's seed fixes where it goes, so every
 arm sees the same episodes. An episode ends when the task does (succeeded / failed / cancelled /
 needs_clarification) or after ``--episode-timeout`` s (then it is cancelled: ``timeout``); a target
 not in that arm's map is searched for from the start (a 422, a failure with its reason, only when the
@@ -83,13 +85,14 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import httpx
 import numpy as np
 
@@ -97,7 +100,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from services.demo import SERVICES, Robot, viewpoints  # noqa: E402
+from services.planner.skill_planner import Geometry  # noqa: E402
 from services.robotsim.bridge import SIM_CONTROL  # noqa: E402
+from services.robotsim.navigation import OccupancyGrid  # noqa: E402
+from services.robotsim.settings import RobotSettings  # noqa: E402
 from services.robotsim.shapes import object_centre_height, object_extent  # noqa: E402
 from services.supervisor import Supervisor, free_port, wait_for_port  # noqa: E402
 from shared.bus import Bus, BusError  # noqa: E402
@@ -298,12 +304,42 @@ def furniture_under(world: World, obj: TruthObject) -> str | None:
     return None
 
 
+class Reach:
+    """Where the robot can act: a spot is reachable when a floor cell within the planner's reach of it
+    keeps the planner's clearance and is connected to the robot's start through cells the simulated
+    robot can drive (its own occupancy grid)."""
+
+    def __init__(self, world: World) -> None:
+        self.grid = OccupancyGrid(world, RobotSettings().radius_m)
+        self.reach_m = Geometry().reach_m
+        _, components = cv2.connectedComponents(self.grid.free.astype(np.uint8))
+        start = self.grid.cell(world.robot.pose[:2])
+        self.stand = (components == components[start[1], start[0]]) & (self.grid.clearance_m >= Geometry().clearance_m)
+
+    def reachable(self, xy: Sequence[float] | np.ndarray) -> bool:
+        rows, cols = np.nonzero(self.stand)
+        x = self.grid.origin[0] + (cols + 0.5) * self.grid.resolution_m
+        y = self.grid.origin[1] + (rows + 0.5) * self.grid.resolution_m
+        return bool(np.any(np.hypot(x - xy[0], y - xy[1]) <= self.reach_m))
+
+
+_REACH: dict[str, Reach] = {}
+
+
+def reach_of(world: World) -> Reach:
+    if world.name not in _REACH:
+        _REACH[world.name] = Reach(world)
+    return _REACH[world.name]
+
+
 def destination(world: World, truth: GroundTruth, obj: TruthObject, rng: np.random.Generator) -> list[float] | None:
     """A random free spot (base centre, map frame) on a support of other furniture than the object's own.
 
     The same rule as the simulator's random placement (a support drawn at random, a point on it clear of
     the edge by half the object, 12 cm from other objects), restricted to other furniture so the move is
-    a real one. None when no spot is found in 50 draws."""
+    a real one, and to spots the robot can reach (:class:`Reach`; in session 10's run one target of 30 was
+    put in a 0.45 m gap between the office's kitchenette counter and table, which the planner rightly gave
+    up on). None when no spot is found in 50 draws."""
     own = furniture_under(world, obj)
     supports = [s for s in world.supports() if s.furniture != own]
     ex, ey, _ = object_extent(obj.label)
@@ -316,7 +352,7 @@ def destination(world: World, truth: GroundTruth, obj: TruthObject, rng: np.rand
             continue
         xy = sup.to_map(rng.uniform([-hu, -hv], [hu, hv]))
         crowded = any(abs(b[2] - sup.centre[2]) < 0.02 and math.hypot(b[0] - xy[0], b[1] - xy[1]) < 0.12 for b in bases)
-        if not crowded:
+        if not crowded and reach_of(world).reachable(xy):
             return [float(xy[0]), float(xy[1]), float(sup.centre[2])]
     return None
 
