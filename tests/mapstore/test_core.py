@@ -146,6 +146,25 @@ def test_an_object_moved_across_the_table_keeps_its_id(rooms: list[Room], seed: 
     assert [o.label for o in sc.core.snapshot().objects].count("bottle") == 1
 
 
+def test_what_the_model_said_of_a_moved_object_ends_with_the_move(rooms: list[Room], seed: int) -> None:
+    """The model's "bottle next to cup" is about the bottle's old place. After the move the cup goes
+    undetected, so no frame sees the pair to wear that evidence down: the move itself must end it."""
+    sc = make(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP], relations=[("bottle", "next to", "cup", 0.9)])
+    near = ("bottle-1", "next to", "cup-1")
+    assert near in {(r.subject, r.predicate, r.object) for r in sc.core.snapshot().relations}
+    moved = replace(BOTTLE, centre=(2.55, 1.65, 0.9))  # 0.96 m from the cup, still on the table
+    for _ in range(4):
+        sc.frame([TABLE, moved])
+    assert any(e.kind == "object_moved" and e.payload.id == "bottle-1" for e in sc.events)  # type: ignore[union-attr]
+    snap = sc.core.snapshot()
+    assert [(o.id, o.state) for o in snap.objects if o.label == "cup"] == [("cup-1", "present")]
+    relations = {(r.subject, r.predicate, r.object) for r in snap.relations}
+    assert near not in relations
+    assert ("bottle-1", "on", "table-1") in relations  # geometry still holds where it is now
+
+
 def test_a_small_move_re_initialises_the_filter(rooms: list[Room], seed: int) -> None:
     sc = make(rooms, seed)
     for _ in range(6):
