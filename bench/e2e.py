@@ -314,13 +314,13 @@ class Reach:
         self.reach_m = Geometry().reach_m
         _, components = cv2.connectedComponents(self.grid.free.astype(np.uint8))
         start = self.grid.cell(world.robot.pose[:2])
-        self.stand = (components == components[start[1], start[0]]) & (self.grid.clearance_m >= Geometry().clearance_m)
+        stand = (components == components[start[1], start[0]]) & (self.grid.clearance_m >= Geometry().clearance_m)
+        rows, cols = np.nonzero(stand)
+        self.x = self.grid.origin[0] + (cols + 0.5) * self.grid.resolution_m  # centres of the cells it can stand on
+        self.y = self.grid.origin[1] + (rows + 0.5) * self.grid.resolution_m
 
     def reachable(self, xy: Sequence[float] | np.ndarray) -> bool:
-        rows, cols = np.nonzero(self.stand)
-        x = self.grid.origin[0] + (cols + 0.5) * self.grid.resolution_m
-        y = self.grid.origin[1] + (rows + 0.5) * self.grid.resolution_m
-        return bool(np.any(np.hypot(x - xy[0], y - xy[1]) <= self.reach_m))
+        return bool(np.any(np.hypot(self.x - xy[0], self.y - xy[1]) <= self.reach_m))
 
 
 _REACH: dict[str, Reach] = {}

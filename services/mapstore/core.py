@@ -934,7 +934,9 @@ class MapCore:
         """``old`` (missing, same label) moved to where ``new`` is: ``old`` keeps its id and takes ``new``'s filter."""
         events: list[MapEvent] = []
         if old.id is not None:
-            self._evidence.forget(old.id)  # what the model said of it held at its old place
+            # what the model said of it held at its old place, and the other end may stay out of sight (a
+            # short move the filter follows in view keeps its evidence: the frames that see it weigh it)
+            self._evidence.forget(old.id)
         if new.id is not None and new.published is not None:
             events += self._emit("object_removed", new.published, now)
             self._evidence.rename(new.id, old.id or new.id)
@@ -1044,8 +1046,6 @@ class MapCore:
                 ratio = np.maximum(np.asarray(obj.std), 1e-4) / np.maximum(np.asarray(pub.std), 1e-4)
                 if moved >= s.move_event_min_m and t.state != "held":
                     kind, from_position, from_room = "object_moved", list(pub.position), pub.room
-                    if t.id is not None:
-                        self._evidence.forget(t.id)  # relations the model reported at its old place
                 elif (
                     moved >= s.publish_min_move_m
                     or obj.state != pub.state
