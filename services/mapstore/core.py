@@ -435,6 +435,8 @@ class MapCore:
                 continue
             if a.key not in self._tracks or b.key not in self._tracks:
                 continue  # merged into another object this frame
+            if a.state == "held" or b.state == "held":
+                continue  # in the gripper it stands on nothing (geometry leaves it out too)
             key = (a.id, r.predicate, b.id)
             reported[key] = max(reported.get(key, 0.0), r.score)
         seen_ids = {t.id for t in entity_track.values() if t.id is not None and t.key in self._tracks}
@@ -537,6 +539,7 @@ class MapCore:
                         pick.held_from = list(pick.published.position)
                         pick.held_from_room = pick.published.room
                     pick.state = "held"
+                    self._left_its_place(pick)
                     self._move_slot(pick, gripper)
                     pick.last_seen_ns = now
                     events += self._publish(pick, now, kind="object_updated")
@@ -933,10 +936,7 @@ class MapCore:
     def _take_over(self, old: _Track, new: _Track, now: int) -> list[MapEvent]:
         """``old`` (missing, same label) moved to where ``new`` is: ``old`` keeps its id and takes ``new``'s filter."""
         events: list[MapEvent] = []
-        if old.id is not None:
-            # what the model said of it held at its old place, and the other end may stay out of sight (a
-            # short move the filter follows in view keeps its evidence: the frames that see it weigh it)
-            self._evidence.forget(old.id)
+        self._left_its_place(old)
         if new.id is not None and new.published is not None:
             events += self._emit("object_removed", new.published, now)
             self._evidence.rename(new.id, old.id or new.id)
@@ -989,6 +989,13 @@ class MapCore:
             return []
         new = min(cands, key=lambda t: float(np.linalg.norm(self._bank.mean[t.slot] - here)))
         return self._take_over(old, new, now)
+
+    def _left_its_place(self, t: _Track) -> None:
+        """``t`` was picked up, or found again elsewhere: what the model said of it held at its old place,
+        and the other end of a relation may never be seen with it again to wear that evidence down. (A
+        short move the filter follows in view keeps it: the frames that see both ends weigh it.)"""
+        if t.id is not None:
+            self._evidence.forget(t.id)
 
     def _remove(self, t: _Track, now: int) -> list[MapEvent]:
         events: list[MapEvent] = []

@@ -165,6 +165,31 @@ def test_what_the_model_said_of_a_moved_object_ends_with_the_move(rooms: list[Ro
     assert ("bottle-1", "on", "table-1") in relations  # geometry still holds where it is now
 
 
+def test_a_carried_object_takes_no_relation_of_its_old_place_along(rooms: list[Room], seed: int) -> None:
+    """Picked up next to the cup, reported "on the table" while in the gripper above it, put down in the
+    hall: the bottle is then in the hall and nothing else (no frame there sees the cup or the table)."""
+    sc = make(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP], relations=[("bottle", "next to", "cup", 0.9)])
+
+    def relations() -> set[tuple[str, str, str]]:
+        return {(r.subject, r.predicate, r.object) for r in sc.core.snapshot().relations if r.subject == "bottle-1"}
+
+    assert ("bottle-1", "next to", "cup-1") in relations()
+    offset = np.asarray(CoreSettings().gripper_offset_base_m)
+    base = (BOTTLE.centre[0] - offset[0], BOTTLE.centre[1])
+    sc.state(base, 0.0, "bottle")
+    in_hand = replace(BOTTLE, centre=(BOTTLE.centre[0], BOTTLE.centre[1], offset[2]))
+    for _ in range(6):
+        sc.frame([TABLE, CUP, in_hand], relations=[("bottle", "on", "table", 0.9)])
+    assert sc.obj("bottle").state == "held"
+    assert relations() == {("bottle-1", "in", "kitchen")}
+    for x in np.linspace(base[0], 6.0, 8):
+        sc.state((float(x), 1.0), np.pi / 2, "bottle")
+    sc.state((6.0, 1.0), np.pi / 2, None)
+    assert relations() == {("bottle-1", "in", "hall")}
+
+
 def test_a_small_move_re_initialises_the_filter(rooms: list[Room], seed: int) -> None:
     sc = make(rooms, seed)
     for _ in range(6):
