@@ -76,6 +76,7 @@ colour under another name).
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import math
@@ -310,26 +311,23 @@ class Reach:
     robot can drive (its own occupancy grid)."""
 
     def __init__(self, world: World) -> None:
-        self.grid = OccupancyGrid(world, RobotSettings().radius_m)
-        self.reach_m = Geometry().reach_m
-        _, components = cv2.connectedComponents(self.grid.free.astype(np.uint8))
-        start = self.grid.cell(world.robot.pose[:2])
-        stand = (components == components[start[1], start[0]]) & (self.grid.clearance_m >= Geometry().clearance_m)
+        grid = OccupancyGrid(world, RobotSettings().radius_m)
+        planner = Geometry()
+        self.reach_m = planner.reach_m
+        _, components = cv2.connectedComponents(grid.free.astype(np.uint8))
+        start = grid.cell(world.robot.pose[:2])
+        stand = (components == components[start[1], start[0]]) & (grid.clearance_m >= planner.clearance_m)
         rows, cols = np.nonzero(stand)
-        self.x = self.grid.origin[0] + (cols + 0.5) * self.grid.resolution_m  # centres of the cells it can stand on
-        self.y = self.grid.origin[1] + (rows + 0.5) * self.grid.resolution_m
+        self.x = grid.origin[0] + (cols + 0.5) * grid.resolution_m  # centres of the cells it can stand on
+        self.y = grid.origin[1] + (rows + 0.5) * grid.resolution_m
 
     def reachable(self, xy: Sequence[float] | np.ndarray) -> bool:
         return bool(np.any(np.hypot(self.x - xy[0], self.y - xy[1]) <= self.reach_m))
 
 
-_REACH: dict[str, Reach] = {}
-
-
-def reach_of(world: World) -> Reach:
-    if world.name not in _REACH:
-        _REACH[world.name] = Reach(world)
-    return _REACH[world.name]
+@functools.cache
+def reach_of(world_name: str) -> Reach:
+    return Reach(load_world(world_name))
 
 
 def destination(world: World, truth: GroundTruth, obj: TruthObject, rng: np.random.Generator) -> list[float] | None:
@@ -337,9 +335,9 @@ def destination(world: World, truth: GroundTruth, obj: TruthObject, rng: np.rand
 
     The same rule as the simulator's random placement (a support drawn at random, a point on it clear of
     the edge by half the object, 12 cm from other objects), restricted to other furniture so the move is
-    a real one, and to spots the robot can reach (:class:`Reach`; in session 10's run one target of 30 was
-    put in a 0.45 m gap between the office's kitchenette counter and table, which the planner rightly gave
-    up on). None when no spot is found in 50 draws."""
+    a real one, and to spots the robot can reach (:class:`Reach`: a target in the 0.45 m gap between the
+    office's kitchenette counter and table is one no planner can fetch). None when no spot is found in 50
+    draws."""
     own = furniture_under(world, obj)
     supports = [s for s in world.supports() if s.furniture != own]
     ex, ey, _ = object_extent(obj.label)
@@ -352,7 +350,7 @@ def destination(world: World, truth: GroundTruth, obj: TruthObject, rng: np.rand
             continue
         xy = sup.to_map(rng.uniform([-hu, -hv], [hu, hv]))
         crowded = any(abs(b[2] - sup.centre[2]) < 0.02 and math.hypot(b[0] - xy[0], b[1] - xy[1]) < 0.12 for b in bases)
-        if not crowded and reach_of(world).reachable(xy):
+        if not crowded and reach_of(world.name).reachable(xy):
             return [float(xy[0]), float(xy[1]), float(sup.centre[2])]
     return None
 
