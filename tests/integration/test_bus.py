@@ -44,7 +44,7 @@ def test_two_processes_exchange_every_message_type(router: str) -> None:
         assert sub.stdout is not None
         assert sub.stdout.readline().strip() == "READY"
         pub = run_client("pub", router)
-        pub_out, pub_err = pub.communicate(timeout=60)
+        pub_out, pub_err = pub.communicate(timeout=120)
         assert pub.returncode == 0, pub_err
         assert f"REVISION {map_snapshot().revision}" in pub_out
         sub_out, sub_err = sub.communicate(timeout=30)
@@ -78,18 +78,19 @@ def test_malformed_samples_are_counted_and_dropped(router: str, topic: object) -
     with Bus.open(client_settings(router)) as rx, Bus.open(client_settings(router)) as tx:
         box = rx.inbox(topic)  # type: ignore[arg-type]
         key = rx.key(topic)  # type: ignore[arg-type]
-        time.sleep(0.2)  # let the subscription reach the router (declarations are asynchronous)
-        tx.session.put(key, b"\xc1 not msgpack")
+        # Congestion BLOCK on every put: the test is about what the receiver counts, so nothing may be lost on
+        # the way (the topic's own DROP lost a camera frame on a loaded machine). A publisher declared a moment
+        # ago drops what it puts until it knows of the subscriber, so wait for the match first.
+        publisher = tx.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        assert wait_until(lambda: publisher.matching_status.matching, 10)
+        publisher.put(b"\xc1 not msgpack")
         other = ActionGoal(goal_id="g", action="navigate") if not isinstance(valid, ActionGoal) else map_snapshot()
-        tx.session.put(key, codec_for(type(other)).encode(other), encoding=zenoh.Encoding(type(other).encoding()))
-        publisher = tx.publisher(topic)  # type: ignore[arg-type]
-        # a publisher declared a moment ago drops what it puts until it knows of the subscriber (after a
-        # busy test it took longer than the sleep above, and the valid sample was lost)
-        assert publisher.wait_matched(10)
-        publisher.put(valid)
+        publisher.put(codec_for(type(other)).encode(other), encoding=zenoh.Encoding(type(other).encoding()))
+        codec = codec_for(type(valid))
+        publisher.put(codec.encode(valid), encoding=zenoh.Encoding(codec.encoding))
         got = box.get(timeout=10)
         assert got == valid
-        # Samples of different priorities may overtake each other: wait for the bad ones too.
+        # The samples come through the bus's threads: wait for the bad ones to be counted too.
         name = topic.suffix  # type: ignore[attr-defined]
         assert wait_until(lambda: rx.metrics.snapshot()["received"].get(name) == 3, 10)
         assert box.get(timeout=0.5) is None
