@@ -14,7 +14,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import msgspec
 
@@ -61,6 +61,9 @@ class ExecutorConfig:
     look_frames: int = 3  # ... which ends once this many Detections arrived after the look (0: wait the full time)
     history_len: int = 2000  # map events kept for the explainer
     search_places: int = 60  # looks a search for a lost target makes at most (0: never search)
+    # searches a task makes at most: a later one looks where the earlier ones did not, and again where the
+    # target was last believed (a search that ended on a candidate the grasp then found absent)
+    max_searches: int = 2
     # after each look of a search, a second view with the head turned this much (left, down; 0, 0: none)
     glance_deg: tuple[float, float] = (8.0, 6.0)
     camera_height_m: float = 1.4  # the robot's camera above the floor (the glance's tilt is about it)
@@ -550,7 +553,8 @@ class Executor:
         lost = failure.reason in LOST_REASONS
         # A search may still find the lost target itself: until it has looked everywhere, an object of only
         # a similar colour does not stand in for it (PlanRequest.similar_colours).
-        searchable = lost and not task.search_plans and self.config.search_places > 0
+        places = self._places_left(task, failure, full) if lost else []
+        searchable = bool(places)
         request = PlanRequest(
             instruction=task.instruction,
             view=view,
@@ -567,9 +571,8 @@ class Executor:
         )
         outcome = self.planner.plan(request)
         if outcome.status == "failed" and searchable:
-            if self._start_search(task, failure, full):
-                return True
-            outcome = self.planner.plan(replace(request, similar_colours=True))  # nowhere to look
+            self._start_search(task, failure, full, places)
+            return True
         if outcome.status == "ok" and outcome.plan is not None:
             self.book.add_plan(task_id, outcome.plan.steps)
             self.book.transition(task_id, "running", f"plan {task.plans + 1} after {failure.reason}")
@@ -696,22 +699,37 @@ class Executor:
         return self._fail_step(task, step, Failure("interrupted", why, step.to_step(), goal, self._clock()))
 
     # ------------------------------------------------------------------------- search
-    def _start_search(self, task: TaskRecord, failure: Failure, view: MapView) -> bool:
-        """The target is gone and nothing in the map fits the instruction: look at the places it may be,
-        its last room first (services/planner/search.py). False when there is nowhere to look."""
+    def _lost(self, task: TaskRecord, failure: Failure, view: MapView) -> MapObject | None:
+        """The object the failed step lost, as the map has it now or as its last event had it."""
         lost_id = failure.step.target if failure.step is not None else _tracked(task)
         last_known = (e.payload for e in reversed(self.history()) if isinstance(e.payload, MapObject))
-        lost = view.objects.get(lost_id or "") or next((o for o in last_known if o.id == lost_id), None)
+        return view.objects.get(lost_id or "") or next((o for o in last_known if o.id == lost_id), None)
+
+    def _places_left(self, task: TaskRecord, failure: Failure, view: MapView) -> list[MapObject]:
+        """Where a search for the lost target would look now, its last room first (services/planner/search.py):
+        none once the task has made ``max_searches``. A later search leaves out the places an earlier one
+        looked at, except the one nearest where the target was last believed: an earlier search ended there
+        on a sighting that the approach or the grasp then lost."""
+        if len(task.search_plans) >= self.config.max_searches:
+            return []
+        lost = self._lost(task, failure, view)
         xy = (lost.position[0], lost.position[1]) if lost is not None else None
-        room = lost.room if lost is not None else None
-        places = self._search_places(view, xy, room)
-        if not places:
-            return False
+        places = self._search_places(view, xy, lost.room if lost is not None else None)
+        looked = set(_looked(task))
+        if not looked:
+            return places
+        seen = [p for p in places if p.id in looked]
+        again = min(seen, key=lambda p: math.dist(p.position, lost.position)).id if seen and lost else None
+        return [p for p in places if p.id not in looked or p.id == again]
+
+    def _start_search(self, task: TaskRecord, failure: Failure, view: MapView, places: list[MapObject]) -> None:
+        """The target is gone and nothing in the map fits the instruction: look at ``places`` in order."""
+        lost = self._lost(task, failure, view)
         what = view.name(lost) if lost is not None else "target"
+        again = " again" if task.search_plans else ""
         self.book.add_plan(task.id, search_steps(places), search=True)
         where = ", ".join(view.place_phrase(p.position, view.room_of(p)) for p in places)
-        self.book.transition(task.id, "running", f"plan {task.plans + 1}: searching for the {what} at {where}")
-        return True
+        self.book.transition(task.id, "running", f"plan {task.plans + 1}: searching{again} for the {what} at {where}")
 
     def search_plan(self, view: MapView, ref: Referent) -> list[Step] | None:
         """For a new task whose object no object of ``view`` fits: a search of the places it may be, the room
@@ -772,7 +790,7 @@ class Executor:
         self.book.update(task_id, skip)
 
     def _search_failed(self, task: TaskRecord) -> None:
-        looked = [s.target for s in task.current_steps() if s.skill == "LOOK_AT" and s.status == "succeeded"]
+        looked = _looked(task)
         when = "it was not in the map when the task was given" if task.plans == 1 else "after it left the map"
         text = (
             f"Looked for it at {len(looked)} places ({', '.join(looked)}) {when}, "
@@ -885,6 +903,12 @@ class Executor:
 def _tracked(task: TaskRecord) -> str | None:
     """The object the task acts on: the target of its latest PICK step."""
     return next((s.target for s in reversed(task.steps) if s.skill == "PICK"), None)
+
+
+def _looked(task: TaskRecord) -> list[str]:
+    """The places the task's searches have looked at, in order, each once."""
+    steps = [s for s in task.steps if s.plan in task.search_plans and s.skill == "LOOK_AT" and s.status == "succeeded"]
+    return list(dict.fromkeys(s.target for s in steps))
 
 
 def _with_object(view: MapView, obj: MapObject) -> MapView:

@@ -7,7 +7,8 @@ furniture when the planner has one, else the map's). The room the object was las
 comes first; from there the tour goes to the nearest place not yet visited, finishing a room before
 it leaves it. After every LOOK_AT the executor tries to plan the instruction again; the search ends
 as soon as the map holds a matching object, or when every place has been looked at (the task then
-fails and says where it looked).
+fails and says where it looked). When the object it ended on is lost again, the executor may search once
+more, leaving out the places already looked at (services/planner/executor.py, ``max_searches``).
 """
 
 from __future__ import annotations

@@ -381,6 +381,53 @@ def test_a_search_takes_an_object_of_only_a_similar_colour_once_every_place_is_s
         robot.close()
 
 
+def test_a_search_that_ended_on_a_bottle_the_grasp_found_absent_searches_again_where_it_had_not_looked(
+    world: dict,  # type: ignore[type-arg]
+) -> None:
+    # the search's first look is followed by a new blue bottle on the bedroom desk; the search plans on it, but
+    # the grasp twice finds nothing there. A second search looks at the places the first had not (and again at
+    # the looked one nearest that bottle), and the real one turns up on the living-room shelf
+    robot = ScriptedRobot(world["robot_bus"], hold={"navigate"}, fail={"pick": ["no_object_at_target"] * 2})
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    events = world["robot_bus"].publisher(MAP_EVENTS)
+
+    def appear(obj: MapObject, oid: str, position: list[float], room: str) -> None:
+        now = world["maps"].get()
+        new = msgspec.structs.replace(obj, id=oid, position=position, room=room, first_seen_ns=now.stamp_ns)
+        world["maps"].set(msgspec.structs.replace(now, revision=now.revision + 1, objects=[*now.objects, new]))
+
+    try:
+        task_id = planner.submit("bring me the blue bottle from the kitchen")
+        robot.wait_goals(1)
+        bottle = take_away(world, events, "bottle-1")
+        robot.release()
+        task = planner.wait(task_id, lambda t: len(looks(robot.goals)) >= 1 or t.state in TERMINAL)
+        appear(bottle, "bottle-8", [3.4, 7.3, 0.88], "bedroom")
+        task = planner.wait(task_id, lambda t: len(t.search_plans) == 2 or t.state in TERMINAL)
+        assert len(task.search_plans) == 2, task  # before, one search per task: it failed here
+        first, second = task.search_plans
+        seen = len(looks(robot.goals))
+        planner.wait(task_id, lambda t: len(looks(robot.goals)) > seen or t.state in TERMINAL)
+        appear(bottle, "bottle-9", [8.7, 2.4, 1.12], "living")
+        task = planner.wait(task_id, ended, timeout_s=40)
+        assert task.state == "succeeded", task
+        picks = [s.target for s in task.steps if s.skill == "PICK"]
+        assert picks[-3:] == ["bottle-8", "bottle-8", "bottle-9"], task.steps
+        looked = {
+            plan: [s.target for s in task.steps if s.plan == plan and s.skill == "LOOK_AT" and s.status == "succeeded"]
+            for plan in (first, second)
+        }
+        assert looked[first] and looked[second], task.steps
+        again = set(looked[first]) & set(looked[second])
+        assert len(again) <= 1, looked  # only the place nearest where the lost bottle was believed
+        planned = [s.target for s in task.steps if s.plan == second and s.skill == "LOOK_AT"]
+        assert planned[0] == "desk-1", planned  # the bottle's last room first
+        assert any("searching again for the blue bottle" in e.message for e in planner.book.events(task_id))
+    finally:
+        planner.close()
+        robot.close()
+
+
 def test_an_empty_grasp_after_a_look_plans_without_the_object_until_the_map_sees_it_again(world: dict) -> None:  # type: ignore[type-arg]
     # the map keeps the bottle on the counter (a slow map); the robot's grasp twice finds nothing there
     robot = ScriptedRobot(world["robot_bus"], fail={"pick": ["no_object_at_target", "no_object_at_target"]})
