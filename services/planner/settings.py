@@ -68,3 +68,4 @@ class PlannerSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, k
         msgspec.field(default_factory=lambda: [8.0, 6.0])
     )  # [0, 0]: one view per look
     search_places: Annotated[int, Meta(ge=0, le=100)] = 60  # looks a search for a lost target makes at most (0: none)
+    max_searches: Annotated[int, Meta(ge=1, le=5)] = 2  # searches a task makes at most (docs/PLANNER.md)
