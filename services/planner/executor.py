@@ -553,7 +553,8 @@ class Executor:
         lost = failure.reason in LOST_REASONS
         # A search may still find the lost target itself: until it has looked everywhere, an object of only
         # a similar colour does not stand in for it (PlanRequest.similar_colours).
-        places = self._places_left(task, failure, full) if lost else []
+        gone = self._lost(task, failure, full) if lost else None
+        places = self._places_left(task, gone, full) if lost else []
         searchable = bool(places)
         request = PlanRequest(
             instruction=task.instruction,
@@ -571,7 +572,7 @@ class Executor:
         )
         outcome = self.planner.plan(request)
         if outcome.status == "failed" and searchable:
-            self._start_search(task, failure, full, places)
+            self._start_search(task, gone, full, places)
             return True
         if outcome.status == "ok" and outcome.plan is not None:
             self.book.add_plan(task_id, outcome.plan.steps)
@@ -705,14 +706,13 @@ class Executor:
         last_known = (e.payload for e in reversed(self.history()) if isinstance(e.payload, MapObject))
         return view.objects.get(lost_id or "") or next((o for o in last_known if o.id == lost_id), None)
 
-    def _places_left(self, task: TaskRecord, failure: Failure, view: MapView) -> list[MapObject]:
+    def _places_left(self, task: TaskRecord, lost: MapObject | None, view: MapView) -> list[MapObject]:
         """Where a search for the lost target would look now, its last room first (services/planner/search.py):
         none once the task has made ``max_searches``. A later search leaves out the places an earlier one
         looked at, except the one nearest where the target was last believed: an earlier search ended there
         on a sighting that the approach or the grasp then lost."""
         if len(task.search_plans) >= self.config.max_searches:
             return []
-        lost = self._lost(task, failure, view)
         xy = (lost.position[0], lost.position[1]) if lost is not None else None
         places = self._search_places(view, xy, lost.room if lost is not None else None)
         looked = set(_looked(task))
@@ -722,9 +722,8 @@ class Executor:
         again = min(seen, key=lambda p: math.dist(p.position, lost.position)).id if seen and lost else None
         return [p for p in places if p.id not in looked or p.id == again]
 
-    def _start_search(self, task: TaskRecord, failure: Failure, view: MapView, places: list[MapObject]) -> None:
-        """The target is gone and nothing in the map fits the instruction: look at ``places`` in order."""
-        lost = self._lost(task, failure, view)
+    def _start_search(self, task: TaskRecord, lost: MapObject | None, view: MapView, places: list[MapObject]) -> None:
+        """``lost`` is gone and nothing in the map fits the instruction: look at ``places`` in order."""
         what = view.name(lost) if lost is not None else "target"
         again = " again" if task.search_plans else ""
         self.book.add_plan(task.id, search_steps(places), search=True)

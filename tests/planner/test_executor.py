@@ -384,7 +384,7 @@ def test_a_search_takes_an_object_of_only_a_similar_colour_once_every_place_is_s
 def test_a_search_that_ended_on_a_bottle_the_grasp_found_absent_searches_again_where_it_had_not_looked(
     world: dict,  # type: ignore[type-arg]
 ) -> None:
-    # the search's first look is followed by a new blue bottle on the bedroom desk; the search plans on it, but
+    # the search's second look is followed by a new blue bottle on the bedroom desk; the search plans on it, but
     # the grasp twice finds nothing there. A second search looks at the places the first had not (and again at
     # the looked one nearest that bottle), and the real one turns up on the living-room shelf
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate"}, fail={"pick": ["no_object_at_target"] * 2})
@@ -401,7 +401,7 @@ def test_a_search_that_ended_on_a_bottle_the_grasp_found_absent_searches_again_w
         robot.wait_goals(1)
         bottle = take_away(world, events, "bottle-1")
         robot.release()
-        task = planner.wait(task_id, lambda t: len(looks(robot.goals)) >= 1 or t.state in TERMINAL)
+        task = planner.wait(task_id, lambda t: len(looks(robot.goals)) >= 2 or t.state in TERMINAL)
         appear(bottle, "bottle-8", [3.4, 7.3, 0.88], "bedroom")
         task = planner.wait(task_id, lambda t: len(t.search_plans) == 2 or t.state in TERMINAL)
         assert len(task.search_plans) == 2, task  # before, one search per task: it failed here
@@ -417,10 +417,12 @@ def test_a_search_that_ended_on_a_bottle_the_grasp_found_absent_searches_again_w
             plan: [s.target for s in task.steps if s.plan == plan and s.skill == "LOOK_AT" and s.status == "succeeded"]
             for plan in (first, second)
         }
-        assert looked[first] and looked[second], task.steps
-        again = set(looked[first]) & set(looked[second])
-        assert len(again) <= 1, looked  # only the place nearest where the lost bottle was believed
+        assert len(looked[first]) >= 2 and looked[second], task.steps
+        # of the places the first search looked at, the second plans only the one nearest the lost bottle-8
+        where = {o.id: o.position for o in snapshot("apartment").objects}
+        nearest = min(looked[first], key=lambda p: math.dist(where[p], [3.4, 7.3, 0.88]))
         planned = [s.target for s in task.steps if s.plan == second and s.skill == "LOOK_AT"]
+        assert set(planned) & set(looked[first]) == {nearest}, (looked, planned)
         assert planned[0] == "desk-1", planned  # the bottle's last room first
         assert any("searching again for the blue bottle" in e.message for e in planner.book.events(task_id))
     finally:
