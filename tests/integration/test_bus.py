@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from shared.bus import Bus, BusError, codec_for, open_session
+from shared.bus import Bus, BusError, TypedPublisher, codec_for, open_session
 from shared.config import CommonSettings, ZenohSettings
 from shared.messages import ActionGoal, MapSnapshot, Message, RGBDFrame
 from shared.topics import ACTION_GOAL, MAP_QUERY, RGBD, TOPICS
@@ -81,13 +81,16 @@ def test_malformed_samples_are_counted_and_dropped(router: str, topic: object) -
         # Congestion BLOCK on every put: the test is about what the receiver counts, so nothing may be lost on
         # the way (the topic's own DROP lost a camera frame on a loaded machine). A publisher declared a moment
         # ago drops what it puts until it knows of the subscriber, so wait for the match first.
-        publisher = tx.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-        assert wait_until(lambda: publisher.matching_status.matching, 10)
-        publisher.put(b"\xc1 not msgpack")
-        other = ActionGoal(goal_id="g", action="navigate") if not isinstance(valid, ActionGoal) else map_snapshot()
-        publisher.put(codec_for(type(other)).encode(other), encoding=zenoh.Encoding(type(other).encoding()))
         codec = codec_for(type(valid))
-        publisher.put(codec.encode(valid), encoding=zenoh.Encoding(codec.encoding))
+        raw = tx.session.declare_publisher(
+            key, encoding=zenoh.Encoding(codec.encoding), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        publisher = TypedPublisher(raw, codec, key)
+        assert publisher.wait_matched(10)
+        raw.put(b"\xc1 not msgpack")
+        other = ActionGoal(goal_id="g", action="navigate") if not isinstance(valid, ActionGoal) else map_snapshot()
+        raw.put(codec_for(type(other)).encode(other), encoding=zenoh.Encoding(type(other).encoding()))
+        publisher.put(valid)
         got = box.get(timeout=10)
         assert got == valid
         # The samples come through the bus's threads: wait for the bad ones to be counted too.
