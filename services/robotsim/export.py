@@ -1,7 +1,9 @@
 """Panoptic scene-graph dataset export: rendered frames with segments, relations and poses (docs/DATASET.md).
 
 Viewpoints are sampled the way a robot looks at tables and shelves: a camera 1.0 to 1.6 m up,
-0.7 to 2.3 m in front of a support surface, aimed at a point on it. Domain randomisation: light,
+0.7 to 2.3 m in front of a support surface, aimed at a point on it (raised above a surface higher than
+the eye); with ``--robot-views`` a share of them is taken from the simulated robot's own camera height
+instead, never raised, as the robot sees a shelf's top board from below. Domain randomisation: light,
 wall, floor and furniture colours, textures, object positions and colours, clutter (extra objects),
 objects inside bowls and boxes, and void distractor shapes.
 """
@@ -47,6 +49,7 @@ FORMAT = "timesight-psg"
 VERSION = 1
 DEPTH_SCALE = 0.001
 APPEARANCE_EVERY = 8  # frames that share one randomised appearance of a world
+ROBOT_EYE_M = 1.4  # the simulated robot's camera height (SimSettings camera.height_m)
 SUPPORT_WEIGHT = {"table": 3.0, "desk": 3.0, "counter": 3.0, "shelf": 3.0, "cabinet": 1.5, "sofa": 1.0, "bed": 1.0}
 
 
@@ -59,6 +62,7 @@ class ExportOptions:
     seed: int = 0
     noise: bool = True
     randomise: bool = True
+    robot_views: float = 0.0  # share of viewpoints at the robot's camera height (0 keeps older exports' frames)
 
 
 def camera_for(height: int, width: int) -> CameraInfo:
@@ -88,10 +92,13 @@ def look_at(
 class FrameSampler:
     """Random scenes and viewpoints of one world (all randomness from ``rng``)."""
 
-    def __init__(self, world: World, rng: np.random.Generator, randomise: bool = True) -> None:
+    def __init__(
+        self, world: World, rng: np.random.Generator, randomise: bool = True, robot_views: float = 0.0
+    ) -> None:
         self.world = world
         self.rng = rng
         self.randomise = randomise
+        self.robot_views = robot_views
         self.supports = [s for s in world.supports() if s.half[0] > 0.1 and s.half[1] > 0.1]
         if not self.supports:
             raise WorldError(f"world {world.name}: no support surface (table, shelf, ...) for the export to look at")
@@ -187,9 +194,12 @@ class FrameSampler:
     def viewpoint(self, focus: Support | None = None) -> NDArray[np.float64]:
         """T_map_camera looking at ``focus`` (or a random support surface) from in front of it.
 
-        Falls back to other supports, then to a random room view, when no free spot sees it.
+        A share ``robot_views`` of them stands where the robot would: the eye at its camera height,
+        0.7 to 1.6 m away, not raised above a surface higher than the eye. Falls back to other supports,
+        then to a random room view, when no free spot sees it.
         """
         rng = self.rng
+        robot = self.robot_views > 0 and rng.random() < self.robot_views  # no draw at 0: older exports unchanged
         furniture = self.world.furniture_by_id()
         for attempt in range(50):
             s = focus if focus is not None and attempt < 30 else self._random_support()
@@ -202,12 +212,12 @@ class FrameSampler:
                 az = base_dir + rng.uniform(-0.6, 0.6)
             else:
                 az = rng.uniform(-math.pi, math.pi)
-            dist = rng.uniform(0.7, 2.3)
+            dist = rng.uniform(0.7, 1.6) if robot else rng.uniform(0.7, 2.3)
             eye_xy = target[:2] + dist * np.array([math.cos(az), math.sin(az)])
             if not self._free(eye_xy, room):
                 continue
-            eye = np.array([eye_xy[0], eye_xy[1], rng.uniform(1.0, 1.6)])
-            if target[2] > eye[2] - 0.05:
+            eye = np.array([eye_xy[0], eye_xy[1], ROBOT_EYE_M if robot else rng.uniform(1.0, 1.6)])
+            if not robot and target[2] > eye[2] - 0.05:
                 eye[2] = min(target[2] + rng.uniform(0.2, 0.5), 1.8)
             return look_at(eye, target + rng.normal(0, 0.05, 3), float(rng.normal(0, 0.02)))
         # fallback: somewhere free in a random room, looking ahead and down
@@ -321,7 +331,7 @@ class _FrameWriter:
         self.options = options
         self.worlds = [load_world(w) for w in options.worlds]
         self.samplers = [
-            FrameSampler(w, np.random.default_rng([options.seed, k]), options.randomise)
+            FrameSampler(w, np.random.default_rng([options.seed, k]), options.randomise, options.robot_views)
             for k, w in enumerate(self.worlds)
         ]
         self.blocks = [-1] * len(self.samplers)  # the appearance block each sampler is set up for
@@ -421,6 +431,7 @@ def export(
         "frames": options.frames,
         "worlds": [w.name for w in worlds],
         "seed": options.seed,
+        "robot_views": options.robot_views,
     }
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
     log.info("exported %d frames of %s to %s", options.frames, meta["worlds"], out)

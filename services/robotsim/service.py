@@ -48,6 +48,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ex.add_argument("--seed", dest="export_seed", type=int, default=0)
     ex.add_argument("--clean", action="store_true", help="no sensor noise (exact depth, no RGB noise)")
     ex.add_argument("--no-randomise", action="store_true", help="the worlds as written, no domain randomisation")
+    ex.add_argument(
+        "--robot-views",
+        type=float,
+        default=0.0,
+        help="share of viewpoints from the robot's camera height, 0 to 1 (default 0)",
+    )
     ex.add_argument("--workers", type=int, default=1, help="render in this many processes (default 1)")
     ex.add_argument("--resume", action="store_true", help="keep the frames already in --out, write the rest")
 
@@ -88,6 +94,9 @@ def _export(args: argparse.Namespace) -> int:
     if args.frames <= 0:
         logging.getLogger("timesight.sim").error("--frames must be positive")
         return 2
+    if not 0.0 <= args.robot_views <= 1.0:
+        logging.getLogger("timesight.sim").error("--robot-views must be between 0 and 1, got %s", args.robot_views)
+        return 2
     options = ExportOptions(
         worlds=tuple(w.strip() for w in args.export_worlds.split(",") if w.strip()),
         frames=args.frames,
@@ -96,6 +105,7 @@ def _export(args: argparse.Namespace) -> int:
         seed=args.export_seed,
         noise=not args.clean,
         randomise=not args.no_randomise,
+        robot_views=args.robot_views,
     )
     export(args.out, options, Progress(args.frames, "export"), workers=args.workers, resume=args.resume)
     return 0

@@ -120,3 +120,27 @@ def test_workers_and_resume_write_the_same_files(dataset: Path, tmp_path: Path) 
     assert cli_main([*args, "--out", str(tmp_path), "--resume"]) == 0
     assert (tmp_path / "frames" / "000004.rgb.png").read_bytes() == (dataset / "frames" / "000004.rgb.png").read_bytes()
     assert (tmp_path / "frames" / "000001.json").stat().st_mtime_ns == before  # kept, not rewritten
+
+
+def test_robot_views_stand_at_the_robot_camera_height_and_look_up_at_high_boards(tmp_path: Path) -> None:
+    from services.robotsim.export import ROBOT_EYE_M, FrameSampler
+    from services.robotsim.settings import SimSettings
+    from shared.world import load_world
+
+    assert SimSettings().camera.height_m == ROBOT_EYE_M
+    world = load_world("office")
+    shelf = max(world.supports(), key=lambda s: s.centre[2])  # the office shelf's top board, 1.8 m up
+    assert shelf.centre[2] > ROBOT_EYE_M
+    robot = FrameSampler(world, np.random.default_rng(3), robot_views=1.0)
+    raised = FrameSampler(world, np.random.default_rng(3))
+    for _ in range(20):
+        eye = robot.viewpoint(shelf)[:3, 3]
+        assert eye[2] == pytest.approx(ROBOT_EYE_M)  # from below the board, as the robot sees it
+        assert raised.viewpoint(shelf)[2, 3] >= shelf.centre[2]  # the default raises the eye to it (at most 1.8 m)
+
+    args = ["sim", "export", "--world", "office", "--frames", "4", "--size", "60x80", "--seed", "5"]
+    assert cli_main([*args, "--out", str(tmp_path), "--robot-views", "1"]) == 0
+    assert json.loads((tmp_path / "meta.json").read_text())["robot_views"] == 1.0
+    for f in sorted((tmp_path / "frames").glob("*.json")):
+        assert json.loads(f.read_text())["T_map_camera"][11] == pytest.approx(ROBOT_EYE_M)
+    assert cli_main([*args, "--out", str(tmp_path / "bad"), "--robot-views", "1.5"]) == 2
