@@ -64,6 +64,10 @@ class ExecutorConfig:
     # searches a task makes at most: a later one looks where the earlier ones did not, and again where the
     # target was last believed (a search that ended on a candidate the grasp then found absent)
     max_searches: int = 2
+    # sightings a task tries as its target after its searches found nothing: a new object of another class in
+    # the instruction's exact colour, grasped with the target's class (the model misnames steadily, the grasp
+    # tells; 0: never, the task ends not_found naming them)
+    stand_ins: int = 2
     # after each look of a search, a second view with the head turned this much (left, down; 0, 0: none)
     glance_deg: tuple[float, float] = (8.0, 6.0)
     camera_height_m: float = 1.4  # the robot's camera above the floor (the glance's tilt is about it)
@@ -258,7 +262,8 @@ class Executor:
             if not pending and task.searching:
                 if self._plan_if_found(task.id, similar_colours=True):
                     continue  # every place seen; only an object of a similar colour fits: that one
-                self._search_failed(task)
+                if self._search_failed(task):
+                    continue  # trying a sighting as the target
                 return
             if not pending:
                 self.book.transition(task.id, "succeeded", "all steps succeeded")
@@ -285,6 +290,7 @@ class Executor:
         except MapUnavailable as e:
             return self._fail_step(task, step, Failure("map_unavailable", str(e), step.to_step(), None, now))
         self._started_map_ns.setdefault(task.id, view.now_ns)
+        view = _as_stand_in(task, view)
         if task.searching and step.target not in view.objects and step.target in self.landmarks:
             view = _with_object(view, self.landmarks[step.target])
         state = self.robot_state()
@@ -530,6 +536,11 @@ class Executor:
         self.book.add_explanation(task_id, explanation)
         self._remember_failed_pose(task, failure)
         self._remember_absent(task, failure, view)
+        grasped = step is not None and step.skill == "PICK" and failure.reason == "no_object_at_target"
+        if grasped and task.stand_in is not None and step is not None and step.target == task.stand_in:
+            # the grasp found no object of the target's class there: that sighting is not it; the next one
+            task = self.book.update(task_id, _drop_stand_in(f"{task.stand_in} is not the target"))
+            return self._search_failed(task)
         if explanation.hint == "give_up":
             self._end(task, explanation.text)
             return False
@@ -654,7 +665,11 @@ class Executor:
         """The map as this task should plan on it: without the objects a grasp found absent (while the map
         has neither seen nor moved them since), and the mapstore's prompt text only when nothing was left
         out of it."""
-        gone = set()
+        task = self.book.get(task_id)
+        prompt_ok = task is None or task.stand_in not in view.objects  # its text names a stand-in by its own class
+        if task is not None:
+            view = _as_stand_in(task, view)
+        gone: set[str] = set()
         for oid, (position, seen_ns) in self._absent.get(task_id, {}).items():
             obj = view.objects.get(oid)
             if (
@@ -664,7 +679,7 @@ class Executor:
             ):
                 gone.add(oid)
         if not gone:
-            return view, self._prompt()
+            return view, self._prompt() if prompt_ok else None
         return view.without(gone), None
 
     def _end(self, task: TaskRecord, error: str) -> None:
@@ -788,7 +803,9 @@ class Executor:
 
         self.book.update(task_id, skip)
 
-    def _search_failed(self, task: TaskRecord) -> None:
+    def _search_failed(self, task: TaskRecord) -> bool:
+        """The searches found nothing: try the next sighting as the target (True), or end the task
+        ``not_found`` with what was looked at and which sightings may have been it."""
         looked = _looked(task)
         when = "it was not in the map when the task was given" if task.plans == 1 else "after it left the map"
         text = (
@@ -801,6 +818,12 @@ class Executor:
         except MapUnavailable:
             view = None
         seen, coloured = ([], False) if view is None else self._sightings(task, view)
+        if view is not None and coloured and self._try_stand_in(task, view, seen):
+            return True
+        task = self.book.get(task.id) or task
+        if task.stand_ins:
+            text += f" Tried as the target, and not it: {', '.join(task.stand_ins)}."
+            seen = [o for o in seen if o.id not in task.stand_ins]
         if view is not None and seen:
             what = "in that colour but under another name" if coloured else "under another name"
             text += (
@@ -819,6 +842,42 @@ class Executor:
         )
         self.book.add_explanation(task.id, explanation)
         self._end(task, f"{task.instruction!r}: not found. {text}")
+        return False
+
+    def _try_stand_in(self, task: TaskRecord, view: MapView, seen: list[MapObject]) -> bool:
+        """Plan the task on the first untried sighting in the instruction's exact colour, as if the map named
+        it with the target's class (so the grasp asks for that class and tells whether it is the target).
+        At most ``stand_ins`` per task; False when none is left or the plan fails."""
+        refs = [ref for ref in (referents(task.instruction, view) or [[]])[0] if ref.label is not None]
+        exact = {ref.colour for ref in refs if ref.colour is not None}
+        if not refs or len(task.stand_ins) >= self.config.stand_ins:
+            return False
+        label = refs[0].label
+        assert label is not None
+        untried = [o for o in seen if o.attributes.get("colour") in exact and o.id not in task.stand_ins]
+        for obj in untried[: self.config.stand_ins - len(task.stand_ins)]:
+            task = self.book.update(task.id, _take_stand_in(obj.id, label, view.describe(obj.id)))
+            state = self.robot_state()
+            request = PlanRequest(
+                instruction=task.instruction,
+                view=_as_stand_in(task, view),
+                holding=self._holding,
+                robot_xy=None if state is None else (state.T_map_base[3], state.T_map_base[7]),
+                answers=tuple(task.answers),
+                tracked=obj.id,
+                similar_colours=False,
+            )
+            outcome = self.planner.plan(request)
+            if outcome.status == "ok" and outcome.plan is not None and outcome.plan.steps:
+                task = self.book.add_plan(task.id, outcome.plan.steps)
+                message = f"plan {task.plans}: {obj.id} as the {label}"
+                if task.state == "running":
+                    self.book.log(task.id, "log", message)
+                else:
+                    self.book.transition(task.id, "running", message)
+                return True
+            task = self.book.update(task.id, _drop_stand_in(f"no plan with {obj.id}: {outcome.error}"))
+        return False
 
     def _sightings(self, task: TaskRecord, view: MapView, limit: int = 3) -> tuple[list[MapObject], bool]:
         """After a search found nothing: objects the map first saw during the task, of another object class
@@ -902,6 +961,33 @@ class Executor:
 def _tracked(task: TaskRecord) -> str | None:
     """The object the task acts on: the target of its latest PICK step."""
     return next((s.target for s in reversed(task.steps) if s.skill == "PICK"), None)
+
+
+def _as_stand_in(task: TaskRecord, view: MapView) -> MapView:
+    """``view`` with the task's live stand-in (a sighting tried as its target) given the target's class."""
+    if task.stand_in is None or task.stand_in_label is None or task.stand_in not in view.objects:
+        return view
+    return view.relabelled(task.stand_in, task.stand_in_label)
+
+
+def _take_stand_in(object_id: str, label: str, described: str) -> Callable[[TaskRecord], str]:
+    def take(t: TaskRecord) -> str:
+        t.stand_in, t.stand_in_label = object_id, label
+        t.stand_ins.append(object_id)
+        return (
+            f"search: nothing in the map is named so; {described} ({object_id}) appeared since the task began "
+            f"in its colour: trying it as the {label} (the detector may have misnamed it; the grasp will tell)"
+        )
+
+    return take
+
+
+def _drop_stand_in(why: str) -> Callable[[TaskRecord], str]:
+    def drop(t: TaskRecord) -> str:
+        t.stand_in = t.stand_in_label = None
+        return f"search: {why}"
+
+    return drop
 
 
 def _looked(task: TaskRecord) -> list[str]:

@@ -49,6 +49,11 @@ class MapView:
         )
         return MapView(snapshot, self.user_xy, self.now_ns)
 
+    def relabelled(self, object_id: str, label: str) -> MapView:
+        """The same view with object ``object_id`` given class ``label``."""
+        objects = [msgspec.structs.replace(o, label=label) if o.id == object_id else o for o in self.snapshot.objects]
+        return MapView(msgspec.structs.replace(self.snapshot, objects=objects), self.user_xy, self.now_ns)
+
     # ----------------------------------------------------------------------- lookups
     @property
     def revision(self) -> int:

@@ -113,6 +113,7 @@ def build_core(settings: PlannerSettings, map_source: Any, robot: Any) -> Planne
         look_frames=settings.look_frames,
         search_places=settings.search_places,
         max_searches=settings.max_searches,
+        stand_ins=settings.stand_ins,
         map_wait_s=settings.map_wait_s,
         glance_deg=(settings.glance_deg[0], settings.glance_deg[1]),
         camera_height_m=settings.camera_height_m,

@@ -69,3 +69,4 @@ class PlannerSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, k
     )  # [0, 0]: one view per look
     search_places: Annotated[int, Meta(ge=0, le=100)] = 60  # looks a search for a lost target makes at most (0: none)
     max_searches: Annotated[int, Meta(ge=1, le=5)] = 2  # searches a task makes at most (docs/PLANNER.md)
+    stand_ins: Annotated[int, Meta(ge=0, le=5)] = 2  # sightings tried as the target after the searches (0: none)

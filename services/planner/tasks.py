@@ -74,6 +74,10 @@ class TaskRecord(msgspec.Struct, kw_only=True):
     error: str | None = None
     cancel_requested: bool = False
     search_plans: list[int] = []  # plans that look for a lost target (services/planner/search.py)
+    # sightings tried as the target after a failed search, in order; the live one and the class it stands in for
+    stand_ins: list[str] = []
+    stand_in: str | None = None
+    stand_in_label: str | None = None
 
     @property
     def searching(self) -> bool:

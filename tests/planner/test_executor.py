@@ -524,10 +524,9 @@ def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict)
         robot.close()
 
 
-def test_a_failed_search_names_new_objects_of_the_colour_under_another_name(world: dict) -> None:  # type: ignore[type-arg]
-    # a blue mug and a red plate first seen after the task began (their first_seen_ns is later than the map's
-    # stamp when it starts), beside the blue cup and blue book the map knew before: the failure names the blue
-    # mug alone, the detector's likely name for the blue bottle
+def _new_blue_mug_and_red_plate(world: dict) -> None:  # type: ignore[type-arg]
+    """A blue mug and a red plate first seen after the task began (their first_seen_ns is later than the
+    map's stamp when it starts), beside the blue cup and blue book the map knew before."""
     snap = world["maps"].get()
     cup = next(o for o in snap.objects if o.id == "cup-2")
     later = snap.stamp_ns + 1_000_000_000
@@ -536,9 +535,15 @@ def test_a_failed_search_names_new_objects_of_the_colour_under_another_name(worl
         for oid, label, colour in (("mug-9", "mug", "blue"), ("plate-9", "plate", "red"))
     ]
     world["maps"].set(msgspec.structs.replace(snap, revision=snap.revision + 1, objects=[*snap.objects, *new]))
+
+
+def test_a_failed_search_names_new_objects_of_the_colour_under_another_name(world: dict) -> None:  # type: ignore[type-arg]
+    # with no sighting tried as the target (stand_ins 0), the failure names the blue mug alone, the
+    # detector's likely name for the blue bottle
+    _new_blue_mug_and_red_plate(world)
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
     planner = Planner(world["router"], world["maps"].url, world["db"])
-    planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=2)
+    planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=2, stand_ins=0)
     events = world["robot_bus"].publisher(MAP_EVENTS)
     try:
         task_id = lose_the_bottle_during_the_first_goto(planner, robot, world, events)
@@ -548,6 +553,43 @@ def test_a_failed_search_names_new_objects_of_the_colour_under_another_name(worl
         assert why.reason == "not_found" and why.objects == ["mug-9"], why
         assert "in that colour but under another name: the blue mug on the kitchen counter (mug-9)" in why.text, why
         assert "whether it is one of those" in why.suggestion
+        assert not any(g.action == "pick" for g in robot.goals[1:])
+    finally:
+        planner.close()
+        robot.close()
+
+
+@pytest.mark.parametrize("bottle_there", [True, False])
+def test_a_failed_search_grasps_a_new_object_of_the_colour_as_the_target(world: dict, bottle_there: bool) -> None:  # type: ignore[type-arg]
+    # the search finds no blue bottle, but a blue mug appeared since the task began: the task tries it as the
+    # bottle, and the grasp (asking for a bottle) tells. Found: the task hands it over; not: it fails
+    # not_found, saying what it tried (the red plate, another colour, is never tried)
+    _new_blue_mug_and_red_plate(world)
+    robot = ScriptedRobot(
+        world["robot_bus"], hold={"navigate"}, fail={"pick": [] if bottle_there else ["no_object_at_target"]}
+    )
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=2)
+    events = world["robot_bus"].publisher(MAP_EVENTS)
+    try:
+        task_id = lose_the_bottle_during_the_first_goto(planner, robot, world, events)
+        task = planner.wait(task_id, ended)
+        picks = [g for g in robot.goals if g.action == "pick"]
+        assert len(picks) == 1 and picks[0].label == "bottle", picks
+        mug = next(o for o in world["maps"].get().objects if o.id == "mug-9")
+        assert picks[0].target is not None and (picks[0].target.x, picks[0].target.y) == tuple(mug.position[:2])
+        assert task.stand_ins == ["mug-9"], task
+        assert any("trying it as the bottle" in e.message for e in planner.book.events(task_id))
+        if bottle_there:
+            assert task.state == "succeeded", task
+            assert [s.skill for s in task.current_steps()][-2:] == ["GOTO", "HANDOVER"], task.current_steps()
+            assert robot.goals[-1].action == "handover" and robot.goals[-1].label == "bottle", robot.goals[-1]
+        else:
+            assert task.state == "failed", task
+            why = task.explanations[-1]
+            assert why.reason == "not_found" and why.objects == [], why
+            assert "Tried as the target, and not it: mug-9." in why.text, why
+            assert task.stand_in is None
     finally:
         planner.close()
         robot.close()
