@@ -8,6 +8,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import pytest
@@ -490,12 +491,17 @@ def test_a_second_empty_grasp_at_the_same_object_leads_to_a_search(world: dict) 
         robot.close()
 
 
+def _searching_planner(world: dict, **config: Any) -> tuple[Planner, Any]:  # type: ignore[type-arg]
+    """A planner that searches two places, quickly, and a publisher of map events to lose its target with."""
+    planner = Planner(world["router"], world["maps"].url, world["db"])
+    planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=2, **config)
+    return planner, world["robot_bus"].publisher(MAP_EVENTS)
+
+
 def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict) -> None:  # type: ignore[type-arg]
     # the first GOTO is held (then cancelled); the search's first GOTO finds no path: that place is skipped
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate"}, fail={"navigate": ["no_path"]})
-    planner = Planner(world["router"], world["maps"].url, world["db"])
-    planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=2)
-    events = world["robot_bus"].publisher(MAP_EVENTS)
+    planner, events = _searching_planner(world)
     try:
         task_id = lose_the_bottle_during_the_first_goto(planner, robot, world, events)
         task = planner.wait(task_id, ended)
@@ -542,9 +548,7 @@ def test_a_failed_search_names_new_objects_of_the_colour_under_another_name(worl
     # detector's likely name for the blue bottle
     _new_blue_mug_and_red_plate(world)
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
-    planner = Planner(world["router"], world["maps"].url, world["db"])
-    planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=2, stand_ins=0)
-    events = world["robot_bus"].publisher(MAP_EVENTS)
+    planner, events = _searching_planner(world, stand_ins=0)
     try:
         task_id = lose_the_bottle_during_the_first_goto(planner, robot, world, events)
         task = planner.wait(task_id, ended)
@@ -568,9 +572,7 @@ def test_a_failed_search_grasps_a_new_object_of_the_colour_as_the_target(world: 
     robot = ScriptedRobot(
         world["robot_bus"], hold={"navigate"}, fail={"pick": [] if bottle_there else ["no_object_at_target"]}
     )
-    planner = Planner(world["router"], world["maps"].url, world["db"])
-    planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=2)
-    events = world["robot_bus"].publisher(MAP_EVENTS)
+    planner, events = _searching_planner(world)
     try:
         task_id = lose_the_bottle_during_the_first_goto(planner, robot, world, events)
         task = planner.wait(task_id, ended)
