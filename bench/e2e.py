@@ -420,6 +420,11 @@ def episode(s: Stack, world: World, target: Candidate, seed: int, timeout_s: flo
         "failed_goals": sum(1 for st in task["steps"] if st["status"] == "failed"),
         "error": task.get("error") or task.get("question"),
         "explanations": explanations,
+        "stand_ins": task.get("stand_ins", []),
+        "picked_stand_in": any(
+            st["skill"] == "PICK" and st["status"] == "succeeded" and st["target"] in task.get("stand_ins", [])
+            for st in task["steps"]
+        ),
         "steps": [
             f"{st['plan']}.{st['index'] + 1} {st['skill']} {st['target']}: {st['status']}"
             + (f" ({st['reason']})" if st.get("reason") else "")
@@ -462,6 +467,7 @@ def summarise(records: list[dict[str, Any]], common: set[tuple[str, int]]) -> di
     won = [r for r in records if r["state"] == "succeeded"]
     times = [r["seconds"] for r in won]
     both = [r for r in records if (r["world"], r["index"]) in common]
+    picked = [r for r in records if "picked_stand_in" in r]  # (refused episodes have no steps)
     states: dict[str, int] = {}
     for r in records:
         states[r["state"]] = states.get(r["state"], 0) + 1
@@ -483,6 +489,13 @@ def summarise(records: list[dict[str, Any]], common: set[tuple[str, int]]) -> di
         "states": states,
         "failure_reasons": failure_reasons(records),
         "failed_with_new_object_at_target": seen_as(records),
+        # sightings tried as the target after a failed search (services/planner/executor.py, stand_ins)
+        "stand_ins": {
+            "episodes_tried": sum(bool(r.get("stand_ins")) for r in records),
+            "tried": sum(len(r.get("stand_ins", [])) for r in records),
+            "succeeded_with_one": sum(r["state"] == "succeeded" and r["picked_stand_in"] for r in picked),
+            "wrong_object_with_one": sum(r["state"] == "wrong_object" and r["picked_stand_in"] for r in picked),
+        },
         "per_world": {
             w: sum(r["state"] == "succeeded" for r in records if r["world"] == w)
             / max(1, sum(r["world"] == w for r in records))
