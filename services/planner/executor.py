@@ -65,8 +65,8 @@ class ExecutorConfig:
     # target was last believed (a search that ended on a candidate the grasp then found absent)
     max_searches: int = 2
     # sightings a task tries as its target after its searches found nothing: a new object of another class in
-    # the instruction's exact colour, grasped with the target's class (the model misnames steadily, the grasp
-    # tells; 0: never, the task ends not_found naming them)
+    # the instruction's colour (exact first, then similar), grasped with the target's class (the model
+    # misnames steadily, the grasp tells; 0: never, the task ends not_found naming them)
     stand_ins: int = 2
     # after each look of a search, a second view with the head turned this much (left, down; 0, 0: none)
     glance_deg: tuple[float, float] = (8.0, 6.0)
@@ -845,16 +845,16 @@ class Executor:
         return False
 
     def _try_stand_in(self, task: TaskRecord, view: MapView, seen: list[MapObject]) -> bool:
-        """Plan the task on the first untried sighting in the instruction's exact colour, as if the map named
-        it with the target's class (so the grasp asks for that class and tells whether it is the target).
-        At most ``stand_ins`` per task; False when none is left or the plan fails."""
+        """Plan the task on the first untried sighting (``seen``: in the instruction's colour, exact first,
+        then similar) as if the map named it with the target's class, so the grasp asks for that class and
+        tells whether it is the target. At most ``stand_ins`` per task; False when none is left or the plan
+        fails."""
         refs = [ref for ref in (referents(task.instruction, view) or [[]])[0] if ref.label is not None]
-        exact = {ref.colour for ref in refs if ref.colour is not None}
         if not refs or len(task.stand_ins) >= self.config.stand_ins:
             return False
         label = refs[0].label
         assert label is not None
-        untried = [o for o in seen if o.attributes.get("colour") in exact and o.id not in task.stand_ins]
+        untried = [o for o in seen if o.id not in task.stand_ins]
         for obj in untried[: self.config.stand_ins - len(task.stand_ins)]:
             task = self.book.update(task.id, _take_stand_in(obj.id, label, view.describe(obj.id)))
             state = self.robot_state()
@@ -864,8 +864,7 @@ class Executor:
                 holding=self._holding,
                 robot_xy=None if state is None else (state.T_map_base[3], state.T_map_base[7]),
                 answers=tuple(task.answers),
-                tracked=obj.id,
-                similar_colours=False,
+                tracked=obj.id,  # it, whatever its colour reads
             )
             outcome = self.planner.plan(request)
             if outcome.status == "ok" and outcome.plan is not None and outcome.plan.steps:
