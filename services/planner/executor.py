@@ -550,7 +550,7 @@ class Executor:
         if task.state != "replanning":
             task = self.book.transition(task_id, "replanning", f"replanning after {failure.reason}")
         state = self.robot_state()
-        self._sync_holding(view, state)
+        self._sync_holding(_as_stand_in(task, view), state)  # a stand-in in the gripper has the state's label
         feedback = tuple(f"{e.text} {e.suggestion}" for e in task.explanations)
         full = view
         view, prompt = self._believed(task_id, view)

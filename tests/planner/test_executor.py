@@ -563,15 +563,18 @@ def test_a_failed_search_names_new_objects_of_the_colour_under_another_name(worl
         robot.close()
 
 
-@pytest.mark.parametrize("bottle_there", [True, False])
-def test_a_failed_search_grasps_a_new_object_of_the_colour_as_the_target(world: dict, bottle_there: bool) -> None:  # type: ignore[type-arg]
+@pytest.mark.parametrize("outcome", ["picked", "handover_failed_once", "not_there"])
+def test_a_failed_search_grasps_a_new_object_of_the_colour_as_the_target(world: dict, outcome: str) -> None:  # type: ignore[type-arg]
     # the search finds no blue bottle, but a blue mug appeared since the task began: the task tries it as the
-    # bottle, and the grasp (asking for a bottle) tells. Found: the task hands it over; not: it fails
-    # not_found, saying what it tried (the red plate, another colour, is never tried)
+    # bottle, and the grasp (asking for a bottle) tells. Found: the task hands it over (a replan after a failed
+    # handover still knows the gripper holds it, and does not grasp again); not: it fails not_found, saying
+    # what it tried (the red plate, another colour, is never tried)
     _new_blue_mug_and_red_plate(world)
-    robot = ScriptedRobot(
-        world["robot_bus"], hold={"navigate"}, fail={"pick": [] if bottle_there else ["no_object_at_target"]}
-    )
+    fail = {
+        "not_there": {"pick": ["no_object_at_target"]},
+        "handover_failed_once": {"handover": ["user_not_reachable"]},
+    }
+    robot = ScriptedRobot(world["robot_bus"], hold={"navigate"}, fail=fail.get(outcome, {}))
     planner, events = _searching_planner(world)
     try:
         task_id = lose_the_bottle_during_the_first_goto(planner, robot, world, events)
@@ -582,10 +585,11 @@ def test_a_failed_search_grasps_a_new_object_of_the_colour_as_the_target(world: 
         assert picks[0].target is not None and (picks[0].target.x, picks[0].target.y) == tuple(mug.position[:2])
         assert task.stand_ins == ["mug-9"], task
         assert any("trying it as the bottle" in e.message for e in planner.book.events(task_id))
-        if bottle_there:
+        if outcome != "not_there":
             assert task.state == "succeeded", task
             assert [s.skill for s in task.current_steps()][-2:] == ["GOTO", "HANDOVER"], task.current_steps()
             assert robot.goals[-1].action == "handover" and robot.goals[-1].label == "bottle", robot.goals[-1]
+            assert sum(g.action == "handover" for g in robot.goals) == (2 if outcome == "handover_failed_once" else 1)
         else:
             assert task.state == "failed", task
             why = task.explanations[-1]
