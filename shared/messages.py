@@ -48,7 +48,8 @@ BYTES_PER_PIXEL: dict[str, int] = {"rgb8": 3, "16UC1": 2, "32FC1": 4}
 
 
 def _finite(name: str, values: list[float]) -> None:
-    if not all(math.isfinite(v) for v in values):
+    # the sum is finite when every value is (the common case, tested in one call); NaN or inf makes it not
+    if not math.isfinite(sum(values)) and not all(math.isfinite(v) for v in values):
         raise ValueError(f"{name} holds a non-finite value")
 
 

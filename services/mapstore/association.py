@@ -123,31 +123,38 @@ def predicted_masks(
     out = np.zeros((T, grid.cells), dtype=bool)
     if T == 0:
         return out
-    u, v, z = project_points(camera, T_camera_map, points)
-    ok = valid & np.isfinite(u) & np.isfinite(v) & (z > 1e-6)
-    t_idx, k_idx = np.nonzero(ok)
+    t_idx = np.nonzero(valid)[0]  # only the valid points are projected
+    uu, vv, zz = project_points(camera, T_camera_map, points[valid])
+    ok = np.isfinite(uu) & np.isfinite(vv) & (zz > 1e-6)
+    if not ok.all():
+        t_idx, uu, vv, zz = t_idx[ok], uu[ok], vv[ok], zz[ok]
     if t_idx.size == 0:
         return out
-    uu, vv, zz = u[t_idx, k_idx], v[t_idx, k_idx], z[t_idx, k_idx]
     col = np.floor(uu / grid.factor).astype(np.int64)
     row = np.floor(vv / grid.factor).astype(np.int64)
     half = np.clip(np.ceil(camera.fx * splat_radius_m / zz / grid.factor - 0.5), 0, MAX_SPLAT_HALF_CELLS).astype(
         np.int64
     )
     flat_out = out.ravel()
-    for h in range(MAX_SPLAT_HALF_CELLS + 1):  # group points by splat size: most far points need one cell
+    for h, (dr, dc) in enumerate(_SPLATS):  # group points by splat size: most far points need one cell
         sel = half == h
         if not sel.any():
             continue
-        span = np.arange(-h, h + 1)
-        dr = np.repeat(span, span.size)
-        dc = np.tile(span, span.size)
         rr = row[sel][:, None] + dr[None, :]
         cc = col[sel][:, None] + dc[None, :]
         use = (rr >= 0) & (rr < grid.rows) & (cc >= 0) & (cc < grid.cols)
         flat = t_idx[sel][:, None] * grid.cells + rr * grid.cols + cc
         flat_out[flat[use]] = True
     return out
+
+
+def _splat(h: int) -> tuple[I64, I64]:
+    """Row and column offsets of the cells a splat of half-width ``h`` covers."""
+    span = np.arange(-h, h + 1)
+    return np.repeat(span, span.size), np.tile(span, span.size)
+
+
+_SPLATS = [_splat(h) for h in range(MAX_SPLAT_HALF_CELLS + 1)]
 
 
 def iou_matrix(pred: B, det: B) -> F64:

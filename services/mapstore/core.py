@@ -264,9 +264,11 @@ class MapCore:
         if ents and tracks:
             labels = {e.label for e, _ in ents}
             all_slots = np.asarray([t.slot for t in tracks], dtype=np.int64)
-            sq_all = self._bank.mean[all_slots][:, None, :] - centroids[None, :, :]
-            sq_all *= sq_all  # (tracks, detections, 3) squared offsets, reused for the gate below
-            d_all = np.sqrt(sq_all[..., 0] + sq_all[..., 1] + sq_all[..., 2])
+            means = self._bank.mean[all_slots]
+            # per axis, (tracks, detections) squared offsets, reused for the gate below (one (T, M, 3) array
+            # broadcast over its length-3 axis is several times slower)
+            sq_all = [np.square(means[:, i, None] - centroids[None, :, i]) for i in range(3)]
+            d_all = np.sqrt(sq_all[0] + sq_all[1] + sq_all[2])
             close = np.asarray((d_all <= s.associate_max_m).any(axis=1))
             rows = [k for k, t in enumerate(tracks) if t.label in labels and (near[k] or close[k])]
             cand = [tracks[k] for k in rows]
@@ -278,12 +280,13 @@ class MapCore:
             pred = predicted_masks(det.camera, T_cam_map, pts, valid, grid, s.splat_radius_m)
             iou = iou_matrix(pred, det_masks)
             dist = d_all[rows]
-            same = np.asarray([t.label for t in cand])[:, None] == np.asarray([e.label for e, _ in ents])[None, :]
+            code = {label: i for i, label in enumerate(labels)}  # labels as small ints: cheaper to compare
+            same = np.asarray([code[t.label] for t in cand])[:, None] == np.asarray([code[e.label] for e, _ in ents])
             # confirmed tracks win ties, but only for detections their filter would accept (a moved
             # object's detection goes to the tentative track at its new place, not to the old track)
-            sig = measurement_sigma(np.asarray([d for _, d in ents]), s.meas_sigma_base_m, s.meas_sigma_per_m2)
-            var = self._bank.std[slots][:, None, :] ** 2 + (sig**2)[None, :, None]
-            gate2 = np.sum(sq_all[rows] / var, axis=2)
+            sig2 = measurement_sigma(np.asarray([d for _, d in ents]), s.meas_sigma_base_m, s.meas_sigma_per_m2) ** 2
+            std2 = self._bank.std[slots] ** 2
+            gate2 = sum(sq_all[i][rows] / (std2[:, i, None] + sig2[None, :]) for i in range(3))
             is_confirmed = np.asarray([t.id is not None for t in cand])
             bonus = np.where(is_confirmed[:, None] & (gate2 <= s.gate_chi2), s.confirmed_bonus, 0.0)
             pairs = associate(
@@ -310,11 +313,12 @@ class MapCore:
             measured = np.asarray([ents[di][0].extent for _, di in upd], dtype=np.float64)
             old = np.asarray([t.extent for t, _ in upd])
             extent = np.where(outcome.reinit[:, None], measured, 0.7 * old + 0.3 * measured)
-            for k, (t, di) in enumerate(upd):
+            for k, (t, _) in enumerate(upd):
                 t.agreed = bool(used[k])
                 if used[k]:
-                    self._store_points(t.slot, ents[di][0])
                     t.extent = extent[k]
+            keep = np.flatnonzero(used)
+            self._store_points_many(slots[keep], [ents[upd[k][1]][0] for k in keep])
         sizes = self._apparent_sizes(det, ents)
         for ti, di in pairs:
             t = cand[ti]
@@ -354,17 +358,20 @@ class MapCore:
         touched = {t.key for t in live} | {t.key for t in entity_track.values()}
         if live:
             slots = np.asarray([t.slot for t in live], dtype=np.int64)
-            pts, valid = self._points_of(slots)
             ext = np.asarray([t.extent for t in live]).max(axis=1)
             # a miss is evidence of absence down to min_apparent_fraction, or down to the smallest size at
             # which the detector has already seen this very object
             seen = np.asarray([math.inf if t.seen_apparent is None else t.seen_apparent for t in live])
-            vis = expected_visibility(
-                det.camera, T_cam_map, self._bank.mean[slots], pts, valid, ext, depth, grid, self._vis,
-                min_apparent=np.minimum(s.min_apparent_fraction, seen),
-            )  # fmt: skip
             hit = np.asarray([t.key in matched_track for t in live], dtype=bool)
-            counted = self._counted_misses(live, vis.visible & ~hit, T_map_cam[:3, 3], now)
+            visible = np.zeros(len(live), dtype=bool)  # expected seen: only a track not detected needs to know
+            unseen = np.flatnonzero(~hit)
+            if unseen.size:
+                pts, valid = self._points_of(slots[unseen])
+                visible[unseen] = expected_visibility(
+                    det.camera, T_cam_map, self._bank.mean[slots[unseen]], pts, valid, ext[unseen], depth, grid,
+                    self._vis, min_apparent=np.minimum(s.min_apparent_fraction, seen[unseen]),
+                ).visible  # fmt: skip
+            counted = self._counted_misses(live, visible & ~hit, T_map_cam[:3, 3], now)
             weight = np.ones(len(live))
             if counted.any():
                 depth_c = self._bank.mean[slots] @ T_cam_map[2, :3] + T_cam_map[2, 3]
@@ -383,7 +390,7 @@ class MapCore:
                 t.logodds = float(lo[k])
                 if hit[k]:
                     t.miss_streak = 0
-                elif vis.visible[k]:
+                elif visible[k]:
                     t.miss_streak += 1
                     if t.state == TENTATIVE:
                         t.tentative_misses += 1
@@ -745,6 +752,22 @@ class MapCore:
         else:
             self._pts[slot, :n] = pts
         self._pts_n[slot] = n
+
+    def _store_points_many(self, slots: NDArray[np.int64], es: list[Entity]) -> None:
+        """:meth:`_store_points` of several entities at once (the slots are distinct)."""
+        k = self.settings.points_per_track
+        n = np.fromiter((len(e.points) // 12 for e in es), dtype=np.int64, count=len(es))
+        few = (n > 0) & (n <= k)  # the common case, copied in one scatter; the others one by one
+        if few.any():
+            blob = b"".join(e.points for e, f in zip(es, few, strict=True) if f)
+            pts = np.frombuffer(blob, dtype="<f4").reshape(-1, 3)
+            nf = n[few]
+            row = np.repeat(slots[few], nf)
+            col = np.arange(pts.shape[0]) - np.repeat(np.cumsum(nf) - nf, nf)
+            self._pts[row, col] = pts
+            self._pts_n[slots[few]] = nf
+        for i in np.flatnonzero(~few):
+            self._store_points(int(slots[i]), es[i])
 
     def _points_of(self, slots: NDArray[np.int64]) -> tuple[F64, NDArray[np.bool_]]:
         pts = self._pts[slots]

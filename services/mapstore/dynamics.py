@@ -81,19 +81,20 @@ def expected_visibility(
             & (z <= params.max_range_m)
             & (camera.fx * extent_max_m >= floor * camera.width * z)
         )
-    pu, pv, pz = project_points(camera, T_camera_map, points)
+    owner = np.nonzero(valid)[0]  # only the valid points, flat, with the row of their track
+    pu, pv, pz = project_points(camera, T_camera_map, points[valid])
     with np.errstate(invalid="ignore"):
         col = np.floor(pu / grid.factor)
         row = np.floor(pv / grid.factor)
-        inside = valid & np.isfinite(col) & (col >= 0) & (col < grid.cols) & (row >= 0) & (row < grid.rows)
+        inside = np.isfinite(col) & (col >= 0) & (col < grid.cols) & (row >= 0) & (row < grid.rows)
     ci = np.where(inside, col, 0).astype(np.int64)
     ri = np.where(inside, row, 0).astype(np.int64)
     observed = depth[ri, ci].astype(np.float64)
     known = inside & (observed > 0)
-    margin = params.occlusion_margin_m + 0.5 * extent_max_m[:, None]
+    margin = params.occlusion_margin_m + 0.5 * extent_max_m[owner]
     unoccluded = known & (pz <= observed + margin)
-    n_known = known.sum(axis=1)
-    frac = np.where(n_known > 0, unoccluded.sum(axis=1) / np.maximum(n_known, 1), 0.0)
+    n_known = np.bincount(owner[known], minlength=T)
+    frac = np.where(n_known > 0, np.bincount(owner[unoccluded], minlength=T) / np.maximum(n_known, 1), 0.0)
     visible = in_view & (n_known > 0) & (frac >= params.min_unoccluded_fraction)
     return Visibility(in_view=in_view, visible=visible, occluded=in_view & ~visible)
 

@@ -85,7 +85,9 @@ def gaussian_reweight(W: FA, P: FA, z: F64, sigma: F64) -> tuple[FA, F64, F64]:
     particles' dtype; the mean is z (float64) plus the weighted offset.
     """
     dtype = P.dtype
-    d = P - z.astype(dtype)[:, None, :]
+    m, n, _ = P.shape
+    # P − z as (m, 3N) rows minus z tiled N times: broadcasting over the length-3 axis is ~2x slower
+    d = (P.reshape(m, 3 * n) - np.tile(z.astype(dtype), n)).reshape(m, n, 3)
     d2 = d * d
     scale = (-0.5 / sigma**2).astype(dtype)
     loglik = (d2[..., 0] + d2[..., 1] + d2[..., 2]) * scale[:, None]  # a sum over axis 2 is 3x slower
@@ -120,7 +122,7 @@ def systematic_resample(rng: np.random.Generator, P: FA, W: FA) -> FA:
     u = (rng.random((m, 1)) + np.arange(n)) / n
     idx = np.searchsorted((cum + rows).ravel(), (u + rows).ravel(), side="right")
     cols = np.minimum(idx.reshape(m, n) - (rows.astype(np.int64) * n), n - 1)
-    out: FA = np.take_along_axis(P, cols[:, :, None], axis=1)
+    out: FA = P[np.arange(m)[:, None], cols]
     return out
 
 
