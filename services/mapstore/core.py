@@ -313,12 +313,11 @@ class MapCore:
             measured = np.asarray([ents[di][0].extent for _, di in upd], dtype=np.float64)
             old = np.asarray([t.extent for t, _ in upd])
             extent = np.where(outcome.reinit[:, None], measured, 0.7 * old + 0.3 * measured)
-            for k, (t, _) in enumerate(upd):
+            for k, (t, di) in enumerate(upd):
                 t.agreed = bool(used[k])
                 if used[k]:
+                    self._store_points(t.slot, ents[di][0])
                     t.extent = extent[k]
-            keep = np.flatnonzero(used)
-            self._store_points_many(slots[keep], [ents[upd[k][1]][0] for k in keep])
         sizes = self._apparent_sizes(det, ents)
         for ti, di in pairs:
             t = cand[ti]
@@ -752,22 +751,6 @@ class MapCore:
         else:
             self._pts[slot, :n] = pts
         self._pts_n[slot] = n
-
-    def _store_points_many(self, slots: NDArray[np.int64], es: list[Entity]) -> None:
-        """:meth:`_store_points` of several entities at once (the slots are distinct)."""
-        k = self.settings.points_per_track
-        n = np.fromiter((len(e.points) // 12 for e in es), dtype=np.int64, count=len(es))
-        few = (n > 0) & (n <= k)  # the common case, copied in one scatter; the others one by one
-        if few.any():
-            blob = b"".join(e.points for e, f in zip(es, few, strict=True) if f)
-            pts = np.frombuffer(blob, dtype="<f4").reshape(-1, 3)
-            nf = n[few]
-            row = np.repeat(slots[few], nf)
-            col = np.arange(pts.shape[0]) - np.repeat(np.cumsum(nf) - nf, nf)
-            self._pts[row, col] = pts
-            self._pts_n[slots[few]] = nf
-        for i in np.flatnonzero(~few):
-            self._store_points(int(slots[i]), es[i])
 
     def _points_of(self, slots: NDArray[np.int64]) -> tuple[F64, NDArray[np.bool_]]:
         pts = self._pts[slots]
