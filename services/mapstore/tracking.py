@@ -59,9 +59,17 @@ def paper_predict(rng: np.random.Generator, P: FA, sigma0: F64) -> F64:
     return out
 
 
+def _offsets(P: FA, z: FA) -> FA:
+    """P − z[:, None, :] for particles P (m, N, 3) and one point z (m, 3) per row, in P's dtype: computed as
+    (m, 3N) rows minus z tiled N times, because broadcasting over the length-3 axis is about 2x slower."""
+    m, n, _ = P.shape
+    out: FA = (P.reshape(m, 3 * n) - np.tile(z.astype(P.dtype, copy=False), n)).reshape(m, n, 3)
+    return out
+
+
 def paper_weights(P: F64, z: F64) -> F64:
     """The paper's weights w_i = 1/(1+‖s_i − z‖), normalised per track; z is (m, 3)."""
-    d = P - z[:, None, :]
+    d = _offsets(P, z)
     d *= d
     w = 1.0 / (1.0 + np.sqrt(d[..., 0] + d[..., 1] + d[..., 2]))
     out: F64 = w / w.sum(axis=1, keepdims=True)
@@ -71,7 +79,7 @@ def paper_weights(P: F64, z: F64) -> F64:
 def weighted_mean_std(P: F64, W: F64) -> tuple[F64, F64]:
     """Weighted mean (m, 3) and per-axis weighted std (m, 3) of the particles."""
     mean = np.matmul(W[:, None, :], P)[:, 0, :]
-    d = P - mean[:, None, :]
+    d = _offsets(P, mean)
     d *= d
     var = np.matmul(W[:, None, :], d)[:, 0, :]
     return mean, np.sqrt(np.maximum(var, 0.0))
@@ -85,9 +93,7 @@ def gaussian_reweight(W: FA, P: FA, z: F64, sigma: F64) -> tuple[FA, F64, F64]:
     particles' dtype; the mean is z (float64) plus the weighted offset.
     """
     dtype = P.dtype
-    m, n, _ = P.shape
-    # P − z as (m, 3N) rows minus z tiled N times: broadcasting over the length-3 axis is ~2x slower
-    d = (P.reshape(m, 3 * n) - np.tile(z.astype(dtype), n)).reshape(m, n, 3)
+    d = _offsets(P, z.astype(dtype))
     d2 = d * d
     scale = (-0.5 / sigma**2).astype(dtype)
     loglik = (d2[..., 0] + d2[..., 1] + d2[..., 2]) * scale[:, None]  # a sum over axis 2 is 3x slower
