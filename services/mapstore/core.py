@@ -1090,12 +1090,17 @@ class MapCore:
         return self._emit(kind, obj, now, from_position, from_room, replayable)
 
     def _changed_many(self, tracks: list[_Track]) -> NDArray[np.bool_]:
-        """Vectorised :meth:`_changed` over tracks (True where never published or the state differs)."""
+        """Vectorised :meth:`_changed` over tracks (True also where never published or the state differs)."""
         s = self.settings
         if not tracks:
             return np.zeros(0, dtype=bool)
         pubs = [t.published for t in tracks]
-        fresh = np.asarray([p is None or p.state != t.state for p, t in zip(pubs, tracks, strict=True)])
+        fresh = np.asarray(
+            [
+                p is None or p.state != t.state or t.colour != p.attributes.get("colour")
+                for p, t in zip(pubs, tracks, strict=True)
+            ]
+        )
         slots = np.asarray([t.slot for t in tracks], dtype=np.int64)
         zero = [0.0, 0.0, 0.0]
         pos = np.asarray([zero if p is None else p.position for p in pubs], dtype=np.float64)
@@ -1110,9 +1115,6 @@ class MapCore:
         last = np.asarray([t.last_seen_ns for t in tracks], dtype=np.int64)
         stale = (last - seen) >= s.publish_max_age_s * 1e9
         out: NDArray[np.bool_] = fresh | moved | spread | confident | stale
-        for k in np.flatnonzero(~out):
-            t, p = tracks[int(k)], pubs[int(k)]
-            out[k] = p is not None and t.colour != p.attributes.get("colour")
         return out
 
     def _changed(self, t: _Track, pub: MapObject) -> bool:
