@@ -10,12 +10,13 @@ the baseline in the same run, GET /healthz (the cheapest route: what FastAPI + u
 cost alone). Detections -> MapEvent latency is the arrival time of each MapEvent minus the stamp of
 the frame that caused it (both on this host's clock). The HTTP clients run in their own process: in
 this one they would hold its interpreter lock while the probe publishes and receives, and the probe
-would time its own contention (that had added about 10 ms to the p50). It all runs three times: with
-mapping in the mapstore's child process at its default priority (``mapping_nice``, -10; needs root or
-RLIMIT_NICE, else the service warns and runs at 0: each arm's ``mapping_nice`` in the JSON is the niceness
-read from /proc), and, as baselines of the same
-run, in the child at nice 0 (``at_nice_0``) and in the HTTP process (``mapping_process = false``;
-``in_process``).
+would time its own contention (that had added about 10 ms to the p50). The service at its defaults
+(mapping in the mapstore's child process at ``mapping_nice`` -10; needs root or RLIMIT_NICE, else the
+service warns and runs at 0: each arm's ``mapping_nice`` in the JSON is the niceness read from /proc) runs
+``--runs`` times (3), alternating with the baselines of the same run: the child at nice 0 (``at_nice_0``)
+and mapping in the HTTP process (``mapping_process = false``; ``in_process``). This VM's speed drifts over
+minutes, and one run's p50 can read several ms off another's, so the headline figures pool the samples of
+all the service's runs; ``detections_to_event_p50_ms_by_run`` and ``get_map_p99_ms_by_run`` give each run's.
 The journal's cost per revision is measured in-process on a real SQLite file: ``journal_ms_per_revision``
 is a batch with the core state (written with structural events and every 200 revisions / 5 s),
 ``journal_events_only_ms`` a batch of events alone (the steady stream of object updates in between).
@@ -276,6 +277,7 @@ def measure(
         "requests": {k: len(v) for k, v in samples.items()},
         "samples": samples,
         "latencies": list(latencies),
+        "idle_latencies": idle,
         "get_map_p50_ms": pct(samples.get("/map", []), 50),
         "get_map_p99_ms": pct(samples.get("/map", []), 99),
         "get_objects_p50_ms": pct(samples.get("/objects", []), 50),
@@ -290,15 +292,55 @@ def measure(
     }
 
 
+def pooled(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The service at its defaults, measured several times: figures from all runs' samples pooled, and the
+    p50 latency of each run (this VM's speed drifts over minutes, so one run can read a few ms off)."""
+    samples: dict[str, list[float]] = {}
+    for r in runs:
+        for path, values in r["samples"].items():
+            samples.setdefault(path, []).extend(values)
+    latencies = [v for r in runs for v in r["latencies"]]
+    idle = [v for r in runs for v in r["idle_latencies"]]
+    out = {k: v for k, v in runs[0].items() if k not in ("samples", "latencies", "idle_latencies")}
+    out.update(
+        frames_streamed=sum(r["frames_streamed"] for r in runs),
+        frames_under_load=sum(r["frames_under_load"] for r in runs),
+        requests={k: len(v) for k, v in samples.items()},
+        samples=samples,
+        latencies=latencies,
+        get_map_p50_ms=pct(samples.get("/map", []), 50),
+        get_map_p99_ms=pct(samples.get("/map", []), 99),
+        get_objects_p50_ms=pct(samples.get("/objects", []), 50),
+        get_objects_p99_ms=pct(samples.get("/objects", []), 99),
+        baseline_healthz_p50_ms=pct(samples.get("/healthz", []), 50),
+        baseline_healthz_p99_ms=pct(samples.get("/healthz", []), 99),
+        events=len(latencies),
+        detections_to_event_p50_ms=pct(latencies, 50),
+        detections_to_event_p99_ms=pct(latencies, 99),
+        detections_to_event_idle_p50_ms=pct(idle, 50),
+        detections_to_event_idle_p99_ms=pct(idle, 99),
+        runs=len(runs),
+        detections_to_event_p50_ms_by_run=[r["detections_to_event_p50_ms"] for r in runs],
+        get_map_p99_ms_by_run=[r["get_map_p99_ms"] for r in runs],
+    )
+    return out
+
+
 def run(args: argparse.Namespace) -> dict[str, object]:
     frames = render_frames(20)
-    main = measure(args, frames, mapping_process=True)
+    # the service's own runs alternate with the baselines', so that a slow spell of the host hits all arms
+    runs = [measure(args, frames, mapping_process=True)]
     plain = measure(args, frames, mapping_process=True, nice=0)
+    if args.runs > 1:
+        runs.append(measure(args, frames, mapping_process=True))
     base = measure(args, frames, mapping_process=False)
+    runs += [measure(args, frames, mapping_process=True) for _ in range(args.runs - len(runs))]
+    main = pooled(runs)
     samples, latencies = main.pop("samples"), main.pop("latencies")
     plain_latencies, base_latencies = plain.pop("latencies"), base.pop("latencies")
-    plain.pop("samples")
-    base.pop("samples")
+    for arm in (plain, base):
+        arm.pop("samples")
+        arm.pop("idle_latencies")
     journal = journal_cost(frames)
     apply = apply_cost(frames)
     result: dict[str, object] = {
@@ -358,9 +400,12 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=20.0, help="duration of the measured phase")
     ap.add_argument("--clients", type=int, default=4, help="concurrent HTTP clients")
     ap.add_argument("--idle-seconds", type=float, default=6.0, help="streaming with no HTTP load first")
+    ap.add_argument("--runs", type=int, default=3, help="runs of the service at its defaults (figures pooled)")
     ap.add_argument("--load", metavar="URL", help=argparse.SUPPRESS)  # the HTTP load process
     ap.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.runs < 1:
+        ap.error("--runs must be at least 1")
     if args.load:
         return load_process(args.load, args.seconds, args.clients, args.out)
     RESULTS.mkdir(parents=True, exist_ok=True)
