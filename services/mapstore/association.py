@@ -68,17 +68,37 @@ def rle_to_grid(rle: RLEMask, grid: Grid) -> B:
     return out
 
 
-def rles_to_grid(rles: Sequence[RLEMask], grid: Grid) -> B:
-    """:func:`rle_to_grid` of several same-size masks at once: (M, cells) bool.
+@dataclass(frozen=True)
+class SparseMasks:
+    """M masks on a grid as the list of their cells: ``owner`` (ascending) and ``cell`` per entry, cells
+    ascending within a mask; ``area`` (M,) cells per mask."""
+
+    owner: I64
+    cell: I64
+    area: I64
+
+    @classmethod
+    def from_dense(cls, masks: B) -> SparseMasks:
+        owner, cell = np.nonzero(masks)
+        return cls(owner, cell, np.count_nonzero(masks, axis=1).astype(np.int64))
+
+    def dense(self, cells: int) -> B:
+        out = np.zeros((self.area.size, cells), dtype=bool)
+        out[self.owner, self.cell] = True
+        return out
+
+
+def rles_to_cells(rles: Sequence[RLEMask], grid: Grid) -> SparseMasks:
+    """:func:`rle_to_grid` of several same-size masks at once, as the cells each covers.
 
     The masks' runs are laid end to end (mask i's pixels offset by i·H·W; every mask starts with a run of
     zeros, so its odd runs are the ones). Each run of ones covers the sorted cell-centre samples between
-    two binary searches, marked as +1/−1 in a difference array and closed by one cumulative sum: the cost
-    grows with the number of runs, not with masks × cells.
+    two binary searches: the cost grows with the number of runs and covered cells, not with masks × cells.
     """
     m = len(rles)
     if not m:
-        return np.zeros((0, grid.cells), dtype=bool)
+        empty = np.zeros(0, dtype=np.int64)
+        return SparseMasks(empty, empty, empty)
     size = rles[0].height * rles[0].width
     if any(r.height * r.width != size or r.width != rles[0].width for r in rles):
         raise ValueError("masks of one frame must all have the image size")
@@ -91,13 +111,15 @@ def rles_to_grid(rles: Sequence[RLEMask], grid: Grid) -> B:
     mask_of = owner[ones]
     run_end = ends[ones] - mask_of * size  # pixel after the run, in its own mask
     first = np.searchsorted(samples, run_end - counts[ones])
-    after = np.searchsorted(samples, run_end)
-    width = grid.cells + 1
-    diff = np.bincount(mask_of * width + first, minlength=m * width) - np.bincount(
-        mask_of * width + after, minlength=m * width
-    )
-    out: B = np.cumsum(diff.reshape(m, width), axis=1)[:, :-1] > 0
-    return out
+    span = np.searchsorted(samples, run_end) - first  # samples [first, first + span) lie in the run
+    at = np.repeat(np.cumsum(span) - span, span)
+    cell = np.repeat(first, span) + (np.arange(at.size) - at)
+    return SparseMasks(np.repeat(mask_of, span), cell, np.bincount(mask_of, weights=span, minlength=m).astype(np.int64))
+
+
+def rles_to_grid(rles: Sequence[RLEMask], grid: Grid) -> B:
+    """:func:`rle_to_grid` of several same-size masks at once: (M, cells) bool (:func:`rles_to_cells`)."""
+    return rles_to_cells(rles, grid).dense(grid.cells)
 
 
 def project_points(camera: CameraInfo, T_camera_map: F64, points: F64) -> tuple[F64, F64, F64]:
@@ -157,23 +179,24 @@ def _splat(h: int) -> tuple[I64, I64]:
 _SPLATS = [_splat(h) for h in range(MAX_SPLAT_HALF_CELLS + 1)]
 
 
-def iou_matrix(pred: B, det: B) -> F64:
-    """IoU of every predicted mask (T, cells) with every detection mask (M, cells); (T, M)."""
-    out: F64 = np.zeros((pred.shape[0], det.shape[0]))
+def iou_matrix(pred: B, det: B | SparseMasks) -> F64:
+    """IoU of every predicted mask (T, cells) with every detection mask (M, cells, or their cells); (T, M)."""
+    if not isinstance(det, SparseMasks):
+        det = SparseMasks.from_dense(det)
+    m = det.area.size
+    out: F64 = np.zeros((pred.shape[0], m))
     rows = np.flatnonzero(pred.any(axis=1))  # tracks out of view predict nothing: skip them
-    if rows.size == 0 or det.shape[0] == 0:
+    if rows.size == 0 or m == 0:
         return out
     a = pred[rows]
     # Gather each detection's cells instead of a float matmul: masks are sparse, and BLAS threads
     # contend badly on a loaded 2-core machine.
-    det_area = np.count_nonzero(det, axis=1)
-    inter = np.zeros((rows.size, det.shape[0]))
-    full = np.flatnonzero(det_area)
+    inter = np.zeros((rows.size, m))
+    full = np.flatnonzero(det.area)
     if full.size:
-        owner, cell = np.nonzero(det[full])  # every detection's cells, detection by detection
-        starts = np.searchsorted(owner, np.arange(full.size))
-        inter[:, full] = np.add.reduceat(a[:, cell].astype(np.int64), starts, axis=1)
-    union = np.count_nonzero(a, axis=1)[:, None] + det_area[None, :] - inter
+        starts = np.searchsorted(det.owner, full)  # where each detection's cells begin
+        inter[:, full] = np.add.reduceat(a[:, det.cell].astype(np.int64), starts, axis=1)
+    union = np.count_nonzero(a, axis=1)[:, None] + det.area[None, :] - inter
     with np.errstate(divide="ignore", invalid="ignore"):
         out[rows] = np.where(union > 0, inter / union, 0.0)
     return out

@@ -24,7 +24,7 @@ from services.mapstore.association import (
     iou_matrix,
     predicted_masks,
     project_points,
-    rles_to_grid,
+    rles_to_cells,
 )
 from services.mapstore.dynamics import (
     VisibilityParams,
@@ -274,7 +274,7 @@ class MapCore:
             cand = [tracks[k] for k in rows]
         pairs: list[tuple[int, int]] = []
         if cand and ents:
-            det_masks = rles_to_grid([e.mask for e, _ in ents], grid)
+            det_masks = rles_to_cells([e.mask for e, _ in ents], grid)
             slots = np.asarray([t.slot for t in cand], dtype=np.int64)
             pts, valid = self._points_of(slots)
             pred = predicted_masks(det.camera, T_cam_map, pts, valid, grid, s.splat_radius_m)
@@ -294,7 +294,7 @@ class MapCore:
                 same,
                 dist,
                 pred.sum(axis=1).astype(np.int64),
-                det_masks.sum(axis=1).astype(np.int64),
+                det_masks.area,
                 self._assoc,
                 bonus,
             )
@@ -852,24 +852,40 @@ class MapCore:
         fits = [o for o, k in zip(others, ok, strict=True) if k]
         return max(fits, key=lambda o: (o.label == t.label, o.hits)) if fits else None
 
-    def _coincide(self, rows: list[_Track], cols: list[_Track], same_label: bool = False) -> NDArray[np.bool_]:
+    def _coincide(
+        self,
+        rows: list[_Track],
+        cols: list[_Track],
+        same_label: bool = False,
+        rows_in_cols: NDArray[np.int64] | None = None,
+    ) -> NDArray[np.bool_]:
         """``[i, j]``: whether the boxes of ``rows[i]`` and ``cols[j]`` (axis-aligned, at their means) are one
         object: of the same label when they share ``duplicate_overlap`` of the smaller box or one is a flat
         piece resting on the other's top or bottom over the same footprint (:func:`_a_part`: a bottle's cap
         segmented apart), of another label at a 3D IoU of ``misread_iou`` (an apple in a bowl is not the bowl
-        misread; not tested with ``same_label``). A track never coincides with itself."""
+        misread; not tested with ``same_label``). A track never coincides with itself. ``rows_in_cols``: where
+        each row is in ``cols``, when all are (their arrays are then taken from the columns')."""
         s = self.settings
-        mean = self._bank.mean
-        ca, ea = mean[[t.slot for t in rows]], np.array([t.extent for t in rows]).reshape(-1, 3)
-        cb, eb = mean[[t.slot for t in cols]], np.array([t.extent for t in cols]).reshape(-1, 3)
+        code = {label: k for k, label in enumerate({t.label for t in cols} | {t.label for t in rows})}
+
+        def arrays(tracks: list[_Track]) -> tuple[F64, F64, NDArray[np.int64], NDArray[np.int64]]:
+            centre = self._bank.mean[[t.slot for t in tracks]]
+            extent = np.array([t.extent for t in tracks]).reshape(-1, 3)
+            return centre, extent, np.array([code[t.label] for t in tracks]), np.array([t.key for t in tracks])
+
+        cb, eb, label_b, keys_b = arrays(cols)
+        if rows_in_cols is None:
+            ca, ea, label_a, keys_a = arrays(rows)
+        else:
+            r = rows_in_cols
+            ca, ea, label_a, keys_a = cb[r], eb[r], label_b[r], keys_b[r]
         lo_a, hi_a, lo_b, hi_b = ca - ea / 2, ca + ea / 2, cb - eb / 2, cb + eb / 2
         ok = np.zeros((len(rows), len(cols)), dtype=bool)
         # every test needs the footprints to overlap: find those few pairs first, test only them
         wx = np.minimum(hi_a[:, None, 0], hi_b[None, :, 0]) - np.maximum(lo_a[:, None, 0], lo_b[None, :, 0])
         wy = np.minimum(hi_a[:, None, 1], hi_b[None, :, 1]) - np.maximum(lo_a[:, None, 1], lo_b[None, :, 1])
         i, j = np.nonzero((wx > 0) & (wy > 0))
-        keys_a, keys_b = np.array([t.key for t in rows]), np.array([t.key for t in cols])
-        same = np.array([t.label for t in rows])[i] == np.array([t.label for t in cols])[j]
+        same = label_a[i] == label_b[j]
         keep = (keys_a[i] != keys_b[j]) & (same if same_label else True)
         i, j, same = i[keep], j[keep], same[keep]
         if i.size == 0:
@@ -892,7 +908,9 @@ class MapCore:
         confirmed = [o for o in self._tracks.values() if o.id is not None and o.state != "held"]
         if not mine or len(confirmed) < 2:
             return []
-        maybe = np.asarray(self._coincide(mine, confirmed, same_label=True).any(axis=1))
+        at = {o.key: k for k, o in enumerate(confirmed)}
+        inside = np.asarray([at[t.key] for t in mine], dtype=np.int64)
+        maybe = np.asarray(self._coincide(mine, confirmed, same_label=True, rows_in_cols=inside).any(axis=1))
         events: list[MapEvent] = []
         for t, m in zip(mine, maybe, strict=True):
             if m and self._tracks.get(t.key) is t:

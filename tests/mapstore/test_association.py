@@ -10,10 +10,12 @@ from hypothesis.extra.numpy import arrays
 from services.mapstore.association import (
     AssociationParams,
     Grid,
+    SparseMasks,
     associate,
     iou_matrix,
     predicted_masks,
     rle_to_grid,
+    rles_to_cells,
     rles_to_grid,
 )
 from services.mapstore.synthetic import Box, Renderer, look_at
@@ -35,6 +37,17 @@ def test_rle_to_grid_samples_cell_centres(mask: np.ndarray, factor: int) -> None
     batch = rles_to_grid(others, grid)
     np.testing.assert_array_equal(batch[1].reshape(grid.rows, grid.cols), expected)
     assert not batch[0].any() and batch[2].all()
+    # ... and as cell lists: the same cells, detection by detection, in ascending order
+    cells = rles_to_cells(others, grid)
+    owner, cell = np.nonzero(batch)
+    np.testing.assert_array_equal(cells.owner, owner)
+    np.testing.assert_array_equal(cells.cell, cell)
+    np.testing.assert_array_equal(cells.area, batch.sum(axis=1))
+
+
+def test_no_masks_give_no_cells() -> None:
+    cells = rles_to_cells([], Grid(rows=4, cols=5, factor=8))
+    assert cells.area.size == 0 and cells.dense(20).shape == (0, 20)
 
 
 def test_predicted_mask_of_stored_points_overlaps_the_rendered_mask(rng: np.random.Generator) -> None:
@@ -63,6 +76,18 @@ def test_iou_matrix_values() -> None:
     b = np.zeros((1, 10), bool)
     b[0, 2:6] = True
     np.testing.assert_allclose(iou_matrix(a, b), [[2 / 6], [0.0]])
+    np.testing.assert_array_equal(iou_matrix(a, SparseMasks.from_dense(b)), iou_matrix(a, b))
+
+
+@settings(max_examples=40, deadline=None)
+@given(arrays(np.bool_, st.tuples(st.integers(0, 6), st.integers(1, 30))), st.data())
+def test_iou_matrix_of_cell_lists_equals_dense(det: np.ndarray, data: st.DataObject) -> None:
+    pred = data.draw(arrays(np.bool_, st.tuples(st.integers(0, 6), st.just(det.shape[1]))))
+    dense = iou_matrix(pred, det)
+    np.testing.assert_array_equal(iou_matrix(pred, SparseMasks.from_dense(det)), dense)
+    inter = (pred[:, None, :] & det[None, :, :]).sum(axis=2)
+    union = (pred[:, None, :] | det[None, :, :]).sum(axis=2)
+    np.testing.assert_allclose(dense, np.where(union > 0, inter / np.maximum(union, 1), 0.0))
 
 
 def _pairs(iou: list[list[float]], same: list[list[bool]], dist: list[list[float]], areas: tuple[int, int] = (50, 50)):
