@@ -274,9 +274,16 @@ def measure(
         "frames_streamed": i - 30,
         "frames_under_load": i - first,
         "final_revision": revision,
+        **figures(samples, list(latencies), idle),
+    }
+
+
+def figures(samples: dict[str, list[float]], latencies: list[float], idle: list[float]) -> dict[str, Any]:
+    """The raw samples of one arm (HTTP by path, MapEvent latencies under load and idle) and their percentiles."""
+    return {
         "requests": {k: len(v) for k, v in samples.items()},
         "samples": samples,
-        "latencies": list(latencies),
+        "latencies": latencies,
         "idle_latencies": idle,
         "get_map_p50_ms": pct(samples.get("/map", []), 50),
         "get_map_p99_ms": pct(samples.get("/map", []), 99),
@@ -299,26 +306,11 @@ def pooled(runs: list[dict[str, Any]]) -> dict[str, Any]:
     for r in runs:
         for path, values in r["samples"].items():
             samples.setdefault(path, []).extend(values)
-    latencies = [v for r in runs for v in r["latencies"]]
-    idle = [v for r in runs for v in r["idle_latencies"]]
-    out = {k: v for k, v in runs[0].items() if k not in ("samples", "latencies", "idle_latencies")}
+    out = dict(runs[0])
     out.update(
         frames_streamed=sum(r["frames_streamed"] for r in runs),
         frames_under_load=sum(r["frames_under_load"] for r in runs),
-        requests={k: len(v) for k, v in samples.items()},
-        samples=samples,
-        latencies=latencies,
-        get_map_p50_ms=pct(samples.get("/map", []), 50),
-        get_map_p99_ms=pct(samples.get("/map", []), 99),
-        get_objects_p50_ms=pct(samples.get("/objects", []), 50),
-        get_objects_p99_ms=pct(samples.get("/objects", []), 99),
-        baseline_healthz_p50_ms=pct(samples.get("/healthz", []), 50),
-        baseline_healthz_p99_ms=pct(samples.get("/healthz", []), 99),
-        events=len(latencies),
-        detections_to_event_p50_ms=pct(latencies, 50),
-        detections_to_event_p99_ms=pct(latencies, 99),
-        detections_to_event_idle_p50_ms=pct(idle, 50),
-        detections_to_event_idle_p99_ms=pct(idle, 99),
+        **figures(samples, [v for r in runs for v in r["latencies"]], [v for r in runs for v in r["idle_latencies"]]),
         runs=len(runs),
         detections_to_event_p50_ms_by_run=[r["detections_to_event_p50_ms"] for r in runs],
         get_map_p99_ms_by_run=[r["get_map_p99_ms"] for r in runs],
@@ -338,8 +330,8 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     main = pooled(runs)
     samples, latencies = main.pop("samples"), main.pop("latencies")
     plain_latencies, base_latencies = plain.pop("latencies"), base.pop("latencies")
-    for arm in (plain, base):
-        arm.pop("samples")
+    for arm in (main, plain, base):  # raw samples go to the plot, not the JSON
+        arm.pop("samples", None)
         arm.pop("idle_latencies")
     journal = journal_cost(frames)
     apply = apply_cost(frames)
