@@ -852,19 +852,12 @@ class MapCore:
         fits = [o for o, k in zip(others, ok, strict=True) if k]
         return max(fits, key=lambda o: (o.label == t.label, o.hits)) if fits else None
 
-    def _coincide(
-        self,
-        rows: list[_Track],
-        cols: list[_Track],
-        same_label: bool = False,
-        rows_in_cols: NDArray[np.int64] | None = None,
-    ) -> NDArray[np.bool_]:
+    def _coincide(self, rows: list[_Track], cols: list[_Track], same_label: bool = False) -> NDArray[np.bool_]:
         """``[i, j]``: whether the boxes of ``rows[i]`` and ``cols[j]`` (axis-aligned, at their means) are one
         object: of the same label when they share ``duplicate_overlap`` of the smaller box or one is a flat
         piece resting on the other's top or bottom over the same footprint (:func:`_a_part`: a bottle's cap
         segmented apart), of another label at a 3D IoU of ``misread_iou`` (an apple in a bowl is not the bowl
-        misread; not tested with ``same_label``). A track never coincides with itself. ``rows_in_cols``: where
-        each row is in ``cols``, when all are (their arrays are then taken from the columns')."""
+        misread; not tested with ``same_label``). A track never coincides with itself."""
         s = self.settings
         code = {label: k for k, label in enumerate({t.label for t in cols} | {t.label for t in rows})}
 
@@ -874,11 +867,7 @@ class MapCore:
             return centre, extent, np.array([code[t.label] for t in tracks]), np.array([t.key for t in tracks])
 
         cb, eb, label_b, keys_b = arrays(cols)
-        if rows_in_cols is None:
-            ca, ea, label_a, keys_a = arrays(rows)
-        else:
-            r = rows_in_cols
-            ca, ea, label_a, keys_a = cb[r], eb[r], label_b[r], keys_b[r]
+        ca, ea, label_a, keys_a = (cb, eb, label_b, keys_b) if rows is cols else arrays(rows)
         lo_a, hi_a, lo_b, hi_b = ca - ea / 2, ca + ea / 2, cb - eb / 2, cb + eb / 2
         ok = np.zeros((len(rows), len(cols)), dtype=bool)
         # every test needs the footprints to overlap: find those few pairs first, test only them
@@ -908,9 +897,8 @@ class MapCore:
         confirmed = [o for o in self._tracks.values() if o.id is not None and o.state != "held"]
         if not mine or len(confirmed) < 2:
             return []
-        at = {o.key: k for k, o in enumerate(confirmed)}
-        inside = np.asarray([at[t.key] for t in mine], dtype=np.int64)
-        maybe = np.asarray(self._coincide(mine, confirmed, same_label=True, rows_in_cols=inside).any(axis=1))
+        at = {o.key: k for k, o in enumerate(confirmed)}  # mine are confirmed: their rows of the square test
+        maybe = self._coincide(confirmed, confirmed, same_label=True).any(axis=1)[[at[t.key] for t in mine]]
         events: list[MapEvent] = []
         for t, m in zip(mine, maybe, strict=True):
             if m and self._tracks.get(t.key) is t:
