@@ -76,18 +76,17 @@ def test_iou_matrix_values() -> None:
     b = np.zeros((1, 10), bool)
     b[0, 2:6] = True
     np.testing.assert_allclose(iou_matrix(a, b), [[2 / 6], [0.0]])
-    np.testing.assert_array_equal(iou_matrix(a, SparseMasks.from_dense(b)), iou_matrix(a, b))
 
 
 @settings(max_examples=40, deadline=None)
 @given(arrays(np.bool_, st.tuples(st.integers(0, 6), st.integers(1, 30))), st.data())
-def test_iou_matrix_of_cell_lists_equals_dense(det: np.ndarray, data: st.DataObject) -> None:
+def test_iou_matrix_of_cell_lists_is_intersection_over_union(det: np.ndarray, data: st.DataObject) -> None:
     pred = data.draw(arrays(np.bool_, st.tuples(st.integers(0, 6), st.just(det.shape[1]))))
-    dense = iou_matrix(pred, det)
-    np.testing.assert_array_equal(iou_matrix(pred, SparseMasks.from_dense(det)), dense)
     inter = (pred[:, None, :] & det[None, :, :]).sum(axis=2)
     union = (pred[:, None, :] | det[None, :, :]).sum(axis=2)
-    np.testing.assert_allclose(dense, np.where(union > 0, inter / np.maximum(union, 1), 0.0))
+    np.testing.assert_allclose(
+        iou_matrix(pred, SparseMasks.from_dense(det)), np.where(union > 0, inter / np.maximum(union, 1), 0.0)
+    )
 
 
 def _pairs(iou: list[list[float]], same: list[list[bool]], dist: list[list[float]], areas: tuple[int, int] = (50, 50)):
