@@ -898,7 +898,7 @@ class MapCore:
         if not mine or len(confirmed) < 2:
             return []
         at = {o.key: k for k, o in enumerate(confirmed)}  # mine are confirmed: their rows of the square test
-        maybe = self._coincide(confirmed, confirmed, same_label=True).any(axis=1)[[at[t.key] for t in mine]]
+        maybe = np.asarray(self._coincide(confirmed, confirmed, same_label=True).any(axis=1))[[at[t.key] for t in mine]]
         events: list[MapEvent] = []
         for t, m in zip(mine, maybe, strict=True):
             if m and self._tracks.get(t.key) is t:
