@@ -35,7 +35,7 @@ from scipy.optimize import linear_sum_assignment
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from services.mapstore.association import Grid, project_points  # noqa: E402
+from services.mapstore.association import Grid, TrackPoints, project_points  # noqa: E402
 from services.mapstore.core import MapCore  # noqa: E402
 from services.mapstore.dynamics import VisibilityParams, coarse_depth, expected_visibility  # noqa: E402
 from services.mapstore.settings import CoreSettings, FilterMode  # noqa: E402
@@ -381,8 +381,7 @@ def _spot_visible(fr: Frame, box: Box) -> bool:
         det.camera,
         invert(pose_from_list(det.T_map_camera)),
         np.asarray([box.centre]),
-        pts,
-        np.ones(pts.shape[:2], dtype=bool),
+        TrackPoints.padded(pts, np.ones(pts.shape[:2], dtype=bool)),
         np.array([max(box.size)]),
         coarse_depth(dc),
         Grid(dc.height, dc.width, dc.factor),

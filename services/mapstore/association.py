@@ -122,6 +122,21 @@ def rles_to_grid(rles: Sequence[RLEMask], grid: Grid) -> B:
     return rles_to_cells(rles, grid).dense(grid.cells)
 
 
+@dataclass(frozen=True)
+class TrackPoints:
+    """The stored surface points of T tracks, flat: ``points`` (P, 3) map frame, ``owner`` (P,) the row of
+    each point's track."""
+
+    points: F64
+    owner: I64
+    tracks: int
+
+    @classmethod
+    def padded(cls, points: F64, valid: B) -> TrackPoints:
+        """From (T, K, 3) points of which ``valid`` (T, K) are real."""
+        return cls(points[valid], np.nonzero(valid)[0], points.shape[0])
+
+
 def project_points(camera: CameraInfo, T_camera_map: F64, points: F64) -> tuple[F64, F64, F64]:
     """Project (..., 3) map-frame points; returns pixel u, v and camera depth z, each shaped (...)."""
     p = points @ T_camera_map[:3, :3].T + T_camera_map[:3, 3]
@@ -133,20 +148,17 @@ def project_points(camera: CameraInfo, T_camera_map: F64, points: F64) -> tuple[
     return u, v, z
 
 
-def predicted_masks(
-    camera: CameraInfo, T_camera_map: F64, points: F64, valid: B, grid: Grid, splat_radius_m: float
-) -> B:
-    """Rasterise each track's points (T, K, 3) map frame, ``valid`` (T, K), into (T, cells) bool masks.
+def predicted_masks(camera: CameraInfo, T_camera_map: F64, points: TrackPoints, grid: Grid, splat_radius_m: float) -> B:
+    """Rasterise each track's points into (T, cells) bool masks.
 
     Each point covers a square of cells whose half-width is its world radius projected at its depth
     (at most ``MAX_SPLAT_HALF_CELLS``), so a sparse sample still fills the silhouette.
     """
-    T = points.shape[0]
-    out = np.zeros((T, grid.cells), dtype=bool)
-    if T == 0:
+    out = np.zeros((points.tracks, grid.cells), dtype=bool)
+    if points.owner.size == 0:
         return out
-    t_idx = np.nonzero(valid)[0]  # only the valid points are projected
-    uu, vv, zz = project_points(camera, T_camera_map, points[valid])
+    t_idx = points.owner
+    uu, vv, zz = project_points(camera, T_camera_map, points.points)
     ok = np.isfinite(uu) & np.isfinite(vv) & (zz > 1e-6)
     if not ok.all():
         t_idx, uu, vv, zz = t_idx[ok], uu[ok], vv[ok], zz[ok]

@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from services.mapstore.association import (
     AssociationParams,
     Grid,
+    TrackPoints,
     associate,
     iou_matrix,
     predicted_masks,
@@ -276,8 +277,7 @@ class MapCore:
         if cand and ents:
             det_masks = rles_to_cells([e.mask for e, _ in ents], grid)
             slots = np.asarray([t.slot for t in cand], dtype=np.int64)
-            pts, valid = self._points_of(slots)
-            pred = predicted_masks(det.camera, T_cam_map, pts, valid, grid, s.splat_radius_m)
+            pred = predicted_masks(det.camera, T_cam_map, self._points_of(slots), grid, s.splat_radius_m)
             iou = iou_matrix(pred, det_masks)
             dist = d_all[rows]
             code = {label: i for i, label in enumerate(labels)}  # labels as small ints: cheaper to compare
@@ -365,9 +365,9 @@ class MapCore:
             visible = np.zeros(len(live), dtype=bool)  # expected seen: only a track not detected needs to know
             unseen = np.flatnonzero(~hit)
             if unseen.size:
-                pts, valid = self._points_of(slots[unseen])
                 visible[unseen] = expected_visibility(
-                    det.camera, T_cam_map, self._bank.mean[slots[unseen]], pts, valid, ext[unseen], depth, grid,
+                    det.camera, T_cam_map, self._bank.mean[slots[unseen]], self._points_of(slots[unseen]),
+                    ext[unseen], depth, grid,
                     self._vis, min_apparent=np.minimum(s.min_apparent_fraction, seen[unseen]),
                 ).visible  # fmt: skip
             counted = self._counted_misses(live, visible & ~hit, T_map_cam[:3, 3], now)
@@ -752,10 +752,12 @@ class MapCore:
             self._pts[slot, :n] = pts
         self._pts_n[slot] = n
 
-    def _points_of(self, slots: NDArray[np.int64]) -> tuple[F64, NDArray[np.bool_]]:
-        pts = self._pts[slots]
-        valid = np.arange(pts.shape[1])[None, :] < self._pts_n[slots][:, None]
-        return pts, valid
+    def _points_of(self, slots: NDArray[np.int64]) -> TrackPoints:
+        """The stored points of ``slots``, gathered flat by index (a boolean mask of the padded rows is 4x slower)."""
+        n = self._pts_n[slots]
+        owner = np.repeat(np.arange(slots.size), n)
+        index = np.repeat(slots * self._pts.shape[1] - (np.cumsum(n) - n), n) + np.arange(owner.size)
+        return TrackPoints(self._pts.reshape(-1, 3).take(index, axis=0), owner, slots.size)
 
     def _new_track(self, e: Entity, depth_m: float, now: int) -> _Track:
         slot = self._bank.add_measured(np.asarray(e.centroid, dtype=np.float64), depth_m)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from services.mapstore.association import Grid, project_points
+from services.mapstore.association import Grid, TrackPoints, project_points
 from shared.messages import CameraInfo, DepthCoarse
 
 F64 = NDArray[np.float64]
@@ -50,15 +50,14 @@ def expected_visibility(
     camera: CameraInfo,
     T_camera_map: F64,
     centroids: F64,
-    points: F64,
-    valid: B,
+    points: TrackPoints,
     extent_max_m: F64,
     depth: NDArray[np.float32],
     grid: Grid,
     params: VisibilityParams,
     min_apparent: F64 | float | None = None,
 ) -> Visibility:
-    """Visibility of tracks with centroids (T, 3), surface points (T, K, 3) + ``valid`` (T, K), map frame.
+    """Visibility of tracks with centroids (T, 3) and surface points ``points``, map frame.
 
     ``depth`` is the coarse depth (rows, cols) on ``grid``; ``extent_max_m`` (T,) the largest extent;
     ``min_apparent`` (T,) or scalar replaces ``params.min_apparent_fraction``.
@@ -81,8 +80,8 @@ def expected_visibility(
             & (z <= params.max_range_m)
             & (camera.fx * extent_max_m >= floor * camera.width * z)
         )
-    owner = np.nonzero(valid)[0]  # only the valid points, flat, with the row of their track
-    pu, pv, pz = project_points(camera, T_camera_map, points[valid])
+    owner = points.owner
+    pu, pv, pz = project_points(camera, T_camera_map, points.points)
     with np.errstate(invalid="ignore"):
         col = np.floor(pu / grid.factor)
         row = np.floor(pv / grid.factor)

@@ -11,6 +11,7 @@ from services.mapstore.association import (
     AssociationParams,
     Grid,
     SparseMasks,
+    TrackPoints,
     associate,
     iou_matrix,
     predicted_masks,
@@ -56,12 +57,12 @@ def test_predicted_mask_of_stored_points_overlaps_the_rendered_mask(rng: np.rand
     det = r.render([box], look_at([0.0, 0.0, 1.0], [2.0, 0.0, 0.5]), rng)
     (e,) = det.entities
     grid = Grid.for_camera(det.camera, 8)
-    pts = np.frombuffer(e.points, dtype="<f4").reshape(1, -1, 3).astype(np.float64)
+    pts = np.frombuffer(e.points, dtype="<f4").reshape(-1, 3).astype(np.float64)
     # the camera has moved since the points were stored: the prediction is the paper's ΔT·M warp, done in 3D
     T_new = look_at([0.3, 0.8, 1.2], [2.0, 0.6, 0.5])
     det2 = r.render([box], T_new, rng)
     pred = predicted_masks(
-        det2.camera, invert(pose_from_list(det2.T_map_camera)), pts, np.ones((1, 64), bool), grid, 0.02
+        det2.camera, invert(pose_from_list(det2.T_map_camera)), TrackPoints(pts, np.zeros(len(pts), int), 1), grid, 0.02
     )
     seen = rle_to_grid(det2.entities[0].mask, grid)[None]
     stale = rle_to_grid(e.mask, grid)[None]

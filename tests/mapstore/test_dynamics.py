@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.mapstore.association import Grid
+from services.mapstore.association import Grid, TrackPoints
 from services.mapstore.dynamics import (
     VisibilityParams,
     apparent_fraction,
@@ -43,8 +43,7 @@ def _visibility(
         det.camera,
         invert(pose_from_list(det.T_map_camera)),
         np.asarray([track_at]),
-        pts,
-        np.ones(pts.shape[:2], bool),
+        TrackPoints.padded(pts, np.ones(pts.shape[:2], bool)),
         np.array([0.2]),
         coarse_depth(det.depth_coarse),
         grid,
@@ -85,8 +84,7 @@ def test_no_depth_reading_says_nothing() -> None:
         cam,
         T_cam_map,
         np.array([[2.0, 0.0, 1.0]]),
-        np.array([[[2.0, 0.0, 1.0]]]),
-        np.ones((1, 1), bool),
+        TrackPoints(np.array([[2.0, 0.0, 1.0]]), np.array([0]), 1),
         np.array([0.1]),
         np.zeros((grid.rows, grid.cols), np.float32),
         grid,
