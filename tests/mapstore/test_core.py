@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import replace
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -97,6 +98,31 @@ def test_objects_confirm_and_events_replay_to_the_snapshot(rooms: list[Room], se
     keys = set(relations)
     assert ("bottle-1", "on", "table-1") in keys and ("cup-1", "on", "table-1") in keys
     assert ("bottle-1", "in", "kitchen") in keys
+
+
+def test_a_track_keeps_its_points_or_a_spread_of_them_or_its_centroid(rooms: list[Room], seed: int) -> None:
+    """A track keeps all of an entity's surface points when they fit, else points_per_track spread evenly
+    over them (first and last included), else, with no points, the centroid."""
+    sc = make(rooms, seed, points_per_track=16)
+    for n in (40, 7, 0):  # more than fit, fewer, none: the bottle's track is updated each frame
+        sc.renderer = replace(sc.renderer, points_per_entity=n)
+        T = look_at(EYE, AT)
+        det = sc.renderer.render([BOTTLE], T, sc.rng, seq=sc.k, stamp_ns=sc.stamp_ns)
+        (e,) = det.entities
+        if n == 0:
+            e = msgspec.structs.replace(e, points=b"")
+            det = msgspec.structs.replace(det, entities=[e])
+        sc.stamp_ns += STEP_NS
+        sc.feed(det)
+        (t,) = sc.core._tracks.values()
+        kept = sc.core._points_of(np.array([t.slot])).points
+        given = np.frombuffer(e.points, dtype="<f4").reshape(-1, 3)
+        if n > 16:
+            want = given[np.linspace(0, n - 1, 16).astype(int)]
+            assert len(given) == n and np.array_equal(want[[0, -1]], given[[0, -1]])
+        else:
+            want = given if n else np.asarray([e.centroid])
+        np.testing.assert_array_equal(kept, want)
 
 
 def test_a_spurious_detection_creates_no_object(rooms: list[Room], seed: int) -> None:
