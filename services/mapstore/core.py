@@ -749,7 +749,7 @@ class MapCore:
             src = np.concatenate([_first(int(m), k) for m in n]) + (np.cumsum(n) - n)[owner]
             dst = slots[owner] * k + np.arange(owner.size) - np.repeat(np.cumsum(keep) - keep, keep)
             self._pts.reshape(-1, 3)[dst] = pts[src]
-        for i in np.flatnonzero(n == 0):
+        for i in np.flatnonzero(n == 0).tolist():
             self._pts[slots[i], 0] = ents[i].centroid
         self._pts_n[slots] = np.maximum(keep, 1)
 
