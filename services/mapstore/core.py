@@ -313,11 +313,11 @@ class MapCore:
             measured = np.asarray([ents[di][0].extent for _, di in upd], dtype=np.float64)
             old = np.asarray([t.extent for t, _ in upd])
             extent = np.where(outcome.reinit[:, None], measured, 0.7 * old + 0.3 * measured)
-            for k, (t, _) in enumerate(upd):
+            for k, (t, di) in enumerate(upd):
                 t.agreed = bool(used[k])
                 if used[k]:
+                    self._store_points(t.slot, ents[di][0])
                     t.extent = extent[k]
-            self._store_points(slots[used], [ents[di][0] for (_, di), u in zip(upd, used, strict=True) if u])
         sizes = self._apparent_sizes(det, ents)
         for ti, di in pairs:
             t = cand[ti]
@@ -737,21 +737,20 @@ class MapCore:
             self._pts = np.concatenate([self._pts, np.zeros((extra, *self._pts.shape[1:]))])
             self._pts_n = np.concatenate([self._pts_n, np.zeros(extra, dtype=np.int64)])
 
-    def _store_points(self, slots: NDArray[np.int64], ents: Sequence[Entity]) -> None:
-        """Keep up to ``points_per_track`` of each entity's map-frame surface points (or its centroid) in its
-        slot: all of them when they fit, else ``points_per_track`` spread over them; one scatter for all."""
+    def _store_points(self, slot: int, e: Entity) -> None:
+        """Keep up to ``points_per_track`` of the entity's map-frame surface points (or its centroid)."""
+        pts = np.frombuffer(e.points, dtype="<f4").reshape(-1, 3)
+        n = pts.shape[0]
         k = self.settings.points_per_track
-        n = np.fromiter((len(e.points) // 12 for e in ents), dtype=np.int64, count=len(ents))
-        pts = np.frombuffer(b"".join([e.points for e in ents]), dtype="<f4").reshape(-1, 3)
-        keep = np.minimum(n, k)
-        owner = np.repeat(np.arange(len(ents)), keep)
-        if owner.size:
-            src = np.concatenate([_first(int(m), k) for m in n]) + (np.cumsum(n) - n)[owner]
-            dst = slots[owner] * k + np.arange(owner.size) - np.repeat(np.cumsum(keep) - keep, keep)
-            self._pts.reshape(-1, 3)[dst] = pts[src]
-        for i in np.flatnonzero(n == 0).tolist():
-            self._pts[slots[i], 0] = ents[i].centroid
-        self._pts_n[slots] = np.maximum(keep, 1)
+        if n == 0:
+            self._pts[slot, 0] = e.centroid
+            n = 1
+        elif n > k:
+            self._pts[slot] = pts[_spread(n, k)]
+            n = k
+        else:
+            self._pts[slot, :n] = pts
+        self._pts_n[slot] = n
 
     def _points_of(self, slots: NDArray[np.int64]) -> TrackPoints:
         """The stored points of ``slots``, gathered flat by index (a boolean mask of the padded rows is 4x slower)."""
@@ -763,7 +762,7 @@ class MapCore:
     def _new_track(self, e: Entity, depth_m: float, now: int) -> _Track:
         slot = self._bank.add_measured(np.asarray(e.centroid, dtype=np.float64), depth_m)
         self._ensure_point_capacity()
-        self._store_points(np.array([slot]), [e])
+        self._store_points(slot, e)
         t = _Track(
             key=self._next_key,
             label=e.label,
@@ -1248,9 +1247,9 @@ def _a_part(lo_a: F64, hi_a: F64, lo_b: F64, hi_b: F64) -> NDArray[np.bool_]:
 
 
 @functools.lru_cache(maxsize=1024)
-def _first(n: int, k: int) -> NDArray[np.int64]:
-    """The indices of ``range(n)`` to keep at most ``k`` of: all, or ``k`` spread evenly, first and last included."""
-    return np.arange(n) if n <= k else np.linspace(0, n - 1, k).astype(np.int64)
+def _spread(n: int, k: int) -> NDArray[np.int64]:
+    """``k`` indices spread evenly over ``range(n)``, first and last included."""
+    return np.linspace(0, n - 1, k).astype(np.int64)
 
 
 def _best_colour(colours: dict[str, float]) -> str | None:
