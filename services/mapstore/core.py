@@ -429,7 +429,7 @@ class MapCore:
         confirmed = [self._tracks[tk] for tk in sorted(touched) if tk in self._tracks and self._tracks[tk].id]
         for t, changed in zip(confirmed, self._changed_many(confirmed), strict=True):
             if changed:
-                events += self._publish(t, now)
+                events += self._publish(t, now, changed=True)
 
         # -- relations
         reported: dict[RelKey, float] = {}
@@ -1052,19 +1052,21 @@ class MapCore:
         kind: EventKind | None = None,
         from_position: list[float] | None = None,
         from_room: str | None = None,
+        changed: bool = False,
     ) -> list[MapEvent]:
-        """Emit an object event when ``t``'s public record changed enough (always when ``kind`` is given)."""
+        """Emit an object event when ``t``'s public record changed enough (always when ``kind`` is given);
+        ``changed``: :meth:`_changed_many` already found that it did."""
         s = self.settings
         pub = t.published
-        if kind is None and pub is not None and t.state == pub.state and not self._changed(t, pub):
+        if kind is None and not changed and pub is not None and t.state == pub.state and not self._changed(t, pub):
             return []
         obj = self._object_of(t)
         if kind is None:
             if pub is None:
                 kind = "object_added"
             else:
-                moved = float(np.linalg.norm(np.asarray(obj.position) - np.asarray(pub.position)))
-                ratio = np.maximum(np.asarray(obj.std), 1e-4) / np.maximum(np.asarray(pub.std), 1e-4)
+                moved = math.dist(obj.position, pub.position)
+                ratio = [max(a, 1e-4) / max(b, 1e-4) for a, b in zip(obj.std, pub.std, strict=True)]
                 if moved >= s.move_event_min_m and t.state != "held":
                     kind, from_position, from_room = "object_moved", list(pub.position), pub.room
                 elif (
@@ -1072,7 +1074,7 @@ class MapCore:
                     or obj.state != pub.state
                     or obj.room != pub.room
                     or obj.attributes != pub.attributes
-                    or bool(np.any((ratio > s.publish_std_ratio) | (ratio < 1.0 / s.publish_std_ratio)))
+                    or any(r > s.publish_std_ratio or r < 1.0 / s.publish_std_ratio for r in ratio)
                     or abs(obj.confidence - pub.confidence) >= s.publish_confidence_step
                     or obj.last_seen_ns - pub.last_seen_ns >= s.publish_max_age_s * 1e9
                 ):
