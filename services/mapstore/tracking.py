@@ -13,7 +13,9 @@ Three modes share one bank of slots (see docs/TRACKING.md):
   started by an outlier).
 - ``none``: the raw latest centroid, with σ(depth) as its std.
 
-Map frame, metres. ``P`` is (m, N, 3) particles, ``W`` (m, N) weights. The bank keeps particles and
+Map frame, metres. ``P`` is (m, 3, N) particles, axis-major (each axis's N values contiguous: offsets
+from a point broadcast along the long axis, about 1.6x faster than an (m, N, 3) layout), ``W`` (m, N)
+weights. The bank keeps particles and
 weights in float32 (``PARTICLE_DTYPE``): a frame's update streams every seen track's particles a few
 times; half the bytes made the reweight about a third faster and a whole frame about 4 % (float32
 resolves 1 µm at 10 m); means, stds and
@@ -47,23 +49,27 @@ def measurement_sigma(depth_m: F64, base_m: float, per_m2: float) -> F64:
     return out
 
 
+def _normal(rng: np.random.Generator, m: int, n: int) -> F64:
+    """(m, 3, n) standard normal draws, drawn as (m, n, 3): the stream a particle-major layout drew."""
+    out: F64 = rng.standard_normal((m, n, 3)).transpose(0, 2, 1)
+    return out
+
+
 def init_particles(rng: np.random.Generator, mean: F64, sigma: F64, n: int) -> F64:
-    """Draw (m, n, 3) particles from N(mean (m, 3), diag(sigma (m, 3))²)."""
-    out: F64 = mean[:, None, :] + rng.standard_normal((mean.shape[0], n, 3)) * sigma[:, None, :]
+    """Draw (m, 3, n) particles from N(mean (m, 3), diag(sigma (m, 3))²)."""
+    out: F64 = mean[:, :, None] + _normal(rng, mean.shape[0], n) * sigma[:, :, None]
     return out
 
 
 def paper_predict(rng: np.random.Generator, P: FA, sigma0: F64) -> F64:
     """The paper's prediction s_t = ΔT·s_{t-1} + ε, ε ~ N(0, Σ0): with a static object in the map frame ΔT = I."""
-    out: F64 = P + rng.standard_normal(P.shape) * sigma0
+    out: F64 = P + _normal(rng, P.shape[0], P.shape[2]) * np.asarray(sigma0)[:, None]
     return out
 
 
-def _offsets(P: FA, z: FA) -> FA:
-    """P − z[:, None, :] for particles P (m, N, 3) and one point z (m, 3) per row, in P's dtype: computed as
-    (m, 3N) rows minus z tiled N times, because broadcasting over the length-3 axis is about 2x slower."""
-    m, n, _ = P.shape
-    out: FA = (P.reshape(m, 3 * n) - np.tile(z.astype(P.dtype, copy=False), n)).reshape(m, n, 3)
+def _offsets(P: FA, z: F64) -> FA:
+    """P − z for particles P (m, 3, N) and one point z (m, 3) per row, in P's dtype."""
+    out: FA = P - z.astype(P.dtype, copy=False)[:, :, None]
     return out
 
 
@@ -71,17 +77,17 @@ def paper_weights(P: F64, z: F64) -> F64:
     """The paper's weights w_i = 1/(1+‖s_i − z‖), normalised per track; z is (m, 3)."""
     d = _offsets(P, z)
     d *= d
-    w = 1.0 / (1.0 + np.sqrt(d[..., 0] + d[..., 1] + d[..., 2]))
+    w = 1.0 / (1.0 + np.sqrt(d[:, 0] + d[:, 1] + d[:, 2]))
     out: F64 = w / w.sum(axis=1, keepdims=True)
     return out
 
 
 def weighted_mean_std(P: F64, W: F64) -> tuple[F64, F64]:
     """Weighted mean (m, 3) and per-axis weighted std (m, 3) of the particles."""
-    mean = np.matmul(W[:, None, :], P)[:, 0, :]
+    mean = np.matmul(P, W[:, :, None])[:, :, 0]
     d = _offsets(P, mean)
     d *= d
-    var = np.matmul(W[:, None, :], d)[:, 0, :]
+    var = np.matmul(d, W[:, :, None])[:, :, 0]
     return mean, np.sqrt(np.maximum(var, 0.0))
 
 
@@ -93,10 +99,10 @@ def gaussian_reweight(W: FA, P: FA, z: F64, sigma: F64) -> tuple[FA, F64, F64]:
     particles' dtype; the mean is z (float64) plus the weighted offset.
     """
     dtype = P.dtype
-    d = _offsets(P, z.astype(dtype))
+    d = _offsets(P, z)
     d2 = d * d
     scale = (-0.5 / sigma**2).astype(dtype)
-    loglik = (d2[..., 0] + d2[..., 1] + d2[..., 2]) * scale[:, None]  # a sum over axis 2 is 3x slower
+    loglik = (d2[:, 0] + d2[:, 1] + d2[:, 2]) * scale[:, None]  # a sum over axis 1 is 3x slower
     loglik -= loglik.max(axis=1, keepdims=True)
     w = W * np.exp(loglik)
     total = w.sum(axis=1, keepdims=True)
@@ -106,8 +112,8 @@ def gaussian_reweight(W: FA, P: FA, z: F64, sigma: F64) -> tuple[FA, F64, F64]:
         total[bad] = w[bad].sum(axis=1, keepdims=True)
     w /= total
     # mean − z: small, so the variance below keeps its precision in float32
-    off = np.matmul(w[:, None, :], d)[:, 0, :].astype(np.float64)
-    var = np.matmul(w[:, None, :], d2)[:, 0, :].astype(np.float64) - off * off
+    off = np.matmul(d, w[:, :, None])[:, :, 0].astype(np.float64)
+    var = np.matmul(d2, w[:, :, None])[:, :, 0].astype(np.float64) - off * off
     mean: F64 = z + off
     std: F64 = np.sqrt(np.maximum(var, 0.0))
     return w, mean, std
@@ -128,7 +134,7 @@ def systematic_resample(rng: np.random.Generator, P: FA, W: FA) -> FA:
     u = (rng.random((m, 1)) + np.arange(n)) / n
     idx = np.searchsorted((cum + rows).ravel(), (u + rows).ravel(), side="right")
     cols = np.minimum(idx.reshape(m, n) - (rows.astype(np.int64) * n), n - 1)
-    out: FA = P[np.arange(m)[:, None], cols]
+    out: FA = np.take_along_axis(P, cols[:, None, :], axis=2)
     return out
 
 
@@ -162,7 +168,7 @@ class ParticleBank:
         self._s = settings
         self._rng = rng
         self._sigma0 = np.asarray(settings.paper_sigma0_m, dtype=np.float64)
-        self.P = np.zeros((capacity, self.n, 3), dtype=PARTICLE_DTYPE)
+        self.P = np.zeros((capacity, 3, self.n), dtype=PARTICLE_DTYPE)
         self.W = np.full((capacity, self.n), 1.0 / self.n, dtype=PARTICLE_DTYPE)
         self.mean = np.zeros((capacity, 3))
         self.std = np.zeros((capacity, 3))
@@ -206,7 +212,7 @@ class ParticleBank:
         m = np.asarray(mean, dtype=np.float64).reshape(1, 3)
         s = np.maximum(np.asarray(std, dtype=np.float64).reshape(1, 3), 1e-6)
         if self.mode is FilterMode.NONE:
-            self.P[slot] = m
+            self.P[slot] = m.T
         else:
             self.P[slot] = init_particles(self._rng, m, s, self.n)[0]
         self.W[slot] = 1.0 / self.n
@@ -237,7 +243,7 @@ class ParticleBank:
         z = np.asarray(z, dtype=np.float64).reshape(m, 3)
         sigma = measurement_sigma(depth_m, self._s.meas_sigma_base_m, self._s.meas_sigma_per_m2)
         if self.mode is FilterMode.NONE:
-            self.P[slots, 0] = z
+            self.P[slots, :, 0] = z
             self.mean[slots] = z
             self.std[slots] = sigma[:, None]
             ones = np.ones(m, dtype=bool)
@@ -264,7 +270,7 @@ class ParticleBank:
                 # resampling (regularised resampling), so duplicated particles spread again
                 Pr = systematic_resample(self._rng, P[low], W[low])
                 if s.process_sigma_m > 0:
-                    Pr += self._rng.standard_normal(Pr.shape) * s.process_sigma_m
+                    Pr += _normal(self._rng, Pr.shape[0], self.n) * s.process_sigma_m
                 W[low] = 1.0 / self.n
                 self.P[g[low]] = Pr  # the particles of the others did not move: only their weights changed
                 mean[low], std[low] = weighted_mean_std(Pr.astype(np.float64), W[low].astype(np.float64))
@@ -302,6 +308,6 @@ class ParticleBank:
     def translate(self, slot: int, delta: F64) -> None:
         """Shift a slot rigidly by ``delta`` (3,) metres (a held object following the gripper)."""
         d = np.asarray(delta, dtype=np.float64).reshape(3)
-        self.P[slot] += d
+        self.P[slot] += d[:, None]
         self.mean[slot] += d
         self.cand_n[slot] = 0

@@ -31,28 +31,34 @@ def run_filter(mode: FilterMode, z: np.ndarray, seed: int) -> np.ndarray:
     return np.asarray(out)
 
 
+def axis_major(P: np.ndarray) -> np.ndarray:
+    """(m, N, 3) particles, one row per particle, in the bank's (m, 3, N) layout."""
+    return np.ascontiguousarray(P.transpose(0, 2, 1))
+
+
 def test_paper_weights_are_normalised_inverse_distance() -> None:
-    P = np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 3.0, 0.0]]])
+    P = axis_major(np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 3.0, 0.0]]]))
     W = paper_weights(P, np.zeros((1, 3)))
     raw = np.array([1.0, 0.5, 0.25])
     np.testing.assert_allclose(W[0], raw / raw.sum())
 
 
 def test_weighted_mean_std_per_axis() -> None:
-    P = np.array([[[0.0, 0.0, 1.0], [2.0, 0.0, 1.0]]])
+    P = axis_major(np.array([[[0.0, 0.0, 1.0], [2.0, 0.0, 1.0]]]))
     mean, std = weighted_mean_std(P, np.array([[0.5, 0.5]]))
     np.testing.assert_allclose(mean[0], [1.0, 0.0, 1.0])
     np.testing.assert_allclose(std[0], [1.0, 0.0, 0.0])
 
 
 def test_gaussian_reweight_gives_the_reweighted_particles_moments(rng: np.random.Generator) -> None:
-    P = rng.normal(size=(4, 300, 3)) * 0.03 + rng.uniform(0, 9, size=(4, 1, 3))  # map-frame metres
+    rows = rng.normal(size=(4, 300, 3)) * 0.03 + rng.uniform(0, 9, size=(4, 1, 3))  # map-frame metres
+    P = axis_major(rows)
     W = rng.dirichlet(np.ones(300), size=4)
-    z = P.mean(axis=1) + 0.02
+    z = rows.mean(axis=1) + 0.02
     sigma = np.array([0.01, 0.02, 0.05, 1e-4])  # the last one underflows every weighted particle
     w, mean, std = gaussian_reweight(W, P, z, sigma)
     np.testing.assert_allclose(w.sum(axis=1), 1.0)
-    expected = np.exp(-0.5 * ((P[0] - z[0]) ** 2).sum(axis=1) / sigma[0] ** 2) * W[0]
+    expected = np.exp(-0.5 * ((rows[0] - z[0]) ** 2).sum(axis=1) / sigma[0] ** 2) * W[0]
     np.testing.assert_allclose(w[0], expected / expected.sum())
     want_mean, want_std = weighted_mean_std(P, w)
     np.testing.assert_allclose(mean, want_mean, rtol=0, atol=1e-12)
@@ -68,15 +74,16 @@ def test_gaussian_reweight_gives_the_reweighted_particles_moments(rng: np.random
 
 def test_systematic_resampling_copies_in_proportion_to_weight(rng: np.random.Generator) -> None:
     n = 1000
-    P = np.arange(2 * n * 3, dtype=np.float64).reshape(2, n, 3)
+    P = axis_major(np.arange(2 * n * 3, dtype=np.float64).reshape(2, n, 3))
     W = np.zeros((2, n))
     W[0, [3, 7]] = [0.25, 0.75]
     W[1, :] = 1.0 / n
     out = systematic_resample(rng, P, W)
-    firsts = out[0, :, 0]
-    assert set(np.unique(firsts)) == {P[0, 3, 0], P[0, 7, 0]}
-    assert abs(int(np.sum(firsts == P[0, 7, 0])) - 750) <= 1
-    np.testing.assert_array_equal(np.sort(out[1, :, 0]), P[1, :, 0])  # uniform weights keep every particle once
+    firsts = out[0, 0]
+    assert set(np.unique(firsts)) == {P[0, 0, 3], P[0, 0, 7]}
+    assert abs(int(np.sum(firsts == P[0, 0, 7])) - 750) <= 1
+    np.testing.assert_array_equal(out[0, 1:] - out[0, :1], np.ones((2, n)) * [[1.0], [2.0]])  # whole particles
+    np.testing.assert_array_equal(np.sort(out[1, 0]), P[1, 0])  # uniform weights keep every particle once
     assert effective_sample_size(W)[1] == pytest.approx(n)
 
 
@@ -89,12 +96,12 @@ def test_paper_filter_diffuses_without_resampling(seed: int) -> None:
     z = np.tile(TRUE, (11, 1))
     bank = ParticleBank(CoreSettings(filter_mode=FilterMode.PAPER), np.random.default_rng(seed))
     slot = bank.add_measured(z[0], 1.0)
-    spread0 = bank.P[slot].std(axis=0)
+    spread0 = bank.P[slot].std(axis=1)
     for k in range(1, 11):
         bank.update(np.array([slot]), z[k : k + 1], np.array([1.0]))
     # Σ0 = 0.05² per axis, added once at init and at each of 10 updates: √11 · 0.05 ≈ 0.166 m
-    np.testing.assert_allclose(bank.P[slot].std(axis=0), np.sqrt(11) * 0.05, rtol=0.1)
-    assert np.all(bank.P[slot].std(axis=0) > 2.5 * spread0)
+    np.testing.assert_allclose(bank.P[slot].std(axis=1), np.sqrt(11) * 0.05, rtol=0.1)
+    assert np.all(bank.P[slot].std(axis=1) > 2.5 * spread0)
 
 
 def test_none_mode_reports_the_latest_measurement(seed: int) -> None:
@@ -164,5 +171,5 @@ def test_table1_noise_matches_the_papers_raw_column(seed: int) -> None:
 def test_reset_redraws_from_mean_and_std(seed: int) -> None:
     bank = ParticleBank(CoreSettings(particles=2000), np.random.default_rng(seed))
     slot = bank.add(np.array([1.0, 2.0, 3.0]), np.array([0.1, 0.2, 0.3]))
-    np.testing.assert_allclose(bank.P[slot].mean(axis=0), [1.0, 2.0, 3.0], atol=0.02)
-    np.testing.assert_allclose(bank.P[slot].std(axis=0), [0.1, 0.2, 0.3], rtol=0.08)
+    np.testing.assert_allclose(bank.P[slot].mean(axis=1), [1.0, 2.0, 3.0], atol=0.02)
+    np.testing.assert_allclose(bank.P[slot].std(axis=1), [0.1, 0.2, 0.3], rtol=0.08)
