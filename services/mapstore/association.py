@@ -191,13 +191,20 @@ def _splat(h: int) -> tuple[I64, I64]:
 _SPLATS = [_splat(h) for h in range(MAX_SPLAT_HALF_CELLS + 1)]
 
 
+def mask_areas(masks: B) -> I64:
+    """Cells per row of (T, cells) bool masks (a uint8 reduce to int32: half the time of ``count_nonzero(axis=1)``)."""
+    out: I64 = np.add.reduce(masks.view(np.uint8), axis=1, dtype=np.int32).astype(np.int64)
+    return out
+
+
 def iou_matrix(pred: B, det: B | SparseMasks) -> F64:
     """IoU of every predicted mask (T, cells) with every detection mask (M, cells, or their cells); (T, M)."""
     if not isinstance(det, SparseMasks):
         det = SparseMasks.from_dense(det)
     m = det.area.size
     out: F64 = np.zeros((pred.shape[0], m))
-    rows = np.flatnonzero(pred.any(axis=1))  # tracks out of view predict nothing: skip them
+    area = mask_areas(pred)
+    rows = np.flatnonzero(area)  # tracks out of view predict nothing: skip them
     if rows.size == 0 or m == 0:
         return out
     a = pred[rows]
@@ -208,7 +215,7 @@ def iou_matrix(pred: B, det: B | SparseMasks) -> F64:
     if full.size:
         starts = np.searchsorted(det.owner, full)  # where each detection's cells begin
         inter[:, full] = np.add.reduceat(a[:, det.cell].astype(np.int64), starts, axis=1)
-    union = np.count_nonzero(a, axis=1)[:, None] + det.area[None, :] - inter
+    union = area[rows, None] + det.area[None, :] - inter
     with np.errstate(divide="ignore", invalid="ignore"):
         out[rows] = np.where(union > 0, inter / union, 0.0)
     return out
