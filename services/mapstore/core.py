@@ -72,11 +72,26 @@ log = logging.getLogger(__name__)
 TENTATIVE = "tentative"
 STATE_VERSION = 1
 _THINGS = frozenset(THING_CLASSES)
+_CODE = {label: k for k, label in enumerate(THING_CLASSES)}  # labels as small ints: cheaper to compare
 
 
-@dataclass
+class _PerSlot:
+    """Per-slot arrays of what a frame's vectorised steps read of every track (grown with the particle bank)."""
+
+    def __init__(self, capacity: int) -> None:
+        self.extent = np.zeros((capacity, 3))
+        self.code = np.zeros(capacity, dtype=np.int64)  # the label's _CODE
+
+    def grow(self, capacity: int) -> None:
+        extra = capacity - self.code.shape[0]
+        if extra > 0:
+            self.extent = np.concatenate([self.extent, np.zeros((extra, 3))])
+            self.code = np.concatenate([self.code, np.zeros(extra, dtype=np.int64)])
+
+
+@dataclass(eq=False)
 class _Track:
-    """One tracked thing; ``id`` is None until the track is confirmed."""
+    """One tracked thing; ``id`` is None until the track is confirmed. Its extent lives in ``per_slot``."""
 
     key: int
     label: str
@@ -85,7 +100,7 @@ class _Track:
     logodds: float
     first_seen_ns: int
     last_seen_ns: int
-    extent: F64
+    per_slot: _PerSlot = field(repr=False)
     id: str | None = None
     hits: int = 1
     tentative_misses: int = 0
@@ -102,6 +117,17 @@ class _Track:
 
     def __post_init__(self) -> None:
         self.colour = _best_colour(self.colours)
+        self.per_slot.code[self.slot] = _CODE[self.label]
+
+    @property
+    def extent(self) -> F64:
+        """The box size (m), x/y/z; a view into the per-slot array (copy it to keep it)."""
+        out: F64 = self.per_slot.extent[self.slot]
+        return out
+
+    @extent.setter
+    def extent(self, value: F64 | Sequence[float]) -> None:
+        self.per_slot.extent[self.slot] = value
 
     def add_colour(self, colour: str, decay: float) -> None:
         """One sighting of ``colour``; the earlier evidence decays by ``decay``."""
@@ -189,6 +215,7 @@ class MapCore:
         k = settings.points_per_track
         self._pts = np.zeros((self._bank.capacity, k, 3))
         self._pts_n = np.zeros(self._bank.capacity, dtype=np.int64)
+        self._per_slot = _PerSlot(self._bank.capacity)
         self._tracks: dict[int, _Track] = {}
         self._next_key = 1
         self._id_counters: dict[str, int] = {}
@@ -281,8 +308,8 @@ class MapCore:
             pred = predicted_masks(det.camera, T_cam_map, self._points_of(slots), grid, s.splat_radius_m)
             iou = iou_matrix(pred, det_masks)
             dist = d_all[rows]
-            code = {label: i for i, label in enumerate(labels)}  # labels as small ints: cheaper to compare
-            same = np.asarray([code[t.label] for t in cand])[:, None] == np.asarray([code[e.label] for e, _ in ents])
+            ent_code = np.fromiter((_CODE[e.label] for e, _ in ents), dtype=np.int64, count=len(ents))
+            same = self._per_slot.code[slots][:, None] == ent_code[None, :]
             # confirmed tracks win ties, but only for detections their filter would accept (a moved
             # object's detection goes to the tentative track at its new place, not to the old track)
             sig2 = measurement_sigma(np.asarray([d for _, d in ents]), s.meas_sigma_base_m, s.meas_sigma_per_m2) ** 2
@@ -312,7 +339,7 @@ class MapCore:
             outcome = self._bank.update(slots, z, depth_m)
             used = outcome.in_gate | outcome.reinit
             measured = np.asarray([ents[di][0].extent for _, di in upd], dtype=np.float64)
-            old = np.asarray([t.extent for t, _ in upd])
+            old = self._per_slot.extent[slots]
             extent = np.where(outcome.reinit[:, None], measured, 0.7 * old + 0.3 * measured)
             for k, (t, di) in enumerate(upd):
                 t.agreed = bool(used[k])
@@ -358,7 +385,7 @@ class MapCore:
         touched = {t.key for t in live} | {t.key for t in entity_track.values()}
         if live:
             slots = np.asarray([t.slot for t in live], dtype=np.int64)
-            ext = np.asarray([t.extent for t in live]).max(axis=1)
+            ext = self._per_slot.extent[slots].max(axis=1)
             # a miss is evidence of absence down to min_apparent_fraction, or down to the smallest size at
             # which the detector has already seen this very object
             seen = np.asarray([math.inf if t.seen_apparent is None else t.seen_apparent for t in live])
@@ -656,7 +683,7 @@ class MapCore:
         core._last_stamp_ns = state.last_stamp_ns
         for ts in state.tracks:
             slot = core._bank.add(np.asarray(ts.mean), np.asarray(ts.std))
-            core._ensure_point_capacity()
+            core._ensure_slot_capacity()
             pts = np.frombuffer(ts.points, dtype="<f4").reshape(-1, 3).astype(np.float64)
             core._pts[slot, : pts.shape[0]] = pts
             core._pts_n[slot] = pts.shape[0]
@@ -668,7 +695,7 @@ class MapCore:
                 logodds=ts.logodds,
                 first_seen_ns=ts.first_seen_ns,
                 last_seen_ns=ts.last_seen_ns,
-                extent=np.asarray(ts.extent, dtype=np.float64),
+                per_slot=core._per_slot,
                 id=ts.id,
                 hits=ts.hits,
                 tentative_misses=ts.tentative_misses,
@@ -682,6 +709,7 @@ class MapCore:
                 miss_cam=None if ts.miss_cam is None else np.asarray(ts.miss_cam, dtype=np.float64),
                 seen_apparent=ts.seen_apparent,
             )
+            core._tracks[ts.key].extent = ts.extent
         core._evidence.evidence = {(s, p, o): v for s, p, o, v in state.evidence}
         core._evidence.active = {(s, p, o) for s, p, o in state.active}
         core._relations = {(r.subject, r.predicate, r.object): r for r in state.relations}
@@ -731,8 +759,9 @@ class MapCore:
 
     # ------------------------------------------------------------------------- internals: tracks
 
-    def _ensure_point_capacity(self) -> None:
+    def _ensure_slot_capacity(self) -> None:
         cap = self._bank.capacity
+        self._per_slot.grow(cap)
         if self._pts.shape[0] < cap:
             extra = cap - self._pts.shape[0]
             self._pts = np.concatenate([self._pts, np.zeros((extra, *self._pts.shape[1:]))])
@@ -762,7 +791,7 @@ class MapCore:
 
     def _new_track(self, e: Entity, depth_m: float, now: int) -> _Track:
         slot = self._bank.add_measured(np.asarray(e.centroid, dtype=np.float64), depth_m)
-        self._ensure_point_capacity()
+        self._ensure_slot_capacity()
         self._store_points(slot, e)
         t = _Track(
             key=self._next_key,
@@ -772,8 +801,9 @@ class MapCore:
             logodds=self.settings.logodds_init,
             first_seen_ns=now,
             last_seen_ns=now,
-            extent=np.asarray(e.extent, dtype=np.float64),
+            per_slot=self._per_slot,
         )
+        t.extent = e.extent
         colour = e.attributes.get("colour")
         if colour:
             t.add_colour(colour, 1.0)
@@ -862,15 +892,13 @@ class MapCore:
         segmented apart), of another label at a 3D IoU of ``misread_iou`` (an apple in a bowl is not the bowl
         misread; not tested with ``same_label``). A track never coincides with itself."""
         s = self.settings
-        code = {label: k for k, label in enumerate({t.label for t in cols} | {t.label for t in rows})}
 
         def arrays(tracks: list[_Track]) -> tuple[F64, F64, NDArray[np.int64], NDArray[np.int64]]:
-            centre = self._bank.mean[[t.slot for t in tracks]]
-            extent = np.array([t.extent for t in tracks]).reshape(-1, 3)
-            return centre, extent, np.array([code[t.label] for t in tracks]), np.array([t.key for t in tracks])
+            slots = np.fromiter((t.slot for t in tracks), dtype=np.int64, count=len(tracks))
+            return self._bank.mean[slots], self._per_slot.extent[slots], self._per_slot.code[slots], slots
 
-        cb, eb, label_b, keys_b = arrays(cols)
-        ca, ea, label_a, keys_a = (cb, eb, label_b, keys_b) if rows is cols else arrays(rows)
+        cb, eb, label_b, slot_b = arrays(cols)
+        ca, ea, label_a, slot_a = (cb, eb, label_b, slot_b) if rows is cols else arrays(rows)
         lo_a, hi_a, lo_b, hi_b = ca - ea / 2, ca + ea / 2, cb - eb / 2, cb + eb / 2
         ok = np.zeros((len(rows), len(cols)), dtype=bool)
         # every test needs the footprints to overlap: find those few pairs first, test only them
@@ -878,7 +906,7 @@ class MapCore:
         wy = np.minimum(hi_a[:, None, 1], hi_b[None, :, 1]) - np.maximum(lo_a[:, None, 1], lo_b[None, :, 1])
         i, j = np.nonzero((wx > 0) & (wy > 0))
         same = label_a[i] == label_b[j]
-        keep = (keys_a[i] != keys_b[j]) & (same if same_label else True)
+        keep = (slot_a[i] != slot_b[j]) & (same if same_label else True)  # live tracks have distinct slots
         i, j, same = i[keep], j[keep], same[keep]
         if i.size == 0:
             return ok
