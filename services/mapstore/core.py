@@ -81,17 +81,22 @@ class _PerSlot:
     def __init__(self, capacity: int) -> None:
         self.extent = np.zeros((capacity, 3))
         self.code = np.zeros(capacity, dtype=np.int64)  # the label's _CODE
+        self.published = np.zeros((capacity, 7))  # the published record's position, std and confidence
+        self.published_seen = np.zeros(capacity, dtype=np.int64)  # and its last_seen_ns
 
     def grow(self, capacity: int) -> None:
         extra = capacity - self.code.shape[0]
         if extra > 0:
             self.extent = np.concatenate([self.extent, np.zeros((extra, 3))])
             self.code = np.concatenate([self.code, np.zeros(extra, dtype=np.int64)])
+            self.published = np.concatenate([self.published, np.zeros((extra, 7))])
+            self.published_seen = np.concatenate([self.published_seen, np.zeros(extra, dtype=np.int64)])
 
 
 @dataclass(eq=False)
 class _Track:
-    """One tracked thing; ``id`` is None until the track is confirmed. Its extent lives in ``per_slot``."""
+    """One tracked thing; ``id`` is None until the track is confirmed. Its extent, and the numbers of its
+    published record, live in ``per_slot``."""
 
     key: int
     label: str
@@ -112,7 +117,7 @@ class _Track:
     seen_apparent: float | None = None  # the smallest apparent size (extent / image width) it was detected at
     held_from: list[float] | None = None
     held_from_room: str | None = None
-    published: MapObject | None = None
+    _published: MapObject | None = field(init=False, default=None)
     colour: str | None = field(init=False, default=None)  # the colour with the most evidence (ties: alphabetical)
 
     def __post_init__(self) -> None:
@@ -128,6 +133,18 @@ class _Track:
     @extent.setter
     def extent(self, value: F64 | Sequence[float]) -> None:
         self.per_slot.extent[self.slot] = value
+
+    @property
+    def published(self) -> MapObject | None:
+        """The record of it last announced (None: never announced)."""
+        return self._published
+
+    @published.setter
+    def published(self, obj: MapObject | None) -> None:
+        self._published = obj
+        if obj is not None:
+            self.per_slot.published[self.slot] = (*obj.position, *obj.std, obj.confidence)
+            self.per_slot.published_seen[self.slot] = obj.last_seen_ns
 
     def add_colour(self, colour: str, decay: float) -> None:
         """One sighting of ``colour``; the earlier evidence decays by ``decay``."""
@@ -703,13 +720,13 @@ class MapCore:
                 colours=dict(ts.colours),
                 held_from=ts.held_from,
                 held_from_room=ts.held_from_room,
-                published=ts.published,
                 agreed=ts.agreed,
                 miss_at_ns=ts.miss_at_ns,
                 miss_cam=None if ts.miss_cam is None else np.asarray(ts.miss_cam, dtype=np.float64),
                 seen_apparent=ts.seen_apparent,
             )
             core._tracks[ts.key].extent = ts.extent
+            core._tracks[ts.key].published = ts.published
         core._evidence.evidence = {(s, p, o): v for s, p, o, v in state.evidence}
         core._evidence.active = {(s, p, o) for s, p, o in state.active}
         core._relations = {(r.subject, r.predicate, r.object): r for r in state.relations}
@@ -1133,19 +1150,18 @@ class MapCore:
         s = self.settings
         if not tracks:
             return np.zeros(0, dtype=bool)
-        pubs = [t.published for t in tracks]
-        fresh = np.asarray(
-            [
-                p is None or p.state != t.state or t.colour != p.attributes.get("colour")
-                for p, t in zip(pubs, tracks, strict=True)
-            ]
-        )
-        slots = np.asarray([t.slot for t in tracks], dtype=np.int64)
-        zero = [0.0, 0.0, 0.0]
-        pos = np.asarray([zero if p is None else p.position for p in pubs], dtype=np.float64)
-        std = np.asarray([zero if p is None else p.std for p in pubs], dtype=np.float64)
-        conf = np.asarray([0.0 if p is None else p.confidence for p in pubs])
-        seen = np.asarray([0 if p is None else p.last_seen_ns for p in pubs], dtype=np.int64)
+        fresh = np.fromiter(
+            (
+                (p := t.published) is None or p.state != t.state or t.colour != p.attributes.get("colour")
+                for t in tracks
+            ),
+            dtype=bool,
+            count=len(tracks),
+        )  # where never published, the per-slot numbers below are a former track's or zeros: fresh decides
+        slots = np.fromiter((t.slot for t in tracks), dtype=np.int64, count=len(tracks))
+        published = self._per_slot.published[slots]
+        pos, std, conf = published[:, :3], published[:, 3:6], published[:, 6]
+        seen = self._per_slot.published_seen[slots]
         moved = np.sqrt(np.sum((self._bank.mean[slots] - pos) ** 2, axis=1)) >= s.publish_min_move_m
         ratio = np.maximum(self._bank.std[slots], 1e-4) / np.maximum(std, 1e-4)
         spread = np.any((ratio > s.publish_std_ratio) | (ratio < 1.0 / s.publish_std_ratio), axis=1)
