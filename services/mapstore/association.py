@@ -214,7 +214,7 @@ def iou_matrix(pred: B, det: B | SparseMasks) -> F64:
     full = np.flatnonzero(det.area)
     if full.size:
         starts = np.searchsorted(det.owner, full)  # where each detection's cells begin
-        inter[:, full] = np.add.reduceat(a[:, det.cell].astype(np.int64), starts, axis=1)
+        inter[:, full] = np.add.reduceat(a.view(np.uint8)[:, det.cell], starts, axis=1, dtype=np.int32)
     union = area[rows, None] + det.area[None, :] - inter
     with np.errstate(divide="ignore", invalid="ignore"):
         out[rows] = np.where(union > 0, inter / union, 0.0)

@@ -104,11 +104,12 @@ def gaussian_reweight(W: FA, P: FA, z: F64, sigma: F64) -> tuple[FA, F64, F64]:
     scale = (-0.5 / sigma**2).astype(dtype)
     loglik = (d2[:, 0] + d2[:, 1] + d2[:, 2]) * scale[:, None]  # a sum over axis 1 is 3x slower
     loglik -= loglik.max(axis=1, keepdims=True)
-    w = W * np.exp(loglik)
+    lik = np.exp(loglik, out=loglik)  # in place: fewer fresh buffers a frame
+    w = W * lik
     total = w.sum(axis=1, keepdims=True)
     bad = ~(total[:, 0] > 1e-300)  # every weighted particle underflowed: fall back to the likelihood alone
     if bad.any():
-        w[bad] = np.exp(loglik[bad])
+        w[bad] = lik[bad]
         total[bad] = w[bad].sum(axis=1, keepdims=True)
     w /= total
     # mean − z: small, so the variance below keeps its precision in float32
