@@ -919,9 +919,12 @@ class MapCore:
         lo_a, hi_a, lo_b, hi_b = ca - ea / 2, ca + ea / 2, cb - eb / 2, cb + eb / 2
         ok = np.zeros((len(rows), len(cols)), dtype=bool)
         # every test needs the footprints to overlap: find those few pairs first, test only them
-        wx = np.minimum(hi_a[:, None, 0], hi_b[None, :, 0]) - np.maximum(lo_a[:, None, 0], lo_b[None, :, 0])
-        wy = np.minimum(hi_a[:, None, 1], hi_b[None, :, 1]) - np.maximum(lo_a[:, None, 1], lo_b[None, :, 1])
-        i, j = np.nonzero((wx > 0) & (wy > 0))
+        if rows is cols:
+            i, j = _overlapping_footprints(lo_a, hi_a)
+        else:
+            wx = np.minimum(hi_a[:, None, 0], hi_b[None, :, 0]) - np.maximum(lo_a[:, None, 0], lo_b[None, :, 0])
+            wy = np.minimum(hi_a[:, None, 1], hi_b[None, :, 1]) - np.maximum(lo_a[:, None, 1], lo_b[None, :, 1])
+            i, j = np.nonzero((wx > 0) & (wy > 0))
         same = label_a[i] == label_b[j]
         keep = (slot_a[i] != slot_b[j]) & (same if same_label else True)  # live tracks have distinct slots
         i, j, same = i[keep], j[keep], same[keep]
@@ -937,19 +940,17 @@ class MapCore:
         return ok
 
     def _merge_duplicates(self, keys: list[int], now: int) -> list[MapEvent]:
-        """:meth:`_merge_duplicate` for the confirmed tracks of ``keys``, in order. One pairwise test of them
-        against every confirmed object finds the few that coincide with another; a merge only removes
-        tracks, so a track without a match in it has none afterwards either."""
-        tracks = [self._tracks[k] for k in keys if k in self._tracks]
-        mine = [t for t in tracks if t.id is not None and t.state != "held"]
+        """:meth:`_merge_duplicate` for the confirmed tracks of ``keys``, in key order. One pairwise test of
+        every confirmed object against the others finds the few that coincide with another; a merge only
+        removes tracks, so a track without a match in it has none afterwards either."""
         confirmed = [o for o in self._tracks.values() if o.id is not None and o.state != "held"]
-        if not mine or len(confirmed) < 2:
+        if len(confirmed) < 2:
             return []
-        at = {o.key: k for k, o in enumerate(confirmed)}  # mine are confirmed: their rows of the square test
-        maybe = np.asarray(self._coincide(confirmed, confirmed, same_label=True).any(axis=1))[[at[t.key] for t in mine]]
+        mine = set(keys)
+        maybe = np.flatnonzero(self._coincide(confirmed, confirmed, same_label=True).any(axis=1)).tolist()
         events: list[MapEvent] = []
-        for t, m in zip(mine, maybe, strict=True):
-            if m and self._tracks.get(t.key) is t:
+        for t in sorted((confirmed[k] for k in maybe if confirmed[k].key in mine), key=lambda t: t.key):
+            if self._tracks.get(t.key) is t:
                 events += self._merge_duplicate(t, now)
         return events
 
@@ -1276,6 +1277,27 @@ class MapCore:
 PART_HEIGHT_RATIO = 0.5  # a same-label box at most this tall relative to the other can be a piece of it
 PART_GAP_M = 0.03  # ... when their boxes are at most this far apart vertically
 PART_FOOTPRINT = 0.3  # ... and share this fraction of the smaller footprint
+
+
+def _overlapping_footprints(lo: F64, hi: F64) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Pairs ``(i, j)``, i ≠ j, of boxes (corners ``lo``, ``hi``, (n, 3)) whose x-y footprints overlap, both
+    orders, row-major: the pairs ``(wx > 0) & (wy > 0)`` of a dense n × n test, found by a sweep along x
+    (sorted by ``lo`` x, box a overlaps the later boxes whose ``lo`` x is below its ``hi`` x), so the cost
+    grows with the boxes and their overlaps, not with n²."""
+    order = np.argsort(lo[:, 0], kind="stable")
+    lo_x, hi_x = lo[order, 0], hi[order, 0]
+    end = np.searchsorted(lo_x, hi_x, side="left")  # the later boxes starting before this one ends
+    span = np.maximum(end - np.arange(order.size) - 1, 0)
+    a = np.repeat(np.arange(order.size), span)
+    b = a + 1 + (np.arange(a.size) - np.repeat(np.cumsum(span) - span, span))
+    a, b = order[a], order[b]
+    wx = np.minimum(hi[a, 0], hi[b, 0]) - np.maximum(lo[a, 0], lo[b, 0])
+    wy = np.minimum(hi[a, 1], hi[b, 1]) - np.maximum(lo[a, 1], lo[b, 1])
+    keep = (wx > 0) & (wy > 0)
+    i = np.concatenate([a[keep], b[keep]])
+    j = np.concatenate([b[keep], a[keep]])
+    first = np.lexsort((j, i))
+    return i[first], j[first]
 
 
 def _a_part(lo_a: F64, hi_a: F64, lo_b: F64, hi_b: F64) -> NDArray[np.bool_]:
