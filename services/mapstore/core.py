@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import operator
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -73,6 +74,7 @@ TENTATIVE = "tentative"
 STATE_VERSION = 1
 _THINGS = frozenset(THING_CLASSES)
 _CODE = {label: k for k, label in enumerate(THING_CLASSES)}  # labels as small ints: cheaper to compare
+_BY_ID = operator.attrgetter("id")
 
 
 class _PerSlot:
@@ -243,6 +245,7 @@ class MapCore:
             EvidenceParams(alpha=settings.relation_alpha, add=settings.relation_add, remove=settings.relation_remove)
         )
         self._relations: dict[RelKey, MapRelation] = {}
+        self._relations_sorted: list[MapRelation] | None = None  # the values by key; None: stale
         self._relations_dirty = False  # an object event since the last relation refresh
         self._geometry_dirty = False  # an object moved, changed size or state: geometric relations are stale
         self._geometry: set[RelKey] = set()
@@ -273,12 +276,18 @@ class MapCore:
 
     def snapshot(self) -> MapSnapshot:
         """The map at the current revision."""
-        objects = sorted((t.published for t in self._tracks.values() if t.published is not None), key=lambda o: o.id)
-        relations = [self._relations[k] for k in sorted(self._relations)]
+        objects = sorted((p for t in self._tracks.values() if (p := t.published) is not None), key=_BY_ID)
+        relations = self._sorted_relations()
         stamp = self._clock() if self._clock is not None else self._last_stamp_ns
         return MapSnapshot(
             revision=self.revision, stamp_ns=stamp, rooms=self.rooms.rooms, objects=objects, relations=relations
         )
+
+    def _sorted_relations(self) -> list[MapRelation]:
+        """The relations in key order (sorted once per change of the relation set)."""
+        if self._relations_sorted is None:
+            self._relations_sorted = [self._relations[k] for k in sorted(self._relations)]
+        return self._relations_sorted
 
     def shortest_room_path(self, a: str, b: str) -> list[str]:
         """Room ids from ``a`` to ``b`` through doors; [] if unreachable."""
@@ -673,7 +682,7 @@ class MapCore:
             tracks=tracks,
             evidence=[(k[0], k[1], k[2], v) for k, v in sorted(self._evidence.evidence.items())],
             active=sorted(self._evidence.active),
-            relations=[self._relations[k] for k in sorted(self._relations)],
+            relations=list(self._sorted_relations()),
             graveyard=list(self._graveyard),
         )
         return msgspec.msgpack.encode(state)
@@ -730,6 +739,7 @@ class MapCore:
         core._evidence.evidence = {(s, p, o): v for s, p, o, v in state.evidence}
         core._evidence.active = {(s, p, o) for s, p, o in state.active}
         core._relations = {(r.subject, r.predicate, r.object): r for r in state.relations}
+        core._relations_sorted = None
         core._graveyard = list(state.graveyard)
         core._geometry_dirty = True
         return core
@@ -1265,6 +1275,7 @@ class MapCore:
             if o.room is not None:
                 want[(o.id, IN_ROOM, o.room)] = 1.0
         events: list[MapEvent] = []
+        self._relations_sorted = None
         for key in sorted(self._relations.keys() - want.keys()):
             events += self._emit("relation_removed", self._relations.pop(key), now)
         for key in sorted(want.keys() - self._relations.keys()):
