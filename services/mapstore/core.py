@@ -13,6 +13,7 @@ import math
 import operator
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -78,53 +79,89 @@ _BY_ID = operator.attrgetter("id")
 
 
 class _PerSlot:
-    """Per-slot arrays of what a frame's vectorised steps read of every track (grown with the particle bank)."""
+    """Per-slot arrays of what a frame's vectorised steps read and write of every track (grown with the
+    particle bank); a :class:`_Track` reads and writes its row through :class:`_SlotField` attributes."""
 
     def __init__(self, capacity: int) -> None:
-        self.extent = np.zeros((capacity, 3))
-        self.code = np.zeros(capacity, dtype=np.int64)  # the label's _CODE
-        self.published = np.zeros((capacity, 7))  # the published record's position, std and confidence
-        self.published_seen = np.zeros(capacity, dtype=np.int64)  # and its last_seen_ns
+        n = capacity
+        self.extent = np.zeros((n, 3))
+        self.code = np.zeros(n, dtype=np.int64)  # the label's _CODE
+        self.published = np.zeros((n, 7))  # the published record's position, std and confidence
+        self.published_seen = np.zeros(n, dtype=np.int64)  # and its last_seen_ns
+        self.logodds = np.zeros(n)
+        self.last_seen_ns = np.zeros(n, dtype=np.int64)
+        self.hits = np.zeros(n, dtype=np.int64)
+        self.tentative_misses = np.zeros(n, dtype=np.int64)
+        self.miss_streak = np.zeros(n, dtype=np.int64)
+        self.seen_apparent = np.zeros(n)  # inf: never seen at a known size
 
     def grow(self, capacity: int) -> None:
-        extra = capacity - self.code.shape[0]
-        if extra > 0:
-            self.extent = np.concatenate([self.extent, np.zeros((extra, 3))])
-            self.code = np.concatenate([self.code, np.zeros(extra, dtype=np.int64)])
-            self.published = np.concatenate([self.published, np.zeros((extra, 7))])
-            self.published_seen = np.concatenate([self.published_seen, np.zeros(extra, dtype=np.int64)])
+        for name, old in list(vars(self).items()):
+            if old.shape[0] < capacity:
+                setattr(
+                    self, name, np.concatenate([old, np.zeros((capacity - old.shape[0], *old.shape[1:]), old.dtype)])
+                )
+
+
+class _SlotField:
+    """A :class:`_Track` attribute kept in its row of the same-named :class:`_PerSlot` array, read back as
+    ``kind`` (a plain Python number)."""
+
+    def __init__(self, kind: type[int] | type[float]) -> None:
+        self.kind = kind
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, t: _Track, owner: type | None = None) -> Any:
+        return self.kind(getattr(t.per_slot, self.name)[t.slot])
+
+    def __set__(self, t: _Track, value: float) -> None:
+        getattr(t.per_slot, self.name)[t.slot] = value
 
 
 @dataclass(eq=False)
 class _Track:
-    """One tracked thing; ``id`` is None until the track is confirmed. Its extent, and the numbers of its
-    published record, live in ``per_slot``."""
+    """One tracked thing; ``id`` is None until the track is confirmed. Its numbers that every frame updates
+    (existence log-odds, hits, misses, extent, last sighting, the published record's numbers) live in its
+    row of ``per_slot``: its creator sets ``logodds``, ``last_seen_ns`` and ``extent``."""
 
     key: int
     label: str
     slot: int
     state: str  # TENTATIVE or an ObjectState
-    logodds: float
     first_seen_ns: int
-    last_seen_ns: int
     per_slot: _PerSlot = field(repr=False)
     id: str | None = None
-    hits: int = 1
-    tentative_misses: int = 0
-    miss_streak: int = 0  # consecutive frames expected visible but not detected
     miss_at_ns: int = -1  # sensor stamp of the last miss counted against existence (-1: none yet)
     miss_cam: F64 | None = None  # camera position (map frame) at that miss
     colours: dict[str, float] = field(default_factory=dict)  # colour -> decayed evidence; change via add_colour(s)
     agreed: bool = False  # the last measurement agreed with the filter (a tentative track confirms only then)
-    seen_apparent: float | None = None  # the smallest apparent size (extent / image width) it was detected at
     held_from: list[float] | None = None
     held_from_room: str | None = None
     _published: MapObject | None = field(init=False, default=None)
     colour: str | None = field(init=False, default=None)  # the colour with the most evidence (ties: alphabetical)
 
+    logodds = _SlotField(float)
+    last_seen_ns = _SlotField(int)
+    hits = _SlotField(int)
+    tentative_misses = _SlotField(int)
+    miss_streak = _SlotField(int)  # consecutive frames expected visible but not detected
+
     def __post_init__(self) -> None:
         self.colour = _best_colour(self.colours)
         self.per_slot.code[self.slot] = _CODE[self.label]
+        self.hits, self.tentative_misses, self.miss_streak, self.seen_apparent = 1, 0, 0, None
+
+    @property
+    def seen_apparent(self) -> float | None:
+        """The smallest apparent size (extent / image width) it was detected at (None: not yet)."""
+        v = float(self.per_slot.seen_apparent[self.slot])
+        return None if v == math.inf else v
+
+    @seen_apparent.setter
+    def seen_apparent(self, value: float | None) -> None:
+        self.per_slot.seen_apparent[self.slot] = math.inf if value is None else value
 
     @property
     def extent(self) -> F64:
@@ -373,14 +410,18 @@ class MapCore:
                     self._store_points(t.slot, ents[di][0])
                     t.extent = extent[k]
         sizes = self._apparent_sizes(det, ents)
+        ps = self._per_slot
+        if pairs:
+            hit_slots = np.fromiter((cand[ti].slot for ti, _ in pairs), dtype=np.int64, count=len(pairs))
+            # what _Track.saw does, for all at once: the smallest apparent size yet
+            ps.seen_apparent[hit_slots] = np.fmin(ps.seen_apparent[hit_slots], [sizes[di] for _, di in pairs])
+            ps.hits[hit_slots] += 1
+            ps.last_seen_ns[hit_slots] = now
+            ps.tentative_misses[hit_slots] = 0
         for ti, di in pairs:
             t = cand[ti]
             e = ents[di][0]
             entity_track[e.index] = t
-            t.saw(sizes[di])
-            t.hits += 1
-            t.last_seen_ns = now
-            t.tentative_misses = 0
             colour = e.attributes.get("colour")
             if colour:
                 t.add_colour(colour, s.colour_decay)
@@ -414,7 +455,7 @@ class MapCore:
             ext = self._per_slot.extent[slots].max(axis=1)
             # a miss is evidence of absence down to min_apparent_fraction, or down to the smallest size at
             # which the detector has already seen this very object
-            seen = np.asarray([math.inf if t.seen_apparent is None else t.seen_apparent for t in live])
+            seen = ps.seen_apparent[slots]
             hit = np.asarray([t.key in matched_track for t in live], dtype=bool)
             visible = np.zeros(len(live), dtype=bool)  # expected seen: only a track not detected needs to know
             unseen = np.flatnonzero(~hit)
@@ -431,22 +472,13 @@ class MapCore:
                 apparent = apparent_fraction(det.camera, depth_c, ext)
                 ramp = miss_weight(apparent, s.min_apparent_fraction, s.miss_full_apparent_fraction)
                 weight = np.where(apparent >= seen, 1.0, ramp)
-            lo = update_logodds(
-                np.asarray([t.logodds for t in live]),
-                hit,
-                counted,
-                s.logodds_hit,
-                s.logodds_miss * weight,
-                s.logodds_max,
+            ps.logodds[slots] = update_logodds(
+                ps.logodds[slots], hit, counted, s.logodds_hit, s.logodds_miss * weight, s.logodds_max
             )
-            for k, t in enumerate(live):
-                t.logodds = float(lo[k])
-                if hit[k]:
-                    t.miss_streak = 0
-                elif visible[k]:
-                    t.miss_streak += 1
-                    if t.state == TENTATIVE:
-                        t.tentative_misses += 1
+            missed = visible & ~hit
+            ps.miss_streak[slots] = np.where(hit, 0, ps.miss_streak[slots] + missed)
+            tentative = np.fromiter((t.state == TENTATIVE for t in live), dtype=bool, count=len(live))
+            ps.tentative_misses[slots] += missed & tentative
 
         # -- lifecycle: drop, confirm, go missing, remove, come back (only tracks this frame touched change)
         for t in list(self._tracks.values()):
@@ -456,8 +488,18 @@ class MapCore:
                 elif t.hits >= s.confirm_observations and t.agreed:
                     events += self._confirm(t, now)
                     touched.add(t.key)
-        for tk in sorted(touched):
-            if tk not in self._tracks:
+        # Until one of them changes, only the few that are unlikely, missed in a row or missing can; after a
+        # change (which can touch other tracks) every one is looked at.
+        order = sorted(touched)
+        known = [self._tracks[tk] for tk in order if tk in self._tracks]
+        k_slots = np.fromiter((t.slot for t in known), dtype=np.int64, count=len(known))
+        worry = (ps.logodds[k_slots] < _logit(max(s.remove_below, s.missing_below)) + 1e-6) | (
+            ps.miss_streak[k_slots] >= s.move_min_misses
+        )
+        check = {t.key for t, w in zip(known, worry.tolist(), strict=True) if w or t.state == "missing"}
+        changed_one = False
+        for tk in order:
+            if tk not in self._tracks or not (changed_one or tk in check):
                 continue
             t = self._tracks[tk]
             if t.id is None or t.state == "held":
@@ -465,10 +507,12 @@ class MapCore:
             p = 1.0 / (1.0 + math.exp(-t.logodds))
             if p < s.remove_below:
                 events += self._remove(t, now)
+                changed_one = True
             elif t.state == "present" and p < s.missing_below:
                 t.state = "missing"
                 events += self._publish(t, now)
                 events += self._merge_moved(t, now)
+                changed_one = True
             elif (
                 t.state == "present"
                 and t.miss_streak >= s.move_min_misses
@@ -476,9 +520,11 @@ class MapCore:
                 and t.key not in matched_track
             ):
                 events += self._merge_moved(t, now)
+                changed_one = True
             elif t.state == "missing" and t.key in matched_track and p >= s.missing_below:
                 t.state = "present"
                 events += self._publish(t, now)
+                changed_one = True
         events += self._merge_duplicates(sorted(touched), now)
         confirmed = [self._tracks[tk] for tk in sorted(touched) if tk in self._tracks and self._tracks[tk].id]
         for t, changed in zip(confirmed, self._changed_many(confirmed), strict=True):
@@ -713,29 +759,24 @@ class MapCore:
             pts = np.frombuffer(ts.points, dtype="<f4").reshape(-1, 3).astype(np.float64)
             core._pts[slot, : pts.shape[0]] = pts
             core._pts_n[slot] = pts.shape[0]
-            core._tracks[ts.key] = _Track(
+            t = core._tracks[ts.key] = _Track(
                 key=ts.key,
                 label=ts.label,
                 slot=slot,
                 state=ts.state,
-                logodds=ts.logodds,
                 first_seen_ns=ts.first_seen_ns,
-                last_seen_ns=ts.last_seen_ns,
                 per_slot=core._per_slot,
                 id=ts.id,
-                hits=ts.hits,
-                tentative_misses=ts.tentative_misses,
-                miss_streak=ts.miss_streak,
                 colours=dict(ts.colours),
                 held_from=ts.held_from,
                 held_from_room=ts.held_from_room,
                 agreed=ts.agreed,
                 miss_at_ns=ts.miss_at_ns,
                 miss_cam=None if ts.miss_cam is None else np.asarray(ts.miss_cam, dtype=np.float64),
-                seen_apparent=ts.seen_apparent,
             )
-            core._tracks[ts.key].extent = ts.extent
-            core._tracks[ts.key].published = ts.published
+            t.logodds, t.last_seen_ns, t.extent, t.published = ts.logodds, ts.last_seen_ns, ts.extent, ts.published
+            t.hits, t.tentative_misses, t.miss_streak = ts.hits, ts.tentative_misses, ts.miss_streak
+            t.seen_apparent = ts.seen_apparent
         core._evidence.evidence = {(s, p, o): v for s, p, o, v in state.evidence}
         core._evidence.active = {(s, p, o) for s, p, o in state.active}
         core._relations = {(r.subject, r.predicate, r.object): r for r in state.relations}
@@ -825,12 +866,10 @@ class MapCore:
             label=e.label,
             slot=slot,
             state=TENTATIVE,
-            logodds=self.settings.logodds_init,
             first_seen_ns=now,
-            last_seen_ns=now,
             per_slot=self._per_slot,
         )
-        t.extent = e.extent
+        t.logodds, t.last_seen_ns, t.extent = self.settings.logodds_init, now, e.extent
         colour = e.attributes.get("colour")
         if colour:
             t.add_colour(colour, 1.0)
@@ -1176,9 +1215,9 @@ class MapCore:
         moved = np.sqrt(np.sum((self._bank.mean[slots] - pos) ** 2, axis=1)) >= s.publish_min_move_m
         ratio = np.maximum(self._bank.std[slots], 1e-4) / np.maximum(std, 1e-4)
         spread = np.any((ratio > s.publish_std_ratio) | (ratio < 1.0 / s.publish_std_ratio), axis=1)
-        lo = np.asarray([t.logodds for t in tracks])
+        lo = self._per_slot.logodds[slots]
         confident = np.abs(probability(lo) - conf) >= s.publish_confidence_step
-        last = np.asarray([t.last_seen_ns for t in tracks], dtype=np.int64)
+        last = self._per_slot.last_seen_ns[slots]
         stale = (last - seen) >= s.publish_max_age_s * 1e9
         out: NDArray[np.bool_] = fresh | moved | spread | confident | stale
         return out
@@ -1330,6 +1369,11 @@ def _a_part(lo_a: F64, hi_a: F64, lo_b: F64, hi_b: F64) -> NDArray[np.bool_]:
 def _spread(n: int, k: int) -> NDArray[np.int64]:
     """``k`` indices spread evenly over ``range(n)``, first and last included."""
     return np.linspace(0, n - 1, k).astype(np.int64)
+
+
+def _logit(p: float) -> float:
+    """log(p / (1 − p)), ±inf at 1 and 0."""
+    return math.inf if p >= 1.0 else -math.inf if p <= 0.0 else math.log(p / (1.0 - p))
 
 
 def _best_colour(colours: dict[str, float]) -> str | None:
