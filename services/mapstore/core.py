@@ -404,11 +404,10 @@ class MapCore:
             measured = np.asarray([ents[di][0].extent for _, di in upd], dtype=np.float64)
             old = self._per_slot.extent[slots]
             extent = np.where(outcome.reinit[:, None], measured, 0.7 * old + 0.3 * measured)
-            for k, (t, di) in enumerate(upd):
-                t.agreed = bool(used[k])
-                if used[k]:
-                    self._store_points(t.slot, ents[di][0])
-                    t.extent = extent[k]
+            self._per_slot.extent[slots[used]] = extent[used]
+            for (t, _), u in zip(upd, used.tolist(), strict=True):
+                t.agreed = u
+            self._store_points(slots[used].tolist(), [ents[di][0] for (_, di), u in zip(upd, used, strict=True) if u])
         sizes = self._apparent_sizes(det, ents)
         ps = self._per_slot
         if pairs:
@@ -527,9 +526,8 @@ class MapCore:
                 changed_one = True
         events += self._merge_duplicates(sorted(touched), now)
         confirmed = [self._tracks[tk] for tk in sorted(touched) if tk in self._tracks and self._tracks[tk].id]
-        for t, changed in zip(confirmed, self._changed_many(confirmed), strict=True):
-            if changed:
-                events += self._publish(t, now, changed=True)
+        for k in np.flatnonzero(self._changed_many(confirmed)).tolist():
+            events += self._publish(confirmed[k], now, changed=True)
 
         # -- relations
         reported: dict[RelKey, float] = {}
@@ -835,20 +833,26 @@ class MapCore:
             self._pts = np.concatenate([self._pts, np.zeros((extra, *self._pts.shape[1:]))])
             self._pts_n = np.concatenate([self._pts_n, np.zeros(extra, dtype=np.int64)])
 
-    def _store_points(self, slot: int, e: Entity) -> None:
-        """Keep up to ``points_per_track`` of the entity's map-frame surface points (or its centroid)."""
-        pts = np.frombuffer(e.points, dtype="<f4").reshape(-1, 3)
-        n = pts.shape[0]
+    def _store_points(self, slots: Sequence[int], ents: Sequence[Entity]) -> None:
+        """Keep up to ``points_per_track`` of each entity's map-frame surface points (or its centroid) in its
+        slot (one decode of all their points, a slice each)."""
         k = self.settings.points_per_track
-        if n == 0:
-            self._pts[slot, 0] = e.centroid
-            n = 1
-        elif n > k:
-            self._pts[slot] = pts[_spread(n, k)]
-            n = k
-        else:
-            self._pts[slot, :n] = pts
-        self._pts_n[slot] = n
+        bufs = [e.points for e in ents]
+        every = np.frombuffer(b"".join(bufs), dtype="<f4").reshape(-1, 3)
+        at = 0
+        for slot, e, buf in zip(slots, ents, bufs, strict=True):
+            n = len(buf) // 12
+            pts = every[at : at + n]
+            at += n
+            if n == 0:
+                self._pts[slot, 0] = e.centroid
+                n = 1
+            elif n > k:
+                self._pts[slot] = pts[_spread(n, k)]
+                n = k
+            else:
+                self._pts[slot, :n] = pts
+            self._pts_n[slot] = n
 
     def _points_of(self, slots: NDArray[np.int64]) -> TrackPoints:
         """The stored points of ``slots``, gathered flat by index (a boolean mask of the padded rows is 4x slower)."""
@@ -860,7 +864,7 @@ class MapCore:
     def _new_track(self, e: Entity, depth_m: float, now: int) -> _Track:
         slot = self._bank.add_measured(np.asarray(e.centroid, dtype=np.float64), depth_m)
         self._ensure_slot_capacity()
-        self._store_points(slot, e)
+        self._store_points([slot], [e])
         t = _Track(
             key=self._next_key,
             label=e.label,
