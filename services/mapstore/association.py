@@ -169,26 +169,42 @@ def predicted_masks(camera: CameraInfo, T_camera_map: F64, points: TrackPoints, 
     half = np.clip(np.ceil(camera.fx * splat_radius_m / zz / grid.factor - 0.5), 0, MAX_SPLAT_HALF_CELLS).astype(
         np.int64
     )
-    flat_out = out.ravel()
-    for h, (dr, dc) in enumerate(_SPLATS):  # group points by splat size: most far points need one cell
-        sel = half == h
-        if not sel.any():
-            continue
-        rr = row[sel][:, None] + dr[None, :]
-        cc = col[sel][:, None] + dc[None, :]
-        use = (rr >= 0) & (rr < grid.rows) & (cc >= 0) & (cc < grid.cols)
-        flat = t_idx[sel][:, None] * grid.cells + rr * grid.cols + cc
-        flat_out[flat[use]] = True
+    one = half == 0  # most far points cover one cell: set it directly
+    sel = one & (row >= 0) & (row < grid.rows) & (col >= 0) & (col < grid.cols)
+    out.reshape(-1)[(t_idx[sel] * grid.rows + row[sel]) * grid.cols + col[sel]] = True
+    if not one.all():
+        out |= _squares(t_idx, row, col, half, points.tracks, grid).reshape(points.tracks, -1)
     return out
 
 
-def _splat(h: int) -> tuple[I64, I64]:
-    """Row and column offsets of the cells a splat of half-width ``h`` covers."""
-    span = np.arange(-h, h + 1)
-    return np.repeat(span, span.size), np.tile(span, span.size)
+def _squares(t_idx: I64, row: I64, col: I64, half: I64, tracks: int, grid: Grid) -> B:
+    """(T, rows, cols): the squares of half-width ``half`` ≥ 1 around the points' cells, clipped to the grid.
+
+    Per half-width, the points' cells are set on a grid padded by ``MAX_SPLAT_HALF_CELLS`` (a point just
+    outside still reaches in), then dilated along rows and along columns (a square is separable): a few
+    whole-image ORs instead of (2h + 1)² writes per point.
+    """
+    pad = MAX_SPLAT_HALF_CELLS
+    rows, cols = grid.rows + 2 * pad, grid.cols + 2 * pad
+    near = (row >= -pad) & (row < grid.rows + pad) & (col >= -pad) & (col < grid.cols + pad)
+    out = np.zeros((tracks, rows, cols), dtype=bool)
+    for h in range(1, pad + 1):
+        sel = near & (half == h)
+        if not sel.any():
+            continue
+        seed = np.zeros((tracks, rows, cols), dtype=bool)
+        seed.reshape(-1)[(t_idx[sel] * rows + row[sel] + pad) * cols + col[sel] + pad] = True
+        tall = seed.copy()
+        for d in range(1, h + 1):
+            tall[:, d:] |= seed[:, :-d]
+            tall[:, :-d] |= seed[:, d:]
+        out |= tall
+        for d in range(1, h + 1):
+            out[:, :, d:] |= tall[:, :, :-d]
+            out[:, :, :-d] |= tall[:, :, d:]
+    return out[:, pad : pad + grid.rows, pad : pad + grid.cols]
 
 
-_SPLATS = [_splat(h) for h in range(MAX_SPLAT_HALF_CELLS + 1)]
 
 
 def mask_areas(masks: B) -> I64:

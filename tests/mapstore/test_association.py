@@ -70,6 +70,35 @@ def test_predicted_mask_of_stored_points_overlaps_the_rendered_mask(rng: np.rand
     assert iou_matrix(pred, seen)[0, 0] > iou_matrix(stale, seen)[0, 0]
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([0.005, 0.02, 0.05, 0.2]))
+def test_predicted_masks_are_the_union_of_the_points_squares(seed: int, radius: float) -> None:
+    """Each point covers the square of half-width ceil(fx·r / z / factor − 0.5), at most
+    MAX_SPLAT_HALF_CELLS, clipped to the grid: checked cell by cell against a loop over the points, with
+    points near and beyond the image edges and behind the camera."""
+    from services.mapstore.association import MAX_SPLAT_HALF_CELLS
+    from services.mapstore.synthetic import default_camera
+
+    rng = np.random.default_rng(seed)
+    cam = default_camera()
+    grid = Grid.for_camera(cam, 8)
+    tracks = 3
+    z = rng.uniform(-0.2, 4.0, 60)
+    u = rng.uniform(-40, cam.width + 40, 60)
+    v = rng.uniform(-40, cam.height + 40, 60)
+    pts = np.stack([(u - cam.cx) * z / cam.fx, (v - cam.cy) * z / cam.fy, z], axis=1)  # camera = map frame
+    owner = rng.integers(0, tracks, 60)
+    got = predicted_masks(cam, np.eye(4), TrackPoints(pts, owner, tracks), grid, radius)
+    want = np.zeros((tracks, grid.rows, grid.cols), bool)
+    for p, t in zip(pts, owner, strict=True):
+        if p[2] <= 1e-6:
+            continue
+        c, r = int(np.floor((cam.fx * p[0] / p[2] + cam.cx) / 8)), int(np.floor((cam.fy * p[1] / p[2] + cam.cy) / 8))
+        h = int(np.clip(np.ceil(cam.fx * radius / p[2] / 8 - 0.5), 0, MAX_SPLAT_HALF_CELLS))
+        want[t, max(r - h, 0) : max(r + h + 1, 0), max(c - h, 0) : max(c + h + 1, 0)] = True
+    np.testing.assert_array_equal(got, want.reshape(tracks, -1))
+
+
 def test_iou_matrix_values() -> None:
     a = np.zeros((2, 10), bool)
     a[0, :4] = True  # 4 cells
