@@ -205,8 +205,6 @@ def _squares(t_idx: I64, row: I64, col: I64, half: I64, tracks: int, grid: Grid)
     return out[:, pad : pad + grid.rows, pad : pad + grid.cols]
 
 
-
-
 def mask_areas(masks: B) -> I64:
     """Cells per row of (T, cells) bool masks (a uint8 reduce to int32: half the time of ``count_nonzero(axis=1)``)."""
     out: I64 = np.add.reduce(masks.view(np.uint8), axis=1, dtype=np.int32).astype(np.int64)
