@@ -35,6 +35,7 @@ from services.mapstore.dynamics import (
     apparent_fraction,
     coarse_depth,
     expected_visibility,
+    in_view,
     miss_weight,
     probability,
     update_logodds,
@@ -457,12 +458,13 @@ class MapCore:
             seen = ps.seen_apparent[slots]
             hit = np.asarray([t.key in matched_track for t in live], dtype=bool)
             visible = np.zeros(len(live), dtype=bool)  # expected seen: only a track not detected needs to know
-            unseen = np.flatnonzero(~hit)
-            if unseen.size:
-                visible[unseen] = expected_visibility(
-                    det.camera, T_cam_map, self._bank.mean[slots[unseen]], self._points_of(slots[unseen]),
-                    ext[unseen], depth, grid,
-                    self._vis, min_apparent=np.minimum(s.min_apparent_fraction, seen[unseen]),
+            floor = np.minimum(s.min_apparent_fraction, seen)
+            look = np.flatnonzero(~hit)  # not detected: was it expected seen? (out of view: no, whatever its points)
+            look = look[in_view(det.camera, T_cam_map, self._bank.mean[slots[look]], ext[look], self._vis, floor[look])]
+            if look.size:
+                visible[look] = expected_visibility(
+                    det.camera, T_cam_map, self._bank.mean[slots[look]], self._points_of(slots[look]),
+                    ext[look], depth, grid, self._vis, min_apparent=floor[look],
                 ).visible  # fmt: skip
             counted = self._counted_misses(live, visible & ~hit, T_map_cam[:3, 3], now)
             weight = np.ones(len(live))

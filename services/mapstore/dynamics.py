@@ -46,6 +46,34 @@ class Visibility:
     occluded: B  # in view but hidden behind nearer depth (or no depth reading)
 
 
+def in_view(
+    camera: CameraInfo,
+    T_camera_map: F64,
+    centroids: F64,
+    extent_max_m: F64,
+    params: VisibilityParams,
+    min_apparent: F64 | float | None = None,
+) -> B:
+    """Tracks whose centroid (T, 3), map frame, projects inside the image margin, within the depth range,
+    and large enough there to be detected (``extent_max_m`` (T,); ``min_apparent`` as in
+    :func:`expected_visibility`)."""
+    floor = params.min_apparent_fraction if min_apparent is None else min_apparent
+    u, v, z = project_points(camera, T_camera_map, centroids)
+    m = params.image_margin_px
+    with np.errstate(invalid="ignore"):
+        out: B = (
+            np.isfinite(u)
+            & (u >= m)
+            & (u < camera.width - m)
+            & (v >= m)
+            & (v < camera.height - m)
+            & (z >= params.min_range_m)
+            & (z <= params.max_range_m)
+            & (camera.fx * extent_max_m >= floor * camera.width * z)
+        )
+    return out
+
+
 def expected_visibility(
     camera: CameraInfo,
     T_camera_map: F64,
@@ -62,26 +90,14 @@ def expected_visibility(
     ``depth`` is the coarse depth (rows, cols) on ``grid``; ``extent_max_m`` (T,) the largest extent;
     ``min_apparent`` (T,) or scalar replaces ``params.min_apparent_fraction``.
     """
-    floor = params.min_apparent_fraction if min_apparent is None else min_apparent
     T = centroids.shape[0]
     if T == 0:
         empty = np.zeros(0, dtype=bool)
         return Visibility(empty, empty, empty)
-    u, v, z = project_points(camera, T_camera_map, centroids)
-    m = params.image_margin_px
-    with np.errstate(invalid="ignore"):
-        in_view = (
-            np.isfinite(u)
-            & (u >= m)
-            & (u < camera.width - m)
-            & (v >= m)
-            & (v < camera.height - m)
-            & (z >= params.min_range_m)
-            & (z <= params.max_range_m)
-            & (camera.fx * extent_max_m >= floor * camera.width * z)
-        )
-    owner = points.owner
-    pu, pv, pz = project_points(camera, T_camera_map, points.points)
+    view = in_view(camera, T_camera_map, centroids, extent_max_m, params, min_apparent)
+    look = view[points.owner]  # a track out of view is not visible whatever its points: skip them
+    owner = points.owner[look]
+    pu, pv, pz = project_points(camera, T_camera_map, points.points[look])
     with np.errstate(invalid="ignore"):
         col = np.floor(pu / grid.factor)
         row = np.floor(pv / grid.factor)
@@ -94,8 +110,8 @@ def expected_visibility(
     unoccluded = known & (pz <= observed + margin)
     n_known = np.bincount(owner[known], minlength=T)
     frac = np.where(n_known > 0, np.bincount(owner[unoccluded], minlength=T) / np.maximum(n_known, 1), 0.0)
-    visible = in_view & (n_known > 0) & (frac >= params.min_unoccluded_fraction)
-    return Visibility(in_view=in_view, visible=visible, occluded=in_view & ~visible)
+    visible = view & (n_known > 0) & (frac >= params.min_unoccluded_fraction)
+    return Visibility(in_view=view, visible=visible, occluded=view & ~visible)
 
 
 def update_logodds(logodds: F64, hit: B, miss: B, hit_step: float, miss_step: float | F64, max_logodds: float) -> F64:

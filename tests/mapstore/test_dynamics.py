@@ -93,6 +93,25 @@ def test_no_depth_reading_says_nothing() -> None:
     assert v.in_view[0] and not v.visible[0]
 
 
+def test_a_track_out_of_view_is_not_visible_whatever_its_points(rng: np.random.Generator) -> None:
+    """Visibility is decided for tracks whose centroid is in view; a track out of view (here its centroid
+    beyond the image edge) is neither visible nor occluded, even with surface points in the image, and it
+    does not change the answer for the tracks beside it."""
+    from services.mapstore.synthetic import default_camera
+
+    cam = default_camera()
+    T_cam_map = invert(look_at([0.0, 0.0, 1.0], [2.0, 0.0, 1.0]))
+    grid = Grid(cam.height // 8, cam.width // 8, 8)
+    depth = np.full((grid.rows, grid.cols), 5.0, np.float32)  # an empty room: nothing hides either spot
+    inside, outside = [2.0, 0.0, 1.0], [2.0, 3.0, 1.0]  # ahead; far to the side, out of the image
+    points = TrackPoints(np.array([inside, inside, outside]), np.array([0, 1, 1]), 2)
+    v = expected_visibility(
+        cam, T_cam_map, np.array([inside, outside]), points, np.array([0.1, 0.1]), depth, grid, PARAMS
+    )
+    assert v.in_view.tolist() == [True, False] and v.visible.tolist() == [True, False]
+    assert not v.occluded.any()
+
+
 def test_logodds_hits_misses_and_cap() -> None:
     lo = update_logodds(
         np.array([0.0, 0.0, 2.4, 0.0]),
