@@ -114,7 +114,9 @@ class _SlotField:
     def __set_name__(self, owner: type, name: str) -> None:
         self.name = name
 
-    def __get__(self, t: _Track, owner: type | None = None) -> Any:
+    def __get__(self, t: _Track | None, owner: type | None = None) -> Any:
+        if t is None:  # looked up on the class
+            return self
         return self.kind(getattr(t.per_slot, self.name)[t.slot])
 
     def __set__(self, t: _Track, value: float) -> None:
