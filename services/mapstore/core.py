@@ -83,8 +83,10 @@ class _PerSlot:
     """Per-slot arrays of what a frame's vectorised steps read and write of every track (grown with the
     particle bank); a :class:`_Track` reads and writes its row through :class:`_SlotField` attributes."""
 
-    def __init__(self, capacity: int) -> None:
+    def __init__(self, capacity: int, points_per_track: int) -> None:
         n = capacity
+        self.points = np.zeros((n, points_per_track, 3))  # map-frame surface points, the first points_n real
+        self.points_n = np.zeros(n, dtype=np.int64)
         self.extent = np.zeros((n, 3))
         self.code = np.zeros(n, dtype=np.int64)  # the label's _CODE
         self.published = np.zeros((n, 7))  # the published record's position, std and confidence
@@ -271,10 +273,7 @@ class MapCore:
         self._rng = rng
         self._clock = clock_ns
         self._bank = ParticleBank(settings, rng)
-        k = settings.points_per_track
-        self._pts = np.zeros((self._bank.capacity, k, 3))
-        self._pts_n = np.zeros(self._bank.capacity, dtype=np.int64)
-        self._per_slot = _PerSlot(self._bank.capacity)
+        self._per_slot = _PerSlot(self._bank.capacity, settings.points_per_track)
         self._tracks: dict[int, _Track] = {}
         self._next_key = 1
         self._id_counters: dict[str, int] = {}
@@ -673,7 +672,7 @@ class MapCore:
     def _move_slot(self, t: _Track, to: F64) -> None:
         delta = np.asarray(to, dtype=np.float64) - self._bank.mean[t.slot]
         self._bank.translate(t.slot, delta)
-        self._pts[t.slot, : self._pts_n[t.slot]] += delta
+        self._per_slot.points[t.slot, : self._per_slot.points_n[t.slot]] += delta
 
     # ------------------------------------------------------------------------- admin
 
@@ -692,7 +691,7 @@ class MapCore:
         """msgpack of everything needed to resume: tracks (mean, std, evidence), relations, revision."""
         tracks = []
         for t in sorted(self._tracks.values(), key=lambda t: t.key):
-            n = int(self._pts_n[t.slot])
+            n = int(self._per_slot.points_n[t.slot])
             tracks.append(
                 _TrackState(
                     key=t.key,
@@ -704,7 +703,7 @@ class MapCore:
                     first_seen_ns=t.first_seen_ns,
                     last_seen_ns=t.last_seen_ns,
                     extent=t.extent.tolist(),
-                    points=self._pts[t.slot, :n].astype("<f4").tobytes(),
+                    points=self._per_slot.points[t.slot, :n].astype("<f4").tobytes(),
                     id=t.id,
                     hits=t.hits,
                     tentative_misses=t.tentative_misses,
@@ -759,8 +758,8 @@ class MapCore:
             slot = core._bank.add(np.asarray(ts.mean), np.asarray(ts.std))
             core._ensure_slot_capacity()
             pts = np.frombuffer(ts.points, dtype="<f4").reshape(-1, 3).astype(np.float64)
-            core._pts[slot, : pts.shape[0]] = pts
-            core._pts_n[slot] = pts.shape[0]
+            core._per_slot.points[slot, : pts.shape[0]] = pts
+            core._per_slot.points_n[slot] = pts.shape[0]
             t = core._tracks[ts.key] = _Track(
                 key=ts.key,
                 label=ts.label,
@@ -830,12 +829,7 @@ class MapCore:
     # ------------------------------------------------------------------------- internals: tracks
 
     def _ensure_slot_capacity(self) -> None:
-        cap = self._bank.capacity
-        self._per_slot.grow(cap)
-        if self._pts.shape[0] < cap:
-            extra = cap - self._pts.shape[0]
-            self._pts = np.concatenate([self._pts, np.zeros((extra, *self._pts.shape[1:]))])
-            self._pts_n = np.concatenate([self._pts_n, np.zeros(extra, dtype=np.int64)])
+        self._per_slot.grow(self._bank.capacity)
 
     def _store_points(self, slots: Sequence[int], ents: Sequence[Entity]) -> None:
         """Keep up to ``points_per_track`` of each entity's map-frame surface points (or its centroid) in its
@@ -849,21 +843,21 @@ class MapCore:
             pts = every[at : at + n]
             at += n
             if n == 0:
-                self._pts[slot, 0] = e.centroid
+                self._per_slot.points[slot, 0] = e.centroid
                 n = 1
             elif n > k:
-                self._pts[slot] = pts[_spread(n, k)]
+                self._per_slot.points[slot] = pts[_spread(n, k)]
                 n = k
             else:
-                self._pts[slot, :n] = pts
-            self._pts_n[slot] = n
+                self._per_slot.points[slot, :n] = pts
+            self._per_slot.points_n[slot] = n
 
     def _points_of(self, slots: NDArray[np.int64]) -> TrackPoints:
         """The stored points of ``slots``, gathered flat by index (a boolean mask of the padded rows is 4x slower)."""
-        n = self._pts_n[slots]
+        n = self._per_slot.points_n[slots]
         owner = np.repeat(np.arange(slots.size), n)
-        index = np.repeat(slots * self._pts.shape[1] - (np.cumsum(n) - n), n) + np.arange(owner.size)
-        return TrackPoints(self._pts.reshape(-1, 3).take(index, axis=0), owner, slots.size)
+        index = np.repeat(slots * self._per_slot.points.shape[1] - (np.cumsum(n) - n), n) + np.arange(owner.size)
+        return TrackPoints(self._per_slot.points.reshape(-1, 3).take(index, axis=0), owner, slots.size)
 
     def _new_track(self, e: Entity, depth_m: float, now: int) -> _Track:
         slot = self._bank.add_measured(np.asarray(e.centroid, dtype=np.float64), depth_m)
@@ -889,7 +883,7 @@ class MapCore:
         """Forget a track silently (tentative or merged)."""
         self._tracks.pop(t.key, None)
         self._bank.free(t.slot)
-        self._pts_n[t.slot] = 0
+        self._per_slot.points_n[t.slot] = 0
         if self._held_key == t.key:
             self._held_key = None
 
@@ -1061,9 +1055,9 @@ class MapCore:
         pub = old.published
         mean, std = self._bank.mean[new.slot].copy(), self._bank.std[new.slot].copy()
         self._bank.reset(old.slot, mean, std)
-        n = int(self._pts_n[new.slot])
-        self._pts[old.slot, :n] = self._pts[new.slot, :n]
-        self._pts_n[old.slot] = n
+        n = int(self._per_slot.points_n[new.slot])
+        self._per_slot.points[old.slot, :n] = self._per_slot.points[new.slot, :n]
+        self._per_slot.points_n[old.slot] = n
         old.extent = new.extent.copy()
         old.state = "present"
         old.miss_streak = 0
