@@ -22,6 +22,7 @@ is a batch with the core state (written with structural events and every 200 rev
 ``journal_events_only_ms`` a batch of events alone (the steady stream of object updates in between).
 ``apply_ms_back_to_back`` and ``apply_ms_at_10hz`` are the p50 of MapCore.apply_detections alone, in-process,
 on the same frames in a tight loop and at the sensor's pace: the share of the latency that is mapping.
+``host`` names the CPU: compare figures of one host only.
 """
 
 from __future__ import annotations
@@ -192,6 +193,22 @@ def apply_cost(frames: list[Detections], reps: int = 6) -> dict[str, float]:
     return {k: pct(v, 50) for k, v in out.items()}
 
 
+def host() -> dict[str, object]:
+    """The CPU this ran on: the figures of one host are not comparable with another's (sessions have seen
+    the same code map 2.7x faster on one VM than on another)."""
+    cpu = {}
+    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []:
+        key, _, value = line.partition(":")
+        cpu.setdefault(key.strip(), value.strip())
+    flags = set(cpu.get("flags", "").split())
+    return {
+        "cpu": cpu.get("model name", "unknown"),
+        "cpus": os.cpu_count(),
+        "avx512": "avx512f" in flags,
+        "hypervisor": "hypervisor" in flags,
+    }
+
+
 def child_nice(pid: int) -> int | None:
     """The niceness the mapstore ``pid``'s mapping child really runs at (None: no child), from /proc."""
     for task in Path(f"/proc/{pid}/task").iterdir():
@@ -336,6 +353,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     journal = journal_cost(frames)
     apply = apply_cost(frames)
     result: dict[str, object] = {
+        "host": host(),
         "clients": args.clients,
         **main,
         "journal_ms_per_revision": journal["events_and_state"],
