@@ -196,10 +196,10 @@ def apply_cost(frames: list[Detections], reps: int = 6) -> dict[str, float]:
 def host() -> dict[str, object]:
     """The CPU this ran on: the figures of one host are not comparable with another's (sessions have seen
     the same code map 2.7x faster on one VM than on another)."""
-    cpu = {}
-    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []:
-        key, _, value = line.partition(":")
-        cpu.setdefault(key.strip(), value.strip())
+    info = Path("/proc/cpuinfo")
+    cpu: dict[str, str] = {}
+    for key, _, value in (line.partition(":") for line in (info.read_text() if info.exists() else "").splitlines()):
+        cpu.setdefault(key.strip(), value.strip())  # the first processor's
     flags = set(cpu.get("flags", "").split())
     return {
         "cpu": cpu.get("model name", "unknown"),
