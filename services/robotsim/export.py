@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from services.robotsim.layout import vary_layout
 from services.robotsim.navigation import OccupancyGrid
 from services.robotsim.relations import relations
 from services.robotsim.render import CAVITY_FLOOR, Renderer, SensorModel
@@ -63,6 +64,7 @@ class ExportOptions:
     noise: bool = True
     randomise: bool = True
     robot_views: float = 0.0  # share of viewpoints at the robot's camera height (0 keeps older exports' frames)
+    vary_furniture: bool = False  # a new furniture layout with every appearance (False keeps older exports' frames)
 
 
 def camera_for(height: int, width: int) -> CameraInfo:
@@ -93,12 +95,24 @@ class FrameSampler:
     """Random scenes and viewpoints of one world (all randomness from ``rng``)."""
 
     def __init__(
-        self, world: World, rng: np.random.Generator, randomise: bool = True, robot_views: float = 0.0
+        self,
+        world: World,
+        rng: np.random.Generator,
+        randomise: bool = True,
+        robot_views: float = 0.0,
+        vary_furniture: bool = False,
     ) -> None:
-        self.world = world
+        self.base_world = world
         self.rng = rng
         self.randomise = randomise
         self.robot_views = robot_views
+        self.vary_furniture = vary_furniture
+        self.floor_cells = FloorCells(world)  # depends on the rooms only, which no randomisation changes
+        self._furnish(world)
+
+    def _furnish(self, world: World) -> None:
+        """Set up the supports, free space and scene builder of ``world`` (the base world or a new layout)."""
+        self.world = world
         self.supports = [s for s in world.supports() if s.half[0] > 0.1 and s.half[1] > 0.1]
         if not self.supports:
             raise WorldError(f"world {world.name}: no support surface (table, shelf, ...) for the export to look at")
@@ -112,11 +126,13 @@ class FrameSampler:
         )
         self.support_weights /= self.support_weights.sum()
         self.grid = OccupancyGrid(world, radius_m=0.2, resolution_m=0.05)
-        self.floor_cells = FloorCells(world)
         self.builder = SceneBuilder(world, floor_cells=self.floor_cells)
 
     def new_appearance(self) -> None:
-        appearance = Appearance.random(self.world, self.rng) if self.randomise else Appearance()
+        """Draw a new appearance (and, with ``vary_furniture``, a new furniture layout) of the base world."""
+        appearance = Appearance.random(self.base_world, self.rng) if self.randomise else Appearance()
+        if self.randomise and self.vary_furniture:
+            self._furnish(vary_layout(self.base_world, self.rng))
         self.builder = SceneBuilder(self.world, appearance, self.floor_cells)
 
     def _random_support(self) -> Support:
@@ -331,7 +347,13 @@ class _FrameWriter:
         self.options = options
         self.worlds = [load_world(w) for w in options.worlds]
         self.samplers = [
-            FrameSampler(w, np.random.default_rng([options.seed, k]), options.randomise, options.robot_views)
+            FrameSampler(
+                w,
+                np.random.default_rng([options.seed, k]),
+                options.randomise,
+                options.robot_views,
+                options.vary_furniture,
+            )
             for k, w in enumerate(self.worlds)
         ]
         self.blocks = [-1] * len(self.samplers)  # the appearance block each sampler is set up for
@@ -432,6 +454,7 @@ def export(
         "worlds": [w.name for w in worlds],
         "seed": options.seed,
         "robot_views": options.robot_views,
+        "vary_furniture": options.vary_furniture,
     }
     (out / "meta.json").write_text(json.dumps(meta, indent=2))
     log.info("exported %d frames of %s to %s", options.frames, meta["worlds"], out)

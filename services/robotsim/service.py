@@ -54,6 +54,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.0,
         help="share of viewpoints from the robot's camera height, 0 to 1 (default 0)",
     )
+    ex.add_argument(
+        "--vary-furniture",
+        action="store_true",
+        help="a new furniture layout (sizes, places, headings) with every appearance (docs/DATASET.md)",
+    )
     ex.add_argument("--workers", type=int, default=1, help="render in this many processes (default 1)")
     ex.add_argument("--resume", action="store_true", help="keep the frames already in --out, write the rest")
 
@@ -106,6 +111,7 @@ def _export(args: argparse.Namespace) -> int:
         noise=not args.clean,
         randomise=not args.no_randomise,
         robot_views=args.robot_views,
+        vary_furniture=args.vary_furniture,
     )
     export(args.out, options, Progress(args.frames, "export"), workers=args.workers, resume=args.resume)
     return 0
