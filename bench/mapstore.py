@@ -198,7 +198,8 @@ def host() -> dict[str, object]:
     the same code map 2.7x faster on one VM than on another)."""
     info = Path("/proc/cpuinfo")
     cpu: dict[str, str] = {}
-    for key, _, value in (line.partition(":") for line in (info.read_text() if info.exists() else "").splitlines()):
+    for line in (info.read_text() if info.exists() else "").splitlines():
+        key, _, value = line.partition(":")
         cpu.setdefault(key.strip(), value.strip())  # the first processor's
     flags = set(cpu.get("flags", "").split())
     return {

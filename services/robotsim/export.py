@@ -108,9 +108,9 @@ class FrameSampler:
         self.robot_views = robot_views
         self.vary_furniture = vary_furniture
         self.floor_cells = FloorCells(world)  # depends on the rooms only, which no randomisation changes
-        self._furnish(world)
+        self._furnish(world, Appearance())
 
-    def _furnish(self, world: World) -> None:
+    def _furnish(self, world: World, appearance: Appearance) -> None:
         """Set up the supports, free space and scene builder of ``world`` (the base world or a new layout)."""
         self.world = world
         self.supports = [s for s in world.supports() if s.half[0] > 0.1 and s.half[1] > 0.1]
@@ -126,14 +126,15 @@ class FrameSampler:
         )
         self.support_weights /= self.support_weights.sum()
         self.grid = OccupancyGrid(world, radius_m=0.2, resolution_m=0.05)
-        self.builder = SceneBuilder(world, floor_cells=self.floor_cells)
+        self.builder = SceneBuilder(world, appearance, self.floor_cells)
 
     def new_appearance(self) -> None:
         """Draw a new appearance (and, with ``vary_furniture``, a new furniture layout) of the base world."""
         appearance = Appearance.random(self.base_world, self.rng) if self.randomise else Appearance()
         if self.randomise and self.vary_furniture:
-            self._furnish(vary_layout(self.base_world, self.rng))
-        self.builder = SceneBuilder(self.world, appearance, self.floor_cells)
+            self._furnish(vary_layout(self.base_world, self.rng), appearance)
+        else:
+            self.builder = SceneBuilder(self.world, appearance, self.floor_cells)
 
     def _random_support(self) -> Support:
         return self.supports[int(self.rng.choice(len(self.supports), p=self.support_weights))]

@@ -18,7 +18,7 @@ from shared.geometry import points_in_polygon
 from shared.world import Furniture, ObjectSpec, World
 
 FREE_STANDING = frozenset({"table", "chair"})  # moved anywhere in the room; the rest keep to their wall
-SIZE_SCALE = {"x": (0.75, 1.3), "y": (0.8, 1.2), "z": (0.9, 1.12)}  # uniform factors on length, depth, height
+SIZE_LOW, SIZE_HIGH = (0.75, 0.8, 0.9), (1.3, 1.2, 1.12)  # uniform factors on length, depth and height
 SLIDE_SD_M = 0.3  # along the wall (local x)
 NUDGE_SD_M = 0.05  # away from or towards the wall (local y)
 TURN_SD_DEG = 4.0
@@ -37,9 +37,10 @@ def _rectangle(centre: NDArray[np.float64], half: NDArray[np.float64], yaw: floa
     return corners
 
 
-def _footprint(f: Furniture, margin: float = 0.0) -> NDArray[np.float64]:
-    half = np.array(f.size[:2], dtype=np.float64) / 2 + margin
-    return _rectangle(np.array(f.position, dtype=np.float64), half, f.yaw)
+def _clearance(f: Furniture) -> NDArray[np.float64]:
+    """``f``'s footprint grown by half the clearance kept between two pieces."""
+    sx, sy, sz = f.size
+    return msgspec.structs.replace(f, size=[sx + CLEARANCE_M, sy + CLEARANCE_M, sz]).footprint()
 
 
 def _overlap(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
@@ -67,8 +68,7 @@ def _keep_out(world: World) -> list[NDArray[np.float64]]:
 
 
 def _candidate(f: Furniture, room: list[list[float]], rng: np.random.Generator) -> Furniture:
-    lo, hi = np.array([SIZE_SCALE[a][0] for a in "xyz"]), np.array([SIZE_SCALE[a][1] for a in "xyz"])
-    size = [float(v) for v in np.asarray(f.size) * rng.uniform(lo, hi)]
+    size = [float(v) for v in np.asarray(f.size) * rng.uniform(SIZE_LOW, SIZE_HIGH)]
     if f.label in FREE_STANDING and rng.random() < RELOCATE_P:
         xy = rng.uniform(np.min(room, 0), np.max(room, 0))
         yaw_deg = f.yaw_deg + 90.0 * int(rng.integers(4)) + float(rng.normal(0.0, TURN_SD_DEG))
@@ -81,9 +81,9 @@ def _candidate(f: Furniture, room: list[list[float]], rng: np.random.Generator) 
 
 
 def _fits(f: Furniture, room: list[list[float]], others: list[NDArray[np.float64]]) -> bool:
-    if not points_in_polygon(_footprint(f), room).all():
+    if not points_in_polygon(f.footprint(), room).all():
         return False
-    mine = _footprint(f, CLEARANCE_M / 2)
+    mine = _clearance(f)
     return not any(_overlap(mine, other) for other in others)
 
 
@@ -98,22 +98,16 @@ def vary_layout(world: World, rng: np.random.Generator) -> World:
     """``world`` with its furniture resized, slid along its walls and (tables, chairs) rearranged."""
     rooms = {r.id: r.polygon for r in world.room_specs}
     keep_out = _keep_out(world)
-    placed: list[Furniture] = []
-    pieces = list(world.furniture)
-    for k, f in enumerate(pieces):
-        room_id = world.room_of(f.position)
-        if room_id is None:  # cannot happen in a validated world; leave such a piece alone
-            placed.append(f)
-            continue
-        room = rooms[room_id]
-        others = [_footprint(g, CLEARANCE_M / 2) for g in placed + pieces[k + 1 :]] + keep_out
-        choice = f
+    placed = list(world.furniture)  # each piece is replaced in turn, so it is checked against the others' new places
+    areas = [_clearance(f) for f in placed]
+    for k, f in enumerate(world.furniture):
+        room = rooms[str(world.room_of(f.position))]  # a validated world's furniture stands in a room
+        others = areas[:k] + areas[k + 1 :] + keep_out
         for _ in range(TRIES):
             candidate = _candidate(f, room, rng)
             if _fits(candidate, room, others):
-                choice = candidate
+                placed[k], areas[k] = candidate, _clearance(candidate)
                 break
-        placed.append(choice)
     by_id = {f.id: (f, g) for f, g in zip(world.furniture, placed, strict=True)}
     objects = [o if o.on is None else _moved_object(o, *by_id[o.on]) for o in world.objects]
     return msgspec.structs.replace(world, furniture=placed, objects=objects)

@@ -10,9 +10,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from msgspec.structs import replace
 
 from services.cli import main as cli_main
-from services.robotsim.layout import CLEARANCE_M, DOOR_DEPTH_M, SIZE_SCALE, _overlap, vary_layout
+from services.robotsim.layout import CLEARANCE_M, DOOR_DEPTH_M, SIZE_HIGH, SIZE_LOW, _overlap, vary_layout
 from shared.world import load_world, shipped_worlds, validate_world
 
 CELL_M = 0.01
@@ -41,28 +42,15 @@ def test_layouts_are_valid_worlds_with_every_piece_clear_of_the_others(name: str
             if not (kept[i] and kept[j]):  # two pieces as written may touch (the office's meeting table and sofa)
                 assert not (rasters[i] & rasters[j]).any(), (varied.furniture[i].id, varied.furniture[j].id)
         for before, after in zip(world.furniture, varied.furniture, strict=True):
-            assert (after.id, after.label, after.colour, after.levels) == (
-                before.id,
-                before.label,
-                before.colour,
-                before.levels,
-            )
+            # only the place, size and heading change
+            assert replace(after, position=before.position, size=before.size, yaw_deg=before.yaw_deg) == before
             assert world.room_of(after.position) == world.room_of(before.position)
-            ratio = np.asarray(after.size) / np.asarray(before.size)
-            if after.position != before.position:
+            if after != before:  # a piece that found no place stays as written
                 moved += 1
-                for k, axis in enumerate("xyz"):
-                    lo, hi = SIZE_SCALE[axis]
-                    assert lo - 1e-9 <= ratio[k] <= hi + 1e-9
-            else:
-                assert after == before  # a piece that found no place stays as written
+                ratio = np.asarray(after.size) / np.asarray(before.size)
+                assert np.all(ratio >= np.array(SIZE_LOW) - 1e-9) and np.all(ratio <= np.array(SIZE_HIGH) + 1e-9)
         for o_before, o_after in zip(world.objects, varied.objects, strict=True):
-            assert (o_after.id, o_after.on, o_after.level, o_after.position) == (
-                o_before.id,
-                o_before.on,
-                o_before.level,
-                o_before.position,
-            )
+            assert replace(o_after, at=o_before.at) == o_before  # only the place on the resized surface changes
     assert moved >= 0.8 * 10 * len(world.furniture)  # nearly every piece finds a new place
 
 
@@ -74,10 +62,11 @@ def test_layouts_keep_doorways_clear() -> None:
         for f in vary_layout(world, rng).furniture:
             if f == original[f.id]:
                 continue
+            piece = _raster(world.bounds(), f.footprint())
             for d in world.doors:
                 side = max(d.width_m / 2, DOOR_DEPTH_M)
                 door = np.asarray(d.position) + np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * side
-                assert not _overlap(f.footprint(), door), (f.id, d.position)
+                assert not (piece & _raster(world.bounds(), door)).any(), (f.id, d.position)
 
 
 def test_overlap_is_a_separating_axis_test() -> None:
@@ -103,9 +92,5 @@ def test_export_varies_the_furniture_only_when_asked(tmp_path: Path) -> None:
     names = sorted(p.name for p in varied.iterdir())
     for name in names:  # the layout is drawn per appearance block, so it does not depend on the workers
         assert (again / name).read_bytes() == (varied / name).read_bytes(), name
-    same = sum(
-        (tmp_path / "plain" / "frames" / n).read_bytes() == (varied / n).read_bytes()
-        for n in names
-        if n.endswith(".rgb.png")
-    )
-    assert same < 8
+    same = [n for n in names if (tmp_path / "plain" / "frames" / n).read_bytes() == (varied / n).read_bytes()]
+    assert not [n for n in same if n.endswith(".rgb.png")]  # same appearance and views, other furniture
