@@ -39,7 +39,11 @@ the world's first arm (robust_replan by default) — this favours that arm sligh
 arm's map may lack a target by chance; each record says whether its arm's map held the target when
 the task was posted (``mapped``), and ``common`` success rates count only episodes whose target
 every arm's map held. When the map holds too few candidates, ground-truth candidates that it does
-not hold fill the rest (every arm then searches for them).
+not hold fill the rest (every arm then searches for them). So the tasks depend on the model: one that
+maps more objects is given targets another would not have been (session 20's 384x480 candidate mapped 13
+of the office's 18 candidates where the shipped model mapped 9). ``--targets-from E2E_JSON`` replays an
+earlier result's episodes instead (each world's targets and seeds, in order; --episodes and --seed are
+ignored), so that two models are compared on the same tasks.
 
 The simulator runs ``--time-scale`` times faster than real time with a 320x240 camera
 (fx = fy = 262.5, the default 640x480/525 camera scaled; perception resizes to the model's 256x320
@@ -62,6 +66,7 @@ two runs.
     .venv/bin/python bench/e2e.py                     # the default: 30 episodes, 10 per world
     .venv/bin/python bench/e2e.py --episodes 6        # 2 per world, every arm
     .venv/bin/python bench/e2e.py --arms robust_replan --worlds office --episodes 2
+    .venv/bin/python bench/e2e.py --arms robust_replan --targets-from old.json --out new.json
 
 Writes bench/results/e2e.json (arms.<arm>.success_rate, time_to_success_s, episodes, per-episode
 records, wall time, settings) and bench/results/e2e.png. A failed episode's record holds ``seen_there``:
@@ -294,6 +299,34 @@ def choose_targets(
     if not pool:
         return []
     return [pool[k % len(pool)] for k in range(n)]
+
+
+def replayed_episodes(path: Path, worlds: list[str]) -> dict[str, list[tuple[str, int]]]:
+    """Each world's episodes in an earlier run's result (``--targets-from``): (target id, seed), in order.
+
+    SystemExit with the reason when the file is not an e2e result, lacks one of ``worlds`` or names an
+    object that world does not have.
+    """
+    try:
+        try:
+            result = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"not JSON ({e})") from None
+        chooser = result["targets_chosen_from_map_of"]
+        out = {}
+        for w in worlds:
+            if w not in chooser:
+                raise ValueError(f"it has no episodes in {w}")
+            records = [r for r in result["arms"][chooser[w]]["records"] if r["world"] == w]
+            out[w] = [(r["target"], r["seed"]) for r in sorted(records, key=lambda r: r["index"])]
+            unknown = {i for i, _ in out[w]} - {o.id for o in load_world(w).objects}
+            if unknown:
+                raise ValueError(f"{w} has no object {sorted(unknown)}")
+    except (OSError, ValueError, TypeError) as e:
+        raise SystemExit(f"--targets-from {path}: {e}") from None
+    except KeyError as e:
+        raise SystemExit(f"--targets-from {path}: not an e2e result (no {e})") from None
+    return out
 
 
 def furniture_under(world: World, obj: TruthObject) -> str | None:
@@ -614,20 +647,20 @@ class Job:
 
 
 class Targets:
-    """Each world's targets, chosen by its first arm's job and awaited by the others."""
+    """Each world's episodes (target, seed), chosen by its first arm's job and awaited by the others."""
 
     def __init__(self, worlds: list[str]) -> None:
         self._ready = {w: threading.Event() for w in worlds}
-        self._targets: dict[str, list[Candidate] | None] = {}
+        self._targets: dict[str, list[tuple[Candidate, int]] | None] = {}
 
-    def put(self, world: str, targets: list[Candidate] | None) -> None:
+    def put(self, world: str, targets: list[tuple[Candidate, int]] | None) -> None:
         self._targets[world] = targets
         self._ready[world].set()
 
     def ready(self, world: str) -> bool:
         return self._ready[world].is_set()
 
-    def get(self, world: str) -> list[Candidate]:
+    def get(self, world: str) -> list[tuple[Candidate, int]]:
         while not self._ready[world].wait(0.2):
             if STOP.is_set():
                 raise Interrupted
@@ -638,8 +671,9 @@ class Targets:
 
 
 def run_job(job: Job, endpoint: str, log_dir: Path, args: argparse.Namespace, per_world: dict[str, int],
-            targets: Targets) -> tuple[dict[str, Any], list[dict[str, Any]]]:  # fmt: skip
-    """Start the stack, survey, (choose the targets,) run the world's episodes: (survey, records)."""
+            targets: Targets, replay: dict[str, list[tuple[str, int]]] | None,
+            ) -> tuple[dict[str, Any], list[dict[str, Any]]]:  # fmt: skip
+    """Start the stack, survey, (choose the targets, or take ``replay``'s,) run the episodes: (survey, records)."""
     world = load_world(job.world)
     t0 = time.monotonic()
     try:
@@ -648,11 +682,17 @@ def run_job(job: Job, endpoint: str, log_dir: Path, args: argparse.Namespace, pe
             n_objects = survey(s, world, args.dwell)
             truth = s.control(op="truth")
             objects = s.objects()
-            if job.chooses_targets:
-                seed = args.seed * 100 + job.world_index
-                targets.put(job.world, choose_targets(world, truth, objects, per_world[job.world], seed))
-            by_id = {o.id: o for o in truth.objects}
             nameable = candidates(world, truth)
+            if job.chooses_targets and replay is not None:
+                named = {c.id: c for c in nameable}
+                if missing := [i for i, _ in replay[job.world] if i not in named]:
+                    raise StackError(f"{job.world}: no instruction names {missing} (from --targets-from) alone")
+                targets.put(job.world, [(named[i], seed) for i, seed in replay[job.world]])
+            elif job.chooses_targets:
+                chosen = choose_targets(world, truth, objects, per_world[job.world], args.seed * 100 + job.world_index)
+                seed0 = args.seed * 1000 + job.world_index * 100
+                targets.put(job.world, [(c, seed0 + k) for k, c in enumerate(chosen)])
+            by_id = {o.id: o for o in truth.objects}
             held = sum(mapped(objects, by_id[c.id]) for c in nameable)
             info = {"arm": job.arm, "world": job.world, "start_s": round(started, 1),
                     "survey_s": round(time.monotonic() - t0 - started, 1), "objects_mapped": n_objects,
@@ -660,8 +700,7 @@ def run_job(job: Job, endpoint: str, log_dir: Path, args: argparse.Namespace, pe
             say(f"{job.arm} in {job.world}: stack up in {started:.0f} s, survey {info['survey_s']:.0f} s, "
                 f"{n_objects} objects mapped ({held}/{info['candidates']} nameable targets)")  # fmt: skip
             records: list[dict[str, Any]] = []
-            for k, target in enumerate(targets.get(job.world)):
-                seed = args.seed * 1000 + job.world_index * 100 + k
+            for k, (target, seed) in enumerate(targets.get(job.world)):
                 try:
                     rec = episode(s, world, target, seed, args.episode_timeout, args.time_scale)
                 except (StackError, BusError, httpx.HTTPError) as e:
@@ -687,7 +726,8 @@ def run_job(job: Job, endpoint: str, log_dir: Path, args: argparse.Namespace, pe
 
 def run(args: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
     arms = args.arms
-    per_world = split(args.episodes, args.worlds)
+    replay = replayed_episodes(args.targets_from, args.worlds) if args.targets_from else None
+    per_world = {w: len(replay[w]) for w in args.worlds} if replay else split(args.episodes, args.worlds)
     worlds = [w for w in args.worlds if per_world[w] > 0]
     # the first arm of every world first: its survey chooses the targets the other arms wait for
     jobs = [Job(arm, w, args.worlds.index(w), f"e2e{n}", arm == arms[0])
@@ -704,7 +744,8 @@ def run(args: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
             raise StackError(f"the router did not start:\n{router.tail()}")
         pool = ThreadPoolExecutor(max_workers=args.jobs, thread_name_prefix="e2e-stack")
         try:
-            futures = {pool.submit(run_job, job, endpoint, log_dir, args, per_world, targets): job for job in jobs}
+            futures = {pool.submit(run_job, job, endpoint, log_dir, args, per_world, targets, replay): job
+                       for job in jobs}  # fmt: skip
             pending = set(futures)
             while pending:
                 finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
@@ -726,7 +767,7 @@ def run(args: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
     common = {k for k in keys if all(any((r["world"], r["index"]) == k and r.get("mapped") for r in rs)
                                      for rs in records.values())}  # fmt: skip
     return {
-        "episodes": args.episodes,
+        "episodes": sum(per_world[w] for w in worlds),
         "episodes_per_world": per_world,
         "wall_s": wall,
         "seconds_per_episode": wall / max(1, sum(n_eps.values())),
@@ -741,6 +782,7 @@ def run(args: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
             "dwell_s": args.dwell,
             "episode_timeout_s": args.episode_timeout,
             "seed": args.seed,
+            "targets_from": str(args.targets_from) if args.targets_from else None,
             "model": str(MODEL.relative_to(ROOT)),
             "model_sha256_16": model_before,
             "model_changed_during_run": sha256(MODEL) != model_before,
@@ -761,14 +803,18 @@ def main() -> int:
     ap.add_argument("--episode-timeout", type=float, default=60.0, help="wall seconds before a task is cancelled")
     ap.add_argument("--start-timeout", type=float, default=90.0, help="wall seconds for the services to come up")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--targets-from", type=Path, metavar="E2E_JSON",
+                    help="replay an earlier result's episodes (targets and seeds, per world) instead of choosing "
+                         "targets from this run's map, to compare two models on the same tasks; --episodes and "
+                         "--seed are then ignored")  # fmt: skip
     ap.add_argument("--jobs", type=int, choices=range(1, 9), default=2, metavar="1-8",
                     help="stacks run at once (each uses about one core)")  # fmt: skip
     ap.add_argument("--logs", type=Path, help="folder for the services' logs and databases (default: temporary)")
     ap.add_argument("--out", type=Path, default=RESULTS / "e2e.json")
     args = ap.parse_args()
     log_dir = args.logs or Path(tempfile.mkdtemp(prefix="timesight-e2e-"))
-    say(f"e2e benchmark: {args.episodes} episodes x {len(args.arms)} arms over {', '.join(args.worlds)}; "
-        f"logs in {log_dir}")  # fmt: skip
+    episodes = f"the episodes of {args.targets_from}" if args.targets_from else f"{args.episodes} episodes"
+    say(f"e2e benchmark: {episodes} x {len(args.arms)} arms over {', '.join(args.worlds)}; logs in {log_dir}")
 
     def terminate(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
