@@ -46,9 +46,9 @@ earlier result's episodes instead (each world's targets and seeds, in order; --e
 ignored), so that two models are compared on the same tasks.
 
 The simulator runs ``--time-scale`` times faster than real time with a 320x240 camera
-(fx = fy = 262.5, the default 640x480/525 camera scaled; perception resizes to the model's 256x320
-anyway). Logs of every service go to a temporary folder (printed); every child is stopped at the
-end, on an exception and on Ctrl-C.
+(fx = fy = 262.5, the default 640x480/525 camera scaled; perception resizes to the model's input,
+384x480 since session 21, so the model sees these frames upsampled). Logs of every service go to a
+temporary folder (printed); every child is stopped at the end, on an exception and on Ctrl-C.
 
 Measured on the 2-core host with the step-15056 model, the default (30 episodes, 120 arm-episodes,
 ``--jobs 2``) took 22.3 and 24.1 min in two runs (11-12 s per arm-episode of wall time), within the
@@ -127,7 +127,7 @@ ARMS: dict[str, dict[str, str]] = {
     "none_replan": {"TIMESIGHT_MAPSTORE__CORE__FILTER_MODE": "none"},
     "robust_noreplan": {"TIMESIGHT_PLANNER__MAX_REPLANS": "0"},
 }
-# The default 640x480 camera (fx = fy = 525) at half the size; perception resizes to 256x320 anyway.
+# The default 640x480 camera (fx = fy = 525) at half the size; perception resizes to the model's input.
 SIM_ENV = {
     "TIMESIGHT_SIM__CAMERA__WIDTH": "320",
     "TIMESIGHT_SIM__CAMERA__HEIGHT": "240",

@@ -23,7 +23,7 @@ from services.perception.training.losses import LossWeights, Target, relation_ta
 from services.perception.training.matcher import hungarian_match
 from services.perception.training.network import NetConfig, SceneGraphNet
 from services.perception.training.synthetic import write_synthetic_export
-from services.perception.training.train import build_parser, train
+from services.perception.training.train import SHIPPED_CHECKPOINT, build_parser, train
 from shared.vocabulary import CLASSES, PREDICATES, THING_CLASSES
 
 H, W = 64, 96
@@ -139,6 +139,11 @@ def test_evaluator_scores_ground_truth_as_perfect(export_dir: Path) -> None:
     }
 
 
+def test_make_train_resumes_the_shipped_model_at_its_own_size() -> None:
+    """`make train` passes no --size: the default must be the shipped checkpoint's, or it starts from scratch."""
+    assert build_parser().parse_args([]).size == load_checkpoint(SHIPPED_CHECKPOINT).input_size
+
+
 def test_train_resume_export_and_quantise(export_dir: Path, tmp_path: Path) -> None:
     run = tmp_path / "run"
     ship_dir = tmp_path / "models"
@@ -167,14 +172,15 @@ def test_train_resume_export_and_quantise(export_dir: Path, tmp_path: Path) -> N
         ref = net(torch.from_numpy(ds.rgb(0).transpose(2, 0, 1)[None].astype(np.float32)))
     np.testing.assert_allclose(raw.mask_logits, ref[1][0].numpy(), rtol=1e-3, atol=1e-3)
 
-    int8 = quantize_int8(
-        ship_dir / "scene_graph_fp32.onnx", tmp_path / "int8.onnx", calibration_images([export_dir], H, W, 4, seed=0)
-    )
-    q = SceneGraphModel.load(int8)
-    assert q.class_names == model.class_names
-    qa = q.infer(ds.rgb(0)).mask_logits.ravel()
+    images = calibration_images([export_dir], H, W, 4, seed=0)
     fa = raw.mask_logits.ravel()
-    assert np.dot(qa, fa) / (np.linalg.norm(qa) * np.linalg.norm(fa)) > 0.95
+    for method in ("minmax", "percentile"):
+        int8 = quantize_int8(ship_dir / "scene_graph_fp32.onnx", tmp_path / f"{method}.onnx", images, method)
+        q = SceneGraphModel.load(int8)
+        assert q.class_names == model.class_names
+        qa = q.infer(ds.rgb(0)).mask_logits.ravel()
+        assert np.dot(qa, fa) / (np.linalg.norm(qa) * np.linalg.norm(fa)) > 0.95, method
+    assert (tmp_path / "minmax.onnx").read_bytes() != (tmp_path / "percentile.onnx").read_bytes()
 
     tuned, figures = tune_thresholds(ship_dir / "scene_graph_fp32.onnx", export_dir, frames=3)
     assert tuned.entity_score in ENTITY_SCORES and 0.0 <= figures["pq"] <= 1.0

@@ -128,8 +128,24 @@ def calibration_images(roots: list[Path], height: int, width: int, count: int, s
     return out
 
 
-def quantize_int8(fp32_path: Path, out_path: Path, images: list[np.ndarray]) -> Path:
-    """Static INT8: QDQ, per-channel S8 weights, U8 activations, MinMax calibration on ``images``."""
+# How activation ranges are calibrated. MinMax (the default, and the shipped model's) spans each tensor's
+# extremes over the calibration frames; percentile spans the central CALIBRATION_PERCENTILE % of its
+# values. On the 384x480 model (session 21, 256 calibration frames) percentile 99.99 raised held-out PQ
+# from 0.441 to 0.468 and R@20 from 0.274 to 0.332 (fp32: 0.478 and 0.339), but the robot's benchmarks
+# read worse: `bench/look.py` confirmed 48 of 67 objects against 52, `bench/e2e.py --targets-from` 25 of
+# 30 tasks against 27. 99.9 and 99.95 % clip too much (held-out PQ 0.331 and 0.390), 99.999 % less (0.455).
+CALIBRATION_METHODS = {"minmax": CalibrationMethod.MinMax, "percentile": CalibrationMethod.Percentile}
+CALIBRATION_PERCENTILE = 99.99
+
+
+def quantize_int8(
+    fp32_path: Path,
+    out_path: Path,
+    images: list[np.ndarray],
+    method: str = "minmax",
+    percentile: float = CALIBRATION_PERCENTILE,
+) -> Path:
+    """Static INT8: QDQ, per-channel S8 weights, U8 activations calibrated on ``images`` by ``method``."""
     meta = {p.key: p.value for p in onnx.load(str(fp32_path)).metadata_props}
     with tempfile.TemporaryDirectory() as tmp:
         pre = Path(tmp) / "pre.onnx"
@@ -142,10 +158,14 @@ def quantize_int8(fp32_path: Path, out_path: Path, images: list[np.ndarray]) -> 
             per_channel=True,
             activation_type=QuantType.QUInt8,
             weight_type=QuantType.QInt8,
-            calibrate_method=CalibrationMethod.MinMax,
+            calibrate_method=CALIBRATION_METHODS[method],
             op_types_to_quantize=["Conv", "MatMul", "Gemm"],
             reduce_range=True,
-            extra_options={"ActivationSymmetric": False, "WeightSymmetric": True},
+            extra_options={
+                "ActivationSymmetric": False,
+                "WeightSymmetric": True,
+                "CalibPercentile": percentile,
+            },
         )
     set_metadata(out_path, meta)
     return out_path
@@ -192,6 +212,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--int8", type=Path, help="also write a static INT8 QDQ model here")
     parser.add_argument("--calibration", type=Path, action="append", default=[], help="export dir(s) to calibrate on")
     parser.add_argument("--calibration-frames", type=int, default=64)
+    parser.add_argument("--calibration-method", choices=list(CALIBRATION_METHODS), default="minmax")
+    parser.add_argument("--calibration-percentile", type=float, default=CALIBRATION_PERCENTILE, help="(percentile)")
     parser.add_argument("--tune", type=Path, help="export of the training worlds (new seeds) to tune thresholds on")
     parser.add_argument("--tune-frames", type=int, default=100)
     parser.add_argument("--name", help="model name in the metadata (default timesight-sg-HxW)")
@@ -222,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         if not args.calibration:
             parser.error("--int8 needs --calibration DIR")
         images = calibration_images(args.calibration, h, w, args.calibration_frames, seed=0)
-        quantize_int8(args.out, args.int8, images)
+        quantize_int8(args.out, args.int8, images, args.calibration_method, args.calibration_percentile)
         log.info("wrote %s (%.1f MB)", args.int8, args.int8.stat().st_size / 1e6)
     return 0
 

@@ -35,6 +35,7 @@ MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
 SHIPPED_CHECKPOINT = MODELS_DIR / "checkpoint.pt"
 SHIPPED_FP32 = MODELS_DIR / "scene_graph_fp32.onnx"
 DEFAULT_TOTAL_STEPS = 30000
+DEFAULT_SIZE = (384, 480)  # the shipped model's input: `make train` resumes from its checkpoint
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -49,7 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m services.perception.training.train", description=__doc__)
     p.add_argument("--data", type=Path, action="append", help="export dir (repeatable; default data/psg-train)")
     p.add_argument("--run", type=Path, default=Path("runs/sg"), help="run dir: latest.pt and the frame cache")
-    p.add_argument("--size", type=parse_size, default=(240, 320), help="input HxW, multiples of 32")
+    p.add_argument(
+        "--size", type=parse_size, default=DEFAULT_SIZE, help="input HxW, multiples of 32 (default: %(default)s)"
+    )
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=4e-4)
     p.add_argument("--weight-decay", type=float, default=1e-4)
