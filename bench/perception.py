@@ -1,14 +1,17 @@
 """Perception benchmark: frame -> Detections latency and sustained throughput, pipelined vs sequential.
 
-Run: .venv/bin/python bench/perception.py [--model PATH] [--seconds 15]
+Run: .venv/bin/python bench/perception.py [--model PATH] [--seconds 15] [--rate 60]
 Writes bench/results/perception.json (throughput_fps, latency_p50_ms, latency_p99_ms, per stage, and the
 same for the sequential baseline) and perception.png.
 
 For each mode a router and ``timesight perception`` (``--no-pipeline`` for the baseline) run as
 subprocesses; this process publishes 640x480 rgb8 + 16UC1 frames rendered by the simulator (apartment)
-over Zenoh. Throughput: frames published at 30 Hz, faster than the service can keep up, for
+over Zenoh. Throughput: frames published at ``--rate`` Hz, faster than the service can keep up, for
 ``--seconds``; the newest frame wins, so the rate of Detections coming back is what the service
-sustains. Latency: frames paced at 5 Hz, below capacity; receive time minus the frame's capture stamp.
+sustains. The rate was 30 Hz until session 21, when both modes kept up with it on an AVX-512 host (30.0
+frames/s each), so it no longer measured capacity; it is 60 Hz since. The JSON records the rate
+(``rate_hz``): a throughput at or near it means the service kept up. Latency: frames paced at 5 Hz,
+below capacity; receive time minus the frame's capture stamp.
 """
 
 from __future__ import annotations
@@ -68,7 +71,9 @@ def sim_frames(n: int) -> list[RGBDFrame]:
     return frames
 
 
-def measure(model: str | None, pipelined: bool, frames: list[RGBDFrame], seconds: float) -> dict[str, object]:
+def measure(
+    model: str | None, pipelined: bool, frames: list[RGBDFrame], seconds: float, rate_hz: float
+) -> dict[str, object]:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     cmd = [sys.executable, "-m", "services", "perception", "--connect", endpoint]
@@ -92,7 +97,7 @@ def measure(model: str | None, pipelined: bool, frames: list[RGBDFrame], seconds
             for i in range(5):
                 pub.put(msgspec.structs.replace(frames[i % len(frames)], seq=i, stamp_ns=time.time_ns()))
                 box.get(timeout=30)
-            # throughput: 30 Hz in, count what comes back
+            # throughput: rate_hz in, count what comes back
             received: list[Detections] = []
             t0 = time.monotonic()
             i = 0
@@ -101,7 +106,7 @@ def measure(model: str | None, pipelined: bool, frames: list[RGBDFrame], seconds
                 i += 1
                 while (d := box.get(timeout=0)) is not None:
                     received.append(d)
-                time.sleep(max(0.0, t0 + i / 30 - time.monotonic()))
+                time.sleep(max(0.0, t0 + i / rate_hz - time.monotonic()))
             elapsed = time.monotonic() - t0
             while (d := box.get(timeout=2)) is not None:
                 received.append(d)
@@ -163,18 +168,20 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--model", help="ONNX model (default: the shipped one)")
     ap.add_argument("--seconds", type=float, default=15.0)
+    ap.add_argument("--rate", type=float, default=60.0, help="frames/s published in the throughput run")
     args = ap.parse_args()
     print("rendering frames with the simulator")
     frames = sim_frames(6)
     result = {
-        "sequential": measure(args.model, False, frames, args.seconds),
-        "pipelined": measure(args.model, True, frames, args.seconds),
+        "sequential": measure(args.model, False, frames, args.seconds, args.rate),
+        "pipelined": measure(args.model, True, frames, args.seconds, args.rate),
     }
     out: dict[str, object] = {**result["pipelined"], "sequential": result["sequential"]}
     out["pipelining_speedup"] = result["pipelined"]["throughput_fps"] / max(
         result["sequential"]["throughput_fps"], 1e-9
     )  # type: ignore[operator]
     out["model"] = args.model or "shipped"
+    out["rate_hz"] = args.rate
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "perception.json").write_text(json.dumps(out, indent=2))
     plot(result, RESULTS / "perception.png")
