@@ -781,7 +781,7 @@ def run(args: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
             "sim_env": SIM_ENV,
             "dwell_s": args.dwell,
             "episode_timeout_s": args.episode_timeout,
-            "seed": args.seed,
+            "seed": None if args.targets_from else args.seed,  # a replay takes its seeds from the file
             "targets_from": str(args.targets_from) if args.targets_from else None,
             "model": str(MODEL.relative_to(ROOT)),
             "model_sha256_16": model_before,

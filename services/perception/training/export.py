@@ -213,7 +213,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--calibration", type=Path, action="append", default=[], help="export dir(s) to calibrate on")
     parser.add_argument("--calibration-frames", type=int, default=64)
     parser.add_argument("--calibration-method", choices=list(CALIBRATION_METHODS), default="minmax")
-    parser.add_argument("--calibration-percentile", type=float, default=CALIBRATION_PERCENTILE, help="(percentile)")
+    parser.add_argument(
+        "--calibration-percentile", type=float, default=CALIBRATION_PERCENTILE, help="%% of values a range spans"
+    )
     parser.add_argument("--tune", type=Path, help="export of the training worlds (new seeds) to tune thresholds on")
     parser.add_argument("--tune-frames", type=int, default=100)
     parser.add_argument("--name", help="model name in the metadata (default timesight-sg-HxW)")
