@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import hashlib
 import json
 import math
 import sys
@@ -120,10 +121,22 @@ class Looker:
         return T_map_camera(RobotPose(*base, yaw).with_head(tilt=head_tilt), self.height_m)
 
 
+def identity(path: Path, model: SceneGraphModel) -> dict[str, Any]:
+    """What names a model file beyond its path, which a later file may take over."""
+    step = model.metadata.get("sg.training_step")
+    return {
+        "path": str(path),
+        "name": model.name,
+        "training_step": int(step) if step and step.isdigit() else None,
+        "sha256_16": hashlib.sha256(path.read_bytes()).hexdigest()[:16],
+    }
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    models = {"model": SceneGraphModel.load(args.model, ["auto"], 2)}
+    paths = {"model": args.model}
     if args.baseline or args.baseline_thresholds is not None:
-        models["baseline"] = SceneGraphModel.load(args.baseline or args.model, ["auto"], 2)
+        paths["baseline"] = args.baseline or args.model
+    models = {m: SceneGraphModel.load(path, ["auto"], 2) for m, path in paths.items()}
     overrides = {"model": args.thresholds, "baseline": args.baseline_thresholds or {}}
     thresholds = {m: msgspec.structs.replace(model.default_thresholds, **overrides[m]) for m, model in models.items()}
     records: list[dict[str, Any]] = []
@@ -197,7 +210,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 + f"  ({time.monotonic() - t0:.0f} s)",
                 flush=True,
             )
-    return summarise(records, list(models), args)
+    return summarise(records, {m: identity(paths[m], model) for m, model in models.items()}, args)
 
 
 def holds(core: MapCore, label: str, truth: list[float]) -> bool:
@@ -215,7 +228,10 @@ def spurious(core: MapCore, truth: list[tuple[str, list[float]]]) -> int:
     )
 
 
-def summarise(records: list[dict[str, Any]], models: list[str], args: argparse.Namespace) -> dict[str, Any]:
+def summarise(
+    records: list[dict[str, Any]], models: dict[str, dict[str, Any]], args: argparse.Namespace
+) -> dict[str, Any]:
+    """``models``: each model's identity (its path, name, training step and sha), kept in the result."""
     visible = [r for r in records if not r["top_board"] and r["pixels"] > 0]
     out: dict[str, Any] = {
         "trials": len(records),
@@ -238,6 +254,7 @@ def summarise(records: list[dict[str, Any]], models: list[str], args: argparse.N
             per_class[r["label"]][0] += 1
             per_class[r["label"]][1] += r[m]["frames_detected"] > 0
         out["models"][m] = {
+            **models[m],
             "detected_visible": len(detected),
             "detected_rate_visible": len(detected) / max(len(visible), 1),
             "confirmed_rate_visible": {

@@ -185,9 +185,17 @@ class SceneGraphModel:
     so a service can run them in different threads. Both are safe to call from one thread at a time each.
     """
 
-    def __init__(self, session: ort.InferenceSession, spec: ModelSpec, num_entities: int, num_slots: int) -> None:
+    def __init__(
+        self,
+        session: ort.InferenceSession,
+        spec: ModelSpec,
+        num_entities: int,
+        num_slots: int,
+        metadata: dict[str, str] | None = None,
+    ) -> None:
         self._session = session
         self.spec = spec
+        self.metadata = dict(metadata or {})  # the file's metadata_props as written, sg.* keys and any others
         self.name = spec.name
         self.input_height = spec.input_height
         self.input_width = spec.input_width
@@ -230,7 +238,8 @@ class SceneGraphModel:
         except Exception as e:  # onnxruntime raises its own untyped errors for unreadable graphs
             raise ModelContractError(f"model file {path} is not a loadable ONNX model: {e}") from e
 
-        spec = parse_metadata(dict(session.get_modelmeta().custom_metadata_map), path.stem)
+        metadata = dict(session.get_modelmeta().custom_metadata_map)
+        spec = parse_metadata(metadata, path.stem)
         inputs = session.get_inputs()
         if [i.name for i in inputs] != [INPUT_NAME]:
             raise ModelContractError(f"model inputs are {[i.name for i in inputs]}, expected exactly ['image']")
@@ -269,7 +278,7 @@ class SceneGraphModel:
             raise ModelContractError(f"output rel_pairs holds entity indices outside 0..{num_e - 1}")
         if spec.postprocess == "psgtr" and num_e % 2:
             raise ModelContractError(f"psgtr layout needs an even number of entities (subjects + objects), got {num_e}")
-        model = cls(session, spec, num_e, num_r)
+        model = cls(session, spec, num_e, num_r, metadata)
         log.info(
             "loaded scene-graph model %s (%s, %dx%d, E=%d, R=%d) on %s",
             model.name,

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import onnx
 import pytest
 import torch
 
@@ -18,7 +19,13 @@ from services.perception.postprocess import SceneGraph, SGEntity, SGRelation
 from services.perception.training.checkpoint import load_checkpoint
 from services.perception.training.dataset import DatasetError, PSGExport
 from services.perception.training.evaluate import SceneGraphEvaluator
-from services.perception.training.export import ENTITY_SCORES, calibration_images, quantize_int8, tune_thresholds
+from services.perception.training.export import (
+    ENTITY_SCORES,
+    activation_matmuls,
+    calibration_images,
+    quantize_int8,
+    tune_thresholds,
+)
 from services.perception.training.losses import LossWeights, Target, relation_targets, set_loss
 from services.perception.training.matcher import hungarian_match
 from services.perception.training.network import NetConfig, SceneGraphNet
@@ -181,9 +188,29 @@ def test_train_resume_export_and_quantise(export_dir: Path, tmp_path: Path) -> N
         qa = q.infer(ds.rgb(0)).mask_logits.ravel()
         assert np.dot(qa, fa) / (np.linalg.norm(qa) * np.linalg.norm(fa)) > 0.95, method
     assert (tmp_path / "minmax.onnx").read_bytes() != (tmp_path / "percentile.onnx").read_bytes()
+    # with attention_fp32, attention's activation-by-activation MatMuls stay fp32: its weights (the softmax
+    # outputs) are not quantised, while the convolutions still are
+    fp32_attention = quantize_int8(
+        ship_dir / "scene_graph_fp32.onnx", tmp_path / "attention.onnx", images, attention_fp32=True
+    )
+    attention = activation_matmuls(onnx.load(str(ship_dir / "scene_graph_fp32.onnx")))
+    assert attention and all("/cross/" in n or "/self_attn/" in n for n in attention)
+    kept, quantised = quantised_outputs(fp32_attention), quantised_outputs(tmp_path / "minmax.onnx")
+    assert kept["Softmax"] == [False] * 6 and quantised["Softmax"] == [True] * 6  # 3 layers, 2 attentions each
+    assert kept["Conv"] == quantised["Conv"] and any(kept["Conv"])
 
     tuned, figures = tune_thresholds(ship_dir / "scene_graph_fp32.onnx", export_dir, frames=3)
     assert tuned.entity_score in ENTITY_SCORES and 0.0 <= figures["pq"] <= 1.0
+
+
+def quantised_outputs(path: Path) -> dict[str, list[bool]]:
+    """For each op type of the QDQ model at ``path``: whether each node's output goes through a QuantizeLinear."""
+    graph = onnx.load(str(path)).graph
+    quantised = {i for n in graph.node if n.op_type == "QuantizeLinear" for i in n.input}
+    out: dict[str, list[bool]] = {}
+    for n in graph.node:
+        out.setdefault(n.op_type, []).append(bool(quantised.intersection(n.output)))
+    return out
 
 
 def test_a_signal_stops_training_after_the_step_and_saves_the_checkpoint(export_dir: Path, tmp_path: Path) -> None:

@@ -138,18 +138,39 @@ CALIBRATION_METHODS = {"minmax": CalibrationMethod.MinMax, "percentile": Calibra
 CALIBRATION_PERCENTILE = 99.99
 
 
+def activation_matmuls(model: onnx.ModelProto) -> list[str]:
+    """The MatMul nodes with no weight among their inputs: attention's query-key products and its weighted
+    sums of values. Quantising them to U8 costs the most accuracy (below), and they hold no weights to shrink."""
+    weights = {t.name for t in model.graph.initializer}
+    weights |= {o for n in model.graph.node if n.op_type == "Constant" for o in n.output}
+    return [n.name for n in model.graph.node if n.op_type == "MatMul" and not weights.intersection(n.input)]
+
+
+# Session 22, the 384x480 model, held-out PQ / R@20 (100 frames): fp32 0.478 / 0.339; every Conv, MatMul and
+# Gemm in INT8 0.441 / 0.274; with the six attention products of the decoder's cross-attention in fp32 0.472 /
+# 0.322, with all eleven of both attentions (attention_fp32; the first layer's query-key product is not among
+# them, its queries are the learned ones, folded into a constant) 0.477 / 0.330. Any other group alone in fp32
+# -- the heads, the pixel decoder, the self-attention, the feed-forward layers, the cross-attention's
+# projections -- stays at 0.44. A likely cause, not measured: the cross-attention spreads each query over 900
+# memory tokens (4 heads), and a U8 softmax output with a step of about 1/255 of its largest weight rounds
+# most of the small ones to zero. But the robot's benchmarks read worse with attention in fp32, as they did
+# for percentile calibration: `bench/look.py` over seeds 5-8 confirmed 189 of 260 objects in sight against
+# 196, `bench/e2e.py --targets-from` 23 of 30 tasks against 27. So the shipped model quantises everything.
 def quantize_int8(
     fp32_path: Path,
     out_path: Path,
     images: list[np.ndarray],
     method: str = "minmax",
     percentile: float = CALIBRATION_PERCENTILE,
+    attention_fp32: bool = False,
 ) -> Path:
-    """Static INT8: QDQ, per-channel S8 weights, U8 activations calibrated on ``images`` by ``method``."""
+    """Static INT8: QDQ, per-channel S8 weights, U8 activations calibrated on ``images`` by ``method``;
+    with ``attention_fp32``, attention's activation-by-activation MatMuls stay fp32."""
     meta = {p.key: p.value for p in onnx.load(str(fp32_path)).metadata_props}
     with tempfile.TemporaryDirectory() as tmp:
         pre = Path(tmp) / "pre.onnx"
         quant_pre_process(str(fp32_path), str(pre), skip_symbolic_shape=True)
+        kept_fp32 = activation_matmuls(onnx.load(str(pre))) if attention_fp32 else []
         quantize_static(
             str(pre),
             str(out_path),
@@ -161,6 +182,7 @@ def quantize_int8(
             calibrate_method=CALIBRATION_METHODS[method],
             op_types_to_quantize=["Conv", "MatMul", "Gemm"],
             reduce_range=True,
+            nodes_to_exclude=kept_fp32,
             extra_options={
                 "ActivationSymmetric": False,
                 "WeightSymmetric": True,
@@ -216,6 +238,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--calibration-percentile", type=float, default=CALIBRATION_PERCENTILE, help="%% of values a range spans"
     )
+    parser.add_argument(
+        "--attention-fp32",
+        action="store_true",
+        help="keep attention's activation-by-activation MatMuls in fp32 (better on full frames, worse on the robot's)",
+    )
     parser.add_argument("--tune", type=Path, help="export of the training worlds (new seeds) to tune thresholds on")
     parser.add_argument("--tune-frames", type=int, default=100)
     parser.add_argument("--name", help="model name in the metadata (default timesight-sg-HxW)")
@@ -246,7 +273,14 @@ def main(argv: list[str] | None = None) -> int:
         if not args.calibration:
             parser.error("--int8 needs --calibration DIR")
         images = calibration_images(args.calibration, h, w, args.calibration_frames, seed=0)
-        quantize_int8(args.out, args.int8, images, args.calibration_method, args.calibration_percentile)
+        quantize_int8(
+            args.out,
+            args.int8,
+            images,
+            args.calibration_method,
+            args.calibration_percentile,
+            args.attention_fp32,
+        )
         log.info("wrote %s (%.1f MB)", args.int8, args.int8.stat().st_size / 1e6)
     return 0
 
