@@ -2,11 +2,12 @@
 
 Evaluates the shipped model (and, as the in-run baseline, its fp32 sibling) on the held-out world and on
 new seeds of the training worlds, exported on the fly with ``timesight sim export`` unless ``--data`` is
-given. Per split, ``object_labels``: for each ground-truth object segment, the class of the predicted
-segment that overlaps it at a mask IoU of at least 0.5, or "missed". Then runs the shipped model at
-the camera's pace (``--paced-hz``, 10) for ``--paced-seconds`` with onnxruntime's pool threads
-spinning between runs (its default) and not (perception's): latency and the CPU the process used
-(``at_sensor_rate``). Writes bench/results/model.json and bench/results/model.png.
+given, and on the held-out world seen from the robot's camera height alone (``held_out_robot``:
+``--robot-views 1``, the same seed). Per split, ``object_labels``: for each ground-truth object segment,
+the class of the predicted segment that overlaps it at a mask IoU of at least 0.5, or "missed". Then
+runs the shipped model at the camera's pace (``--paced-hz``, 10) for ``--paced-seconds`` with
+onnxruntime's pool threads spinning between runs (its default) and not (perception's): latency and the
+CPU the process used (``at_sensor_rate``). Writes bench/results/model.json and bench/results/model.png.
 
     .venv/bin/python bench/model.py [--model M.onnx] [--baseline B.onnx] [--frames 200] [--data NAME=DIR ...]
 """
@@ -35,10 +36,10 @@ HELD_OUT_WORLD = "office"
 TRAIN_WORLDS = "apartment,hospital"
 
 
-def export_split(out: Path, worlds: str, frames: int, seed: int, size: str) -> Path:
+def export_split(out: Path, worlds: str, frames: int, seed: int, size: str, robot_views: float = 0.0) -> Path:
     """Render a fresh export with the sim CLI (blocks for tens of seconds)."""
     cmd = [sys.executable, "-m", "services", "sim", "export", "--world", worlds, "--frames", str(frames)]
-    cmd += ["--out", str(out), "--size", size, "--seed", str(seed)]
+    cmd += ["--out", str(out), "--size", size, "--seed", str(seed), "--robot-views", str(robot_views)]
     print(f"rendering {frames} frames of {worlds} (seed {seed}) ...", flush=True)
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=900)
     return out
@@ -145,6 +146,9 @@ def main() -> int:
             splits["held_out"] = str(export_split(Path(tmp) / "held_out", HELD_OUT_WORLD, args.frames, 1001, args.size))
         if "seen" not in splits:
             splits["seen"] = str(export_split(Path(tmp) / "seen", TRAIN_WORLDS, args.frames, 2002, args.size))
+        if "held_out_robot" not in splits:
+            robot = Path(tmp) / "held_out_robot"
+            splits["held_out_robot"] = str(export_split(robot, HELD_OUT_WORLD, args.frames, 1001, args.size, 1.0))
         results: dict[str, Any] = {"models": {}, "splits": {k: str(v) for k, v in splits.items()}}
         for name, path in paths.items():
             model = SceneGraphModel.load(path, intra_op_threads=args.threads)
@@ -186,6 +190,8 @@ def main() -> int:
             "object_labels_held_out": held["object_labels"],
             "pq_seen_worlds_new_seeds": shipped["seen"]["pq"],
             "rel_recall_at_20_seen_worlds_new_seeds": shipped["seen"]["rel_recall_at_20"],
+            "pq_held_out_robot_height": shipped["held_out_robot"]["pq"],
+            "rel_recall_at_20_held_out_robot_height": shipped["held_out_robot"]["rel_recall_at_20"],
             "inference_p50_ms": shipped["inference_p50_ms"],
             "inference_p99_ms": shipped["inference_p99_ms"],
             "at_sensor_rate": shipped.get("at_sensor_rate"),
@@ -198,7 +204,7 @@ def main() -> int:
     plot(results, args.out.with_suffix(".png"))
 
     print(
-        f"\n{'model':<15}{'split':<10}{'PQ':>7}{'SQ':>7}{'RQ':>7}{'mIoU':>7}"
+        f"\n{'model':<15}{'split':<15}{'PQ':>7}{'SQ':>7}{'RQ':>7}{'mIoU':>7}"
         f"{'R@20':>7}{'R@50':>7}{'mR@20':>7}{'c.err m':>9}"
     )
     for name, entry in results["models"].items():
@@ -206,7 +212,7 @@ def main() -> int:
             s = entry[split]
             err = s["centroid_error_m_median"]
             print(
-                f"{name:<15}{split:<10}{s['pq']:7.3f}{s['sq']:7.3f}{s['rq']:7.3f}{s['miou']:7.3f}"
+                f"{name:<15}{split:<15}{s['pq']:7.3f}{s['sq']:7.3f}{s['rq']:7.3f}{s['miou']:7.3f}"
                 f"{s['rel_recall_at_20']:7.3f}{s['rel_recall_at_50']:7.3f}{s['rel_mean_recall_at_20']:7.3f}"
                 f"{err if err is not None else float('nan'):9.3f}"
             )
