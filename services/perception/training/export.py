@@ -155,7 +155,8 @@ def activation_matmuls(model: onnx.ModelProto) -> list[str]:
 # memory tokens (4 heads), and a U8 softmax output with a step of about 1/255 of its largest weight rounds
 # most of the small ones to zero. But the robot's benchmarks read worse with attention in fp32, as they did
 # for percentile calibration: `bench/look.py` over seeds 5-8 confirmed 189 of 260 objects in sight against
-# 196, `bench/e2e.py --targets-from` 23 of 30 tasks against 27. So the shipped model quantises everything.
+# 196, `bench/e2e.py --targets-from` 23 of 30 tasks against 27 and 25 (two replays). So the shipped model
+# quantises everything.
 def quantize_int8(
     fp32_path: Path,
     out_path: Path,
