@@ -1,6 +1,7 @@
 """Scene-graph model benchmark: PQ/SQ/RQ, per-class IoU, relation R@K/mR@K, 3D centroid error, latency.
 
-Evaluates the shipped model (and, as the in-run baseline, its fp32 sibling) on the held-out world and on
+Evaluates the shipped model (and, as the in-run baseline, its fp32 sibling, ``baseline_fp32``, or
+``--baseline``, ``baseline``) on the held-out world and on
 new seeds of the training worlds, exported on the fly with ``timesight sim export`` unless ``--data`` is
 given, and on the held-out world seen from the robot's camera height alone (``held_out_robot``:
 ``--robot-views 1``, the same seed). Per split, ``object_labels``: for each ground-truth object segment,
@@ -139,7 +140,7 @@ def main() -> int:
     baseline = args.baseline or args.model.with_name("scene_graph_fp32.onnx")
     paths = {"shipped": args.model}
     if baseline.exists() and baseline.resolve() != args.model.resolve():
-        paths["baseline_fp32"] = baseline
+        paths["baseline" if args.baseline else "baseline_fp32"] = baseline  # only the default is the fp32 export
     with tempfile.TemporaryDirectory(prefix="bench-model-") as tmp:
         splits = dict(item.split("=", 1) for item in args.data)
         if "held_out" not in splits:
