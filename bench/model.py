@@ -1,10 +1,10 @@
 """Scene-graph model benchmark: PQ/SQ/RQ, per-class IoU, relation R@K/mR@K, 3D centroid error, latency.
 
-Evaluates the shipped model (and, as the in-run baseline, its fp32 sibling, ``baseline_fp32``, or
-``--baseline``, ``baseline``) on the held-out world and on
-new seeds of the training worlds, exported on the fly with ``timesight sim export`` unless ``--data`` is
-given, and on the held-out world seen from the robot's camera height alone (``held_out_robot``:
-``--robot-views 1``, the same seed). Per split, ``object_labels``: for each ground-truth object segment,
+Evaluates the shipped model and an in-run baseline (its fp32 sibling, named ``baseline_fp32``, or the
+``--baseline`` file, named ``baseline``) on the held-out world and on new seeds of the training
+worlds, exported on the fly with ``timesight sim export`` unless ``--data`` is given, and on the
+held-out world seen from the robot's camera height alone (``held_out_robot``: ``--robot-views 1``, the
+same seed). Per split, ``object_labels``: for each ground-truth object segment,
 the class of the predicted segment that overlaps it at a mask IoU of at least 0.5, or "missed". Then
 runs the shipped model at the camera's pace (``--paced-hz``, 10) for ``--paced-seconds`` with
 onnxruntime's pool threads spinning between runs (its default) and not (perception's): latency and the
