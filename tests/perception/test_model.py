@@ -225,8 +225,9 @@ def test_resolve_providers() -> None:
 def test_shipped_model_satisfies_the_contract() -> None:
     model = SceneGraphModel.load(DEFAULT_MODEL_PATH)
     assert model.class_names == list(SHARED_CLASSES) and model.predicate_names == list(SHARED_PREDICATES)
-    # the file's metadata as written: what the benchmarks record to name a model beyond its path
-    assert model.metadata["sg.name"] == model.name and model.metadata["sg.training_step"].isdigit()
+    # the file's metadata as written (read here with onnx, not onnxruntime): what the benchmarks record
+    written = {p.key: p.value for p in onnx.load(str(DEFAULT_MODEL_PATH), load_external_data=False).metadata_props}
+    assert model.metadata == written and model.metadata["sg.training_step"].isdigit()
     assert [model.class_names[i] for i in model.thing_class_ids] == list(THING_CLASSES)
     raw = model.infer(np.zeros((480, 640, 3), np.uint8))
     assert raw.mask_logits.shape[1:] == (model.input_height // 4, model.input_width // 4)
