@@ -5,7 +5,9 @@ Evaluates the shipped model and an in-run baseline (its fp32 sibling, named ``ba
 worlds, exported on the fly with ``timesight sim export`` unless ``--data`` is given, and on the
 held-out world seen from the robot's camera height alone (``held_out_robot``: ``--robot-views 1``, the
 same seed). Per split, ``object_labels``: for each ground-truth object segment,
-the class of the predicted segment that overlaps it at a mask IoU of at least 0.5, or "missed". Then
+the class of the predicted segment that overlaps it at a mask IoU of at least 0.5, or "missed"; and
+``rel_pairs_detected`` (the table's "pairs"): the share of ground-truth relations whose subject and object
+were both detected, the most any relation head could recall with these entities. Then
 runs the shipped model at the camera's pace (``--paced-hz``, 10) for ``--paced-seconds`` with
 onnxruntime's pool threads spinning between runs (its default) and not (perception's): latency and the
 CPU the process used (``at_sensor_rate``). Writes bench/results/model.json and bench/results/model.png.
@@ -187,6 +189,7 @@ def main() -> int:
             "rel_recall_at_50": held["rel_recall_at_50"],
             "rel_mean_recall_at_20": held["rel_mean_recall_at_20"],
             "rel_mean_recall_at_50": held["rel_mean_recall_at_50"],
+            "rel_pairs_detected": held["rel_pairs_detected"],
             "centroid_error_m_median": held["centroid_error_m_median"],
             "object_labels_held_out": held["object_labels"],
             "pq_seen_worlds_new_seeds": shipped["seen"]["pq"],
@@ -206,7 +209,7 @@ def main() -> int:
 
     print(
         f"\n{'model':<15}{'split':<15}{'PQ':>7}{'SQ':>7}{'RQ':>7}{'mIoU':>7}"
-        f"{'R@20':>7}{'R@50':>7}{'mR@20':>7}{'c.err m':>9}"
+        f"{'R@20':>7}{'R@50':>7}{'mR@20':>7}{'pairs':>7}{'c.err m':>9}"
     )
     for name, entry in results["models"].items():
         for split in splits:
@@ -215,7 +218,7 @@ def main() -> int:
             print(
                 f"{name:<15}{split:<15}{s['pq']:7.3f}{s['sq']:7.3f}{s['rq']:7.3f}{s['miou']:7.3f}"
                 f"{s['rel_recall_at_20']:7.3f}{s['rel_recall_at_50']:7.3f}{s['rel_mean_recall_at_20']:7.3f}"
-                f"{err if err is not None else float('nan'):9.3f}"
+                f"{s['rel_pairs_detected']:7.3f}{err if err is not None else float('nan'):9.3f}"
             )
         print(
             f"{name:<15}inference p50 {entry['inference_p50_ms']:.1f} ms, p99 {entry['inference_p99_ms']:.1f} ms, "

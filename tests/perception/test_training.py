@@ -128,14 +128,19 @@ def test_evaluator_scores_ground_truth_as_perfect(export_dir: Path) -> None:
     things = {CLASSES.index(c) for c in THING_CLASSES}
     perfect = SceneGraphEvaluator(list(CLASSES), list(PREDICATES), things, ds.meta.camera)
     empty = SceneGraphEvaluator(list(CLASSES), list(PREDICATES), things, ds.meta.camera)
+    mute = SceneGraphEvaluator(list(CLASSES), list(PREDICATES), things, ds.meta.camera)  # entities, no relations
     for i in range(len(ds)):
         f = ds.frame(i)
         ents = [SGEntity(s.label, s.class_id, 1.0, s.mask, s.isthing) for s in f.segments]
         rels = [SGRelation(s, PREDICATES[p], o, 1.0) for s, p, o in f.relations]
         perfect.add(f, SceneGraph(ents, rels))
         empty.add(f, SceneGraph())
-    good, bad = perfect.summary(), empty.summary()
+        mute.add(f, SceneGraph(ents, []))
+    good, bad, silent = perfect.summary(), empty.summary(), mute.summary()
     assert good["pq"] == pytest.approx(1.0) and good["rel_recall_at_20"] == pytest.approx(1.0)
+    # the relation ceiling counts detected pairs, whatever the relation head said
+    assert good["rel_pairs_detected"] == pytest.approx(1.0) and bad["rel_pairs_detected"] == 0.0
+    assert silent["rel_pairs_detected"] == pytest.approx(1.0) and silent["rel_recall_at_20"] == 0.0
     assert good["per_class_iou"]["table"] == pytest.approx(1.0)
     assert good["centroid_error_m_mean"] == pytest.approx(0.0, abs=1e-9)
     assert bad["pq"] == 0.0 and bad["rel_recall_at_20"] == 0.0

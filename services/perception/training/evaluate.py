@@ -3,7 +3,9 @@
 Definitions follow COCO panoptic (match = same class and IoU > 0.5; void-dominated false positives ignored)
 and OpenPSG sgdet (a ground-truth triplet is recalled by a top-K predicted triplet with the same subject
 label, object label and predicate whose subject and object masks both have IoU >= 0.5; R@K averages over
-images, mR@K averages the per-predicate recall over predicates).
+images, mR@K averages the per-predicate recall over predicates). ``rel_pairs_detected`` is the ceiling any
+relation head could reach on these entities: the share of ground-truth triplets whose subject and object are
+both matched so by some predicted entity (averaged over images like R@K).
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ class SceneGraphEvaluator:
     inter: NDArray[np.float64] = field(init=False)
     union: NDArray[np.float64] = field(init=False)
     recall: dict[int, list[float]] = field(init=False)
+    pairs_detected: list[float] = field(init=False)
     pred_recall: dict[int, dict[int, list[float]]] = field(init=False)
     centroid_errors: list[float] = field(init=False)
     object_labels: dict[str, dict[str, int]] = field(init=False)
@@ -60,6 +63,7 @@ class SceneGraphEvaluator:
         self.tp, self.fp, self.fn = np.zeros(n), np.zeros(n), np.zeros(n)
         self.iou_sum, self.inter, self.union = np.zeros(n), np.zeros(n), np.zeros(n)
         self.recall = {k: [] for k in self.ks}
+        self.pairs_detected = []
         self.pred_recall = {k: defaultdict(list) for k in self.ks}
         self.centroid_errors = []
         self.object_labels = {}
@@ -142,6 +146,9 @@ class SceneGraphEvaluator:
         if not frame.relations:
             return
         gt_trip = np.array(frame.relations, dtype=np.int64)  # (G, 3) subject, predicate, object
+        found = (gt_cls[:, None] == pr_cls[None]) & (iou >= 0.5)  # (gt segment, predicted entity)
+        detected = found.any(axis=1) if found.shape[1] else np.zeros(len(gt_cls), bool)
+        self.pairs_detected.append(float((detected[gt_trip[:, 0]] & detected[gt_trip[:, 2]]).mean()))
         rels = sorted(sg.relations, key=lambda r: -r.score)
         pred_idx = {n: i for i, n in enumerate(self.predicate_names)}
         for k in self.ks:
@@ -163,7 +170,8 @@ class SceneGraphEvaluator:
                 self.pred_recall[k][p].append(float(hit[sel].mean()))
 
     def summary(self) -> dict[str, Any]:
-        """Dataset-level figures: pq/sq/rq (all, things, stuff), per-class iou and pq, R@K, mR@K, centroid error."""
+        """Dataset-level figures: pq/sq/rq (all, things, stuff), per-class iou and pq, R@K, mR@K, the share of
+        ground-truth relations whose two entities were detected, centroid error."""
         seen = (self.tp + self.fp + self.fn) > 0
         denom = self.tp + 0.5 * self.fp + 0.5 * self.fn
         pq_c = np.where(denom > 0, self.iou_sum / np.maximum(denom, 1e-9), 0.0)
@@ -193,6 +201,7 @@ class SceneGraphEvaluator:
             per_pred = {self.predicate_names[p]: float(np.mean(v)) for p, v in sorted(self.pred_recall[k].items())}
             out[f"rel_mean_recall_at_{k}"] = float(np.mean(list(per_pred.values()))) if per_pred else 0.0
             out[f"rel_recall_at_{k}_per_predicate"] = per_pred
+        out["rel_pairs_detected"] = float(np.mean(self.pairs_detected)) if self.pairs_detected else 0.0
         errs = np.array(self.centroid_errors)
         out["centroid_error_m_mean"] = float(errs.mean()) if errs.size else None
         out["centroid_error_m_median"] = float(np.median(errs)) if errs.size else None
