@@ -43,7 +43,8 @@ not hold fill the rest (every arm then searches for them). So the tasks depend o
 maps more objects is given targets another would not have been (session 20's 384x480 candidate mapped 13
 of the office's 18 candidates where the shipped model mapped 9). ``--targets-from E2E_JSON`` replays an
 earlier result's episodes instead (each world's targets and seeds, in order; --episodes and --seed are
-ignored), so that two models are compared on the same tasks.
+ignored), so that two models are compared on the same tasks; ``--model M.onnx`` gives perception another
+model than the shipped one (a candidate, say), with no copy into the checkout.
 
 The simulator runs ``--time-scale`` times faster than real time with a 320x240 camera
 (fx = fy = 262.5, the default 640x480/525 camera scaled; perception resizes to the model's input,
@@ -67,6 +68,7 @@ two runs.
     .venv/bin/python bench/e2e.py --episodes 6        # 2 per world, every arm
     .venv/bin/python bench/e2e.py --arms robust_replan --worlds office --episodes 2
     .venv/bin/python bench/e2e.py --arms robust_replan --targets-from old.json --out new.json
+    .venv/bin/python bench/e2e.py --arms robust_replan --targets-from old.json --model cand.onnx --out cand.json
 
 Writes bench/results/e2e.json (arms.<arm>.success_rate, time_to_success_s, episodes, per-episode
 records, wall time, settings) and bench/results/e2e.png. A failed episode's record holds ``seen_there``:
@@ -211,7 +213,7 @@ def stack(arm: str, world: str, endpoint: str, log_dir: Path, args: argparse.Nam
     with Supervisor(log_dir, env=env) as sup:
         sup.start("sim", ["sim", *common, "--world", world, "--seed", str(args.seed),
                           "--time-scale", str(args.time_scale)])  # fmt: skip
-        sup.start("perception", ["perception", *common])
+        sup.start("perception", ["perception", *common, "--model", str(args.model)])
         sup.start("mapstore", ["mapstore", *common, "--world", world, "--port", str(map_port),
                                "--database", str(log_dir / "map.sqlite")])  # fmt: skip
         sup.start("planner", ["planner", *common, "--world", world, "--port", str(planner_port),
@@ -733,7 +735,7 @@ def run(args: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
     jobs = [Job(arm, w, args.worlds.index(w), f"e2e{n}", arm == arms[0])
             for n, (arm, w) in enumerate(((a, w) for a in arms for w in worlds), 1)]  # fmt: skip
     targets = Targets(worlds)
-    model_before = sha256(MODEL)
+    model_before = sha256(args.model)
     t_start = time.monotonic()
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -783,9 +785,9 @@ def run(args: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
             "episode_timeout_s": args.episode_timeout,
             "seed": None if args.targets_from else args.seed,  # a replay takes its seeds from the file
             "targets_from": str(args.targets_from) if args.targets_from else None,
-            "model": str(MODEL.relative_to(ROOT)),
+            "model": str(args.model.relative_to(ROOT) if args.model.is_relative_to(ROOT) else args.model),
             "model_sha256_16": model_before,
-            "model_changed_during_run": sha256(MODEL) != model_before,
+            "model_changed_during_run": sha256(args.model) != model_before,
             "logs": str(log_dir),
         },
     }
@@ -797,6 +799,7 @@ def main() -> int:
         "--episodes", type=int, default=30, help="episodes in all, split over the worlds; each runs under every arm"
     )
     ap.add_argument("--arms", nargs="+", choices=list(ARMS), default=list(ARMS))
+    ap.add_argument("--model", type=Path, default=MODEL, help="perception's ONNX model (default: the shipped one)")
     ap.add_argument("--worlds", nargs="+", choices=list(WORLDS), default=list(WORLDS))
     ap.add_argument("--time-scale", type=float, default=10.0, help="simulated seconds per wall second")
     ap.add_argument("--dwell", type=float, default=1.0, help="wall seconds at each survey viewpoint")
@@ -812,6 +815,9 @@ def main() -> int:
     ap.add_argument("--logs", type=Path, help="folder for the services' logs and databases (default: temporary)")
     ap.add_argument("--out", type=Path, default=RESULTS / "e2e.json")
     args = ap.parse_args()
+    args.model = args.model.resolve()  # the services run in their own working directory
+    if not args.model.is_file():
+        ap.error(f"--model {args.model}: no such file")
     log_dir = args.logs or Path(tempfile.mkdtemp(prefix="timesight-e2e-"))
     episodes = f"the episodes of {args.targets_from}" if args.targets_from else f"{args.episodes} episodes"
     say(f"e2e benchmark: {episodes} x {len(args.arms)} arms over {', '.join(args.worlds)}; logs in {log_dir}")
