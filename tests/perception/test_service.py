@@ -83,6 +83,17 @@ def raw_frame(frame: RGBDFrame, **changes: object) -> bytes:
     return msgspec.msgpack.encode(data)
 
 
+def test_a_model_the_contract_refuses_stops_the_service_with_its_reason(
+    router: str, spawn: object, tmp_path: Path
+) -> None:
+    bad = tmp_path / "not_a_model.onnx"
+    bad.write_bytes(b"this is not a protobuf")
+    proc = start(spawn, router, bad)
+    assert proc.popen.wait(60) == 2  # type: ignore[attr-defined]
+    log = proc.log()  # type: ignore[attr-defined]
+    assert f"model file {bad} is not a loadable ONNX model" in log and "Traceback" not in log, log
+
+
 def test_bad_frames_are_dropped_with_a_reason_and_the_service_goes_on(
     router: str, spawn: object, colour_model: Path
 ) -> None:
