@@ -1,16 +1,17 @@
 """Scene-graph model benchmark: PQ/SQ/RQ, per-class IoU, relation R@K/mR@K, 3D centroid error, latency.
 
-Evaluates the shipped model and an in-run baseline (its fp32 sibling, named ``baseline_fp32``, or the
-``--baseline`` file, named ``baseline``) on the held-out world and on new seeds of the training
-worlds, exported on the fly with ``timesight sim export`` unless ``--data`` is given, and on the
-held-out world seen from the robot's camera height alone (``held_out_robot``: ``--robot-views 1``, the
-same seed). Per split, ``object_labels``: for each ground-truth object segment,
-the class of the predicted segment that overlaps it at a mask IoU of at least 0.5, or "missed"; and
-``rel_pairs_detected`` (the table's "pairs"): the share of ground-truth relations whose subject and object
-were both detected, the most any relation head could recall with these entities. Then
-runs the shipped model at the camera's pace (``--paced-hz``, 10) for ``--paced-seconds`` with
-onnxruntime's pool threads spinning between runs (its default) and not (perception's): latency and the
-CPU the process used (``at_sensor_rate``). Writes bench/results/model.json and bench/results/model.png.
+Evaluates the shipped model (or the ``--model`` file, named ``model``) and an in-run baseline (its fp32
+sibling, named ``baseline_fp32``, or the ``--baseline`` file, named ``baseline``) on the held-out world
+and on new seeds of the training worlds, exported on the fly with ``timesight sim export`` unless
+``--data`` is given, and on the held-out world seen from the robot's camera height alone
+(``held_out_robot``: ``--robot-views 1``, the same seed). Per split, ``object_labels``: for each
+ground-truth object segment, the class of the predicted segment that overlaps it at a mask IoU of at
+least 0.5, or "missed"; and ``rel_pairs_detected`` (the table's "pairs"): the share of ground-truth
+relations whose subject and object were both detected, the most any relation head could recall with
+these entities. Then runs that first model at the camera's pace (``--paced-hz``, 10) for
+``--paced-seconds`` with onnxruntime's pool threads spinning between runs (its default) and not
+(perception's): latency and the CPU the process used (``at_sensor_rate``). Writes bench/results/model.json
+and bench/results/model.png.
 
     .venv/bin/python bench/model.py [--model M.onnx] [--baseline B.onnx] [--frames 200] [--data NAME=DIR ...]
 """
@@ -140,7 +141,8 @@ def main() -> int:
     logging.basicConfig(level=logging.WARNING)
 
     baseline = args.baseline or args.model.with_name("scene_graph_fp32.onnx")
-    paths = {"shipped": args.model}
+    main_name = "shipped" if args.model.resolve() == DEFAULT_MODEL_PATH.resolve() else "model"  # a candidate: "model"
+    paths = {main_name: args.model}
     if baseline.exists() and baseline.resolve() != args.model.resolve():
         paths["baseline" if args.baseline else "baseline_fp32"] = baseline  # only the default is the fp32 export
     with tempfile.TemporaryDirectory(prefix="bench-model-") as tmp:
@@ -170,13 +172,13 @@ def main() -> int:
             entry["latency_samples_ms"] = [round(v, 3) for v in latencies]
             entry["input_size"] = f"{model.input_height}x{model.input_width}"
             results["models"][name] = entry
-            if name == "shipped" and args.paced_seconds > 0:
+            if name == main_name and args.paced_seconds > 0:
                 print(f"inference at {args.paced_hz:g} Hz, threads spinning and not ...", flush=True)
                 ds = PSGExport(Path(splits["held_out"]), model.class_names, model.predicate_names)
                 images = [ds.rgb(i) for i in range(min(len(ds), 20))]
                 entry["at_sensor_rate"] = at_sensor_rate(path, args.threads, images, args.paced_hz, args.paced_seconds)
 
-    shipped = results["models"]["shipped"]
+    shipped = results["models"][main_name]
     held = shipped["held_out"]
     results.update(
         {
