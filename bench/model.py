@@ -141,7 +141,7 @@ def main() -> int:
     logging.basicConfig(level=logging.WARNING)
 
     baseline = args.baseline or args.model.with_name("scene_graph_fp32.onnx")
-    main_name = "shipped" if args.model.resolve() == DEFAULT_MODEL_PATH.resolve() else "model"  # a candidate: "model"
+    main_name = "shipped" if args.model.resolve() == DEFAULT_MODEL_PATH.resolve() else "model"
     paths = {main_name: args.model}
     if baseline.exists() and baseline.resolve() != args.model.resolve():
         paths["baseline" if args.baseline else "baseline_fp32"] = baseline  # only the default is the fp32 export

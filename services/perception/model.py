@@ -24,6 +24,7 @@ from services.perception.postprocess import (
     Thresholds,
     Vocabulary,
 )
+from shared.config import ConfigError
 
 __all__ = [
     "DEFAULT_MODEL_PATH",
@@ -53,8 +54,9 @@ OUTPUT_TYPES = {
 PREFERRED_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
 
 
-class ModelContractError(ValueError):
-    """The model file does not satisfy the scene-graph ONNX contract; the message names the part."""
+class ModelContractError(ConfigError):
+    """The model file does not satisfy the scene-graph ONNX contract; the message names the part. A
+    ConfigError, so ``timesight perception`` exits 2 with the message, as for any unusable setting."""
 
 
 def resolve_providers(requested: list[str] | None, available: list[str] | None = None) -> list[str]:

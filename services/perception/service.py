@@ -63,18 +63,12 @@ def main(args: argparse.Namespace) -> int:
         extra["pipelined"] = False
     settings = settings_from_args(PerceptionSettings, "perception", args, extra)
 
-    from services.perception.model import ModelContractError
-
     def body(bus: Bus, stop: threading.Event) -> None:
         service = Perception(bus, settings)
         bus.declare_alive("perception")  # only now: subscriptions are declared and the model is loaded
         service.run(stop)
 
-    try:
-        return run_service("perception", settings, body, declare_alive=False)
-    except ModelContractError as e:  # a model the contract refuses: its reason, not a traceback
-        log.error("%s", e)
-        return 2
+    return run_service("perception", settings, body, declare_alive=False)
 
 
 @dataclass

@@ -146,8 +146,8 @@ class SceneGraphEvaluator:
         if not frame.relations:
             return
         gt_trip = np.array(frame.relations, dtype=np.int64)  # (G, 3) subject, predicate, object
-        found = (gt_cls[:, None] == pr_cls[None]) & (iou >= 0.5)  # (gt segment, predicted entity)
-        detected = found.any(axis=1) if found.shape[1] else np.zeros(len(gt_cls), bool)
+        found = (gt_cls[:, None] == pr_cls[None]) & (iou >= 0.5)  # (gt segment, predicted entity): a match
+        detected = found.any(axis=1)
         self.pairs_detected.append(float((detected[gt_trip[:, 0]] & detected[gt_trip[:, 2]]).mean()))
         rels = sorted(sg.relations, key=lambda r: -r.score)
         pred_idx = {n: i for i, n in enumerate(self.predicate_names)}
@@ -156,14 +156,7 @@ class SceneGraphEvaluator:
             for r in rels[:k]:
                 p = pred_idx[r.predicate]
                 s, o = r.subject_idx, r.object_idx
-                ok = (
-                    (gt_trip[:, 1] == p)
-                    & (gt_cls[gt_trip[:, 0]] == pr_cls[s])
-                    & (gt_cls[gt_trip[:, 2]] == pr_cls[o])
-                    & (iou[gt_trip[:, 0], s] >= 0.5)
-                    & (iou[gt_trip[:, 2], o] >= 0.5)
-                )
-                hit |= ok
+                hit |= (gt_trip[:, 1] == p) & found[gt_trip[:, 0], s] & found[gt_trip[:, 2], o]
             self.recall[k].append(float(hit.mean()))
             for p in np.unique(gt_trip[:, 1]).tolist():
                 sel = gt_trip[:, 1] == p
