@@ -15,8 +15,8 @@ surveys the world (``services.demo.viewpoints``: navigate, look at, ``--dwell`` 
 reach the map). Then the world's episodes run in sequence. ``--jobs`` (2) stacks run at once, each
 with its own robot id on the one router; a world's first arm chooses the targets after its survey,
 and that world's other arms wait for them. One stack keeps about 0.8 of the host's 2 cores busy
-(``ps`` CPU times in session 8, during a survey: perception 0.39 core, the simulator 0.32, planner
-0.05, mapstore 0.03), so two fit.
+(``ps`` CPU times during a survey: perception 0.39 core, the simulator 0.32, planner 0.05, mapstore
+0.03), so two fit.
 
 Each episode resets the simulator (``op=reset``, the episode's seed: the world as written, the
 robot at its start; the map is *not* reset and has to adapt), posts "bring me the <colour> <label>
@@ -40,29 +40,19 @@ arm's map may lack a target by chance; each record says whether its arm's map he
 the task was posted (``mapped``), and ``common`` success rates count only episodes whose target
 every arm's map held. When the map holds too few candidates, ground-truth candidates that it does
 not hold fill the rest (every arm then searches for them). So the tasks depend on the model: one that
-maps more objects is given targets another would not have been (session 20's 384x480 candidate mapped 13
-of the office's 18 candidates where the shipped model mapped 9). ``--targets-from E2E_JSON`` replays an
+maps more objects is given targets another would not have been. ``--targets-from E2E_JSON`` replays an
 earlier result's episodes instead (each world's targets and seeds, in order; --episodes and --seed are
 ignored), so that two models are compared on the same tasks; ``--model M.onnx`` gives perception another
 model than the shipped one (a candidate, say), with no copy into the checkout.
 
 The simulator runs ``--time-scale`` times faster than real time with a 320x240 camera
 (fx = fy = 262.5, the default 640x480/525 camera scaled; perception resizes to the model's input,
-384x480 since session 21, so the model sees these frames upsampled). Logs of every service go to a
+384x480 for the shipped model, so the model sees these frames upsampled). Logs of every service go to a
 temporary folder (printed); every child is stopped at the end, on an exception and on Ctrl-C.
 
-Measured on the 2-core host with the step-15056 model, the default (30 episodes, 120 arm-episodes,
-``--jobs 2``) took 22.3 and 24.1 min in two runs (11-12 s per arm-episode of wall time), within the
-issue's 30 min; one stack at a time it had taken 48.7 min. A search of every support (14-28 looks)
-takes 20-45 s;
-``--episode-timeout`` (60 s) bounds each task. ``--episodes 3 --arms robust_replan robust_noreplan``
-took 3.0 min. In session 6 (step-24608 model, up to 36 looks a search) the default took 28.7 min;
-in session 7 (step-27882 model) 33.9 min, and in session 8 (looks from farther back, with a glance)
-36.4 min, and 34.5 min once perception's threads stopped busy-waiting: over the issue's 30. Most of a
-search's time was the robot driving (a look takes about 0.6 s, both views; a GOTO 0.2-3.8 s at 6x), so
-the default time scale went from 6 to 10 in session 9: the same three apartment episodes ended the same
-way, a full apartment search took 40 s instead of 53, and the default run took 26.3 and 25.2 min in
-two runs.
+A search of every support (14-28 looks) takes 20-45 s, most of it the robot driving (a look takes about
+0.6 s, both views; a GOTO 0.2-3.8 s at the default time scale of 10); ``--episode-timeout`` (60 s) bounds
+each task. The run's wall time is recorded in the JSON.
 
     .venv/bin/python bench/e2e.py                     # the default: 30 episodes, 10 per world
     .venv/bin/python bench/e2e.py --episodes 6        # 2 per world, every arm

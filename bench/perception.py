@@ -8,8 +8,8 @@ For each mode a router and ``timesight perception`` (``--no-pipeline`` for the b
 subprocesses; this process publishes 640x480 rgb8 + 16UC1 frames rendered by the simulator (apartment)
 over Zenoh. Throughput: frames published at ``--rate`` Hz, faster than the service can keep up, for
 ``--seconds``; the newest frame wins, so the rate of Detections coming back is what the service
-sustains. The rate was 30 Hz until session 21, when both modes kept up with it on an AVX-512 host (30.0
-frames/s each), so it no longer measured capacity; it is 60 Hz since. The JSON records the rate
+sustains. The default rate is 60 Hz because at 30 Hz both modes keep up on an AVX-512 host, which then
+measures the publisher, not the service's capacity. The JSON records the rate
 (``rate_hz``): a throughput at or near it means the service kept up. Latency: frames paced at 5 Hz,
 below capacity; receive time minus the frame's capture stamp.
 """

@@ -130,7 +130,7 @@ def calibration_images(roots: list[Path], height: int, width: int, count: int, s
 
 # How activation ranges are calibrated. MinMax (the default, and the shipped model's) spans each tensor's
 # extremes over the calibration frames; percentile spans the central CALIBRATION_PERCENTILE % of its
-# values. On the 384x480 model (session 21, 256 calibration frames) percentile 99.99 raised held-out PQ
+# values. On the 384x480 model (256 calibration frames) percentile 99.99 raised held-out PQ
 # from 0.441 to 0.468 and R@20 from 0.274 to 0.332 (fp32: 0.478 and 0.339), but the robot's benchmarks
 # read worse: `bench/look.py` confirmed 48 of 67 objects against 52, `bench/e2e.py --targets-from` 25 of
 # 30 tasks against 27. 99.9 and 99.95 % clip too much (held-out PQ 0.331 and 0.390), 99.999 % less (0.455).
@@ -146,7 +146,7 @@ def activation_matmuls(model: onnx.ModelProto) -> list[str]:
     return [n.name for n in model.graph.node if n.op_type == "MatMul" and not weights.intersection(n.input)]
 
 
-# Session 22, the 384x480 model, held-out PQ / R@20 (100 frames): fp32 0.478 / 0.339; every Conv, MatMul and
+# Measured on the 384x480 model, held-out PQ / R@20 (100 frames): fp32 0.478 / 0.339; every Conv, MatMul and
 # Gemm in INT8 0.441 / 0.274; with the six attention products of the decoder's cross-attention in fp32 0.472 /
 # 0.322, with all eleven of both attentions (attention_fp32; the first layer's query-key product is not among
 # them, its queries are the learned ones, folded into a constant) 0.477 / 0.330. Any other group alone in fp32
