@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-if TYPE_CHECKING:
-    from shared.messages import CameraInfo
+from shared.camera import CameraInfo
 
 F64 = NDArray[np.float64]
 F32 = NDArray[np.float32]

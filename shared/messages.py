@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
 import msgspec
 from msgspec import Meta, Struct
 
+from shared.camera import CameraInfo
 from shared.geometry import check_transform_list
 
 Vec3 = Annotated[list[float], Meta(min_length=3, max_length=3)]
@@ -68,20 +69,6 @@ class Message(Struct, frozen=True, forbid_unknown_fields=False):
 
 
 # ----------------------------------------------------------------------------- sensors
-
-
-class CameraInfo(Struct, frozen=True):
-    """Pinhole intrinsics in pixels (OpenCV optical frame)."""
-
-    width: Annotated[int, Meta(gt=0, le=16384)]
-    height: Annotated[int, Meta(gt=0, le=16384)]
-    fx: Annotated[float, Meta(gt=0.0)]
-    fy: Annotated[float, Meta(gt=0.0)]
-    cx: float
-    cy: float
-
-    def __post_init__(self) -> None:
-        _finite("camera", [self.fx, self.fy, self.cx, self.cy])
 
 
 class RGBDFrame(Message, frozen=True):
