@@ -1,20 +1,31 @@
-"""What every service process does the same way: settings, logging, the bus, liveliness, stopping."""
+"""What every service process does the same way: settings, logging, the bus, liveliness, HTTP, stopping."""
 
 from __future__ import annotations
 
 import argparse
+import hmac
+import ipaddress
+import json
 import logging
 import os
+import re
 import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
 from shared.bus import Bus
-from shared.config import CommonSettings, load_settings
+from shared.config import CommonSettings, ConfigError, load_settings
 from shared.lifecycle import setup_logging, stop_on_signals
 
 S = TypeVar("S", bound=CommonSettings)
+
+# Tokens that example files and tutorials ship: a deployment that kept one has no secret at all.
+_PLACEHOLDER = re.compile(
+    r"(change|replace|set|put|insert)[-_ ]?(me|it|this)\b.*|your[-_ ]?\w*|x+|secret|token|password|passwd|admin|"
+    r"changeit|example|default|test|dev|todo|fixme|none|null|<.*>|\$\{.*\}",
+    re.IGNORECASE,
+)
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
@@ -104,6 +115,52 @@ def serve_http(app: Any, host: str, port: int, stop: threading.Event) -> None:
     thread.join(timeout=10)
     if not server.started and not stop.is_set():
         raise RuntimeError(f"could not serve HTTP on {host}:{port} (is the port in use?)")
+
+
+def is_loopback(host: str) -> bool:
+    """True when an HTTP bind address only accepts connections from this host."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name other than localhost may resolve to any interface
+
+
+def check_http_token(setting: str, token: str, host: str, open_without_token: bool) -> None:
+    """Refuse (ConfigError) a placeholder token, and an empty one on a non-loopback ``host`` when the
+    endpoints it guards are open without it (``open_without_token``); ``setting`` names the variable."""
+    if token and (_PLACEHOLDER.fullmatch(token.strip()) or token != token.strip()):
+        raise ConfigError(f"{setting} is a placeholder or has blanks around it: set a random secret")
+    if not token and open_without_token and not is_loopback(host):
+        raise ConfigError(
+            f"HTTP on {host} exposes endpoints that change the robot's work to the network: set {setting}, "
+            "or bind http_host to 127.0.0.1"
+        )
+
+
+def token_matches(given: str, expected: str) -> bool:
+    """Constant-time comparison of a presented bearer token with the configured one."""
+    return hmac.compare_digest(given.encode("utf-8", "surrogateescape"), expected.encode("utf-8", "surrogateescape"))
+
+
+# The largest request body any of our endpoints takes (an instruction is at most 1000 characters); a larger
+# one is answered 413 before it is read (FastAPI's max_body_size checks Content-Length, then counts chunks).
+MAX_HTTP_BODY_BYTES = 64 * 1024
+
+
+def render_any_input(app: Any) -> None:
+    """Make the app's 422s render any input they echo: a lone surrogate ("\\ud800") in a JSON string cannot be
+    encoded as UTF-8, which FastAPI's own handler turns into a 500; here it is escaped."""
+    from fastapi.encoders import jsonable_encoder
+    from fastapi.exceptions import RequestValidationError
+    from fastapi.responses import Response
+
+    async def invalid_request(request: Any, exc: RequestValidationError) -> Response:
+        detail = jsonable_encoder(exc.errors())
+        return Response(json.dumps({"detail": detail}), status_code=422, media_type="application/json")
+
+    app.add_exception_handler(RequestValidationError, invalid_request)
 
 
 def idle(bus: Bus, stop: Any) -> None:

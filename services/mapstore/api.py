@@ -1,8 +1,9 @@
 """HTTP API of the map store: the map, objects, rooms, relations, live events, health, admin, viewer."""
 
 import asyncio
-import hmac
+import logging
 import math
+import re
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -15,10 +16,15 @@ from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from services.mapstore.prompt import render_map
 from services.mapstore.runner import MapSource
+from services.runtime import MAX_HTTP_BODY_BYTES, render_any_input, token_matches
 from shared.messages import MapEvent, MapObject, MapRelation, MapSnapshot, Room
 from shared.vocabulary import COLOURS
+from shared.world import WORLD_SUFFIXES, WorldError
 
 VIEWER = Path(__file__).resolve().parent / "static" / "viewer.html"
+MAX_REVISION = 2**63 - 1  # SQLite's largest integer: a later revision cannot be looked up, so it is a 422
+WORLD_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")  # a file name in the worlds folder, no path
+log = logging.getLogger("timesight.mapstore")
 
 
 class MsgspecJSON(JSONResponse):
@@ -68,18 +74,21 @@ def create_app(
     runner: MapSource,
     admin_token: str = "",
     routers: Callable[[], int] = lambda: 1,
-    load_world: Callable[[str], list[Room]] | None = None,
+    worlds: Callable[[str], list[Room]] | None = None,
     metrics: Callable[[], bytes] | None = None,
     lifespan: Any = None,
 ) -> FastAPI:
-    """The FastAPI app over ``runner``. ``routers()`` counts connected Zenoh routers (readiness)."""
+    """The FastAPI app over ``runner``. ``routers()`` counts connected Zenoh routers (readiness);
+    ``worlds(name)`` gives the rooms of a world named in POST /admin/world (:func:`worlds_in`)."""
     app = FastAPI(
         title="timesight mapstore",
         version="1",
         description="The semantic map of one robot: rooms, objects with positions ± std, relations, live events.",
         default_response_class=MsgspecJSON,
         lifespan=lifespan,
+        max_body_size=MAX_HTTP_BODY_BYTES,
     )
+    render_any_input(app)
     bearer = HTTPBearer(auto_error=False)
 
     def require_admin(creds: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> None:
@@ -87,8 +96,23 @@ def create_app(
             raise HTTPException(403, "admin endpoints are disabled: configure admin_token")
         if creds is None:
             raise HTTPException(401, "missing bearer token", headers={"WWW-Authenticate": "Bearer"})
-        if not hmac.compare_digest(creds.credentials.encode(), admin_token.encode()):
+        if not token_matches(creds.credentials, admin_token):
             raise HTTPException(403, "wrong bearer token")
+
+    def resume_after(
+        since: Annotated[
+            int | None, Query(ge=0, le=MAX_REVISION, description="replay events after this revision")
+        ] = None,
+        last_event_id: Annotated[str | None, Header()] = None,
+    ) -> int | None:
+        """The revision an event stream resumes after: Last-Event-ID (as sent by EventSource), else ``since``."""
+        if last_event_id is None:
+            return since
+        if not (last_event_id.isascii() and last_event_id.isdigit()) or int(last_event_id) > MAX_REVISION:
+            raise HTTPException(
+                422, f"Last-Event-ID must be a revision number (0 to {MAX_REVISION}), got {last_event_id!r}"
+            )
+        return int(last_event_id)
 
     # ---------------------------------------------------------------------------- map
     # The reads are coroutines: they only take the runner's latest committed snapshot, which never waits for
@@ -172,18 +196,12 @@ def create_app(
 
     # ------------------------------------------------------------------------- events
 
+    # The resume point is a dependency, checked before the stream's 200 is sent: a bad one is a 422.
     @app.get("/events", response_class=EventSourceResponse)
     async def get_events(
-        request: Request,
-        since: Annotated[int | None, Query(ge=0, description="replay events after this revision")] = None,
-        last_event_id: Annotated[str | None, Header()] = None,
+        request: Request, after: Annotated[int | None, Depends(resume_after)]
     ) -> AsyncIterator[ServerSentEvent]:
         """Server-sent MapEvents (``id`` = revision); resumes after ``Last-Event-ID`` or ``since``."""
-        after = since
-        if last_event_id is not None:
-            if not last_event_id.isdigit():
-                raise HTTPException(422, f"Last-Event-ID must be a revision number, got {last_event_id!r}")
-            after = int(last_event_id)
         loop = asyncio.get_running_loop()
         live: asyncio.Queue[list[MapEvent]] = asyncio.Queue()
 
@@ -239,14 +257,19 @@ def create_app(
         return MsgspecJSON(health())
 
     @app.post("/admin/world", dependencies=[Depends(require_admin)], responses=_schema("Health"))
-    def admin_world(world: Annotated[str, Query(min_length=1, description="shipped world name or file")]) -> Response:
+    def admin_world(
+        world: Annotated[str, Query(pattern=WORLD_NAME.pattern, description="a world's name in the worlds folder")],
+    ) -> Response:
         """Reset the map onto another world's rooms (bearer token)."""
-        if load_world is None:
+        if worlds is None:
             raise HTTPException(403, "loading worlds is disabled")
         try:
-            rooms = load_world(world)
-        except (ValueError, FileNotFoundError) as e:
-            raise HTTPException(422, f"cannot load world {world!r}: {e}") from e
+            rooms = worlds(world)
+        except LookupError as e:
+            raise HTTPException(404, str(e)) from None
+        except WorldError as e:
+            log.warning("admin/world %s: %s", world, e)  # the parser's words stay in the log
+            raise HTTPException(422, f"world {world!r} is not a valid world file (the mapstore log says why)") from None
         runner.reset(rooms)
         return MsgspecJSON(health())
 
@@ -266,6 +289,25 @@ def create_app(
 
     _merge_schemas(app, [MapSnapshot, MapObject, MapRelation, Room, MapEvent, RoomPath, Health, RobotPose])
     return app
+
+
+def worlds_in(folder: Path) -> Callable[[str], list[Room]]:
+    """Rooms of a world named ``name`` (``<folder>/<name>.toml`` or ``.json``, never a path or a link out of
+    ``folder``); raises LookupError naming the worlds there, WorldError for a file that is not a world."""
+    from shared.world import load_world
+
+    root = folder.resolve()
+
+    def rooms(name: str) -> list[Room]:
+        if WORLD_NAME.fullmatch(name):
+            for suffix in WORLD_SUFFIXES:
+                path = (root / f"{name}{suffix}").resolve()
+                if path.is_relative_to(root) and path.is_file():
+                    return load_world(path).rooms()
+        known = sorted({p.stem for p in root.iterdir() if p.suffix in WORLD_SUFFIXES}) if root.is_dir() else []
+        raise LookupError(f"no world {name!r} in the worlds folder (worlds: {', '.join(known) or 'none'})")
+
+    return rooms
 
 
 def _sse(e: MapEvent) -> ServerSentEvent:

@@ -21,7 +21,7 @@ from typing import Annotated, Any, Literal
 import msgspec
 
 from services.mapstore.settings import CoreSettings
-from services.runtime import add_common_arguments, serve_http, settings_from_args
+from services.runtime import add_common_arguments, check_http_token, serve_http, settings_from_args
 from shared.config import CommonSettings
 from shared.lifecycle import setup_logging, stop_on_signals
 
@@ -62,6 +62,9 @@ def main(args: argparse.Namespace) -> int:
         if value is not None:
             extra[key] = value
     settings = settings_from_args(MapstoreSettings, "mapstore", args, extra)
+    check_http_token(
+        "TIMESIGHT_MAPSTORE__ADMIN_TOKEN", settings.admin_token, settings.http_host, open_without_token=False
+    )
     setup_logging(settings.log_level)
     from services.mapstore.store import StoreError
     from shared.world import WorldError
@@ -78,12 +81,13 @@ def serve(settings: MapstoreSettings) -> int:
     stop = stop_on_signals()
     from prometheus_client import CollectorRegistry, Gauge, generate_latest
 
-    from services.mapstore.api import create_app
+    from services.mapstore.api import create_app, worlds_in
     from services.mapstore.mapper import MapperProcess
     from services.mapstore.runner import MapRunner, MapSource, world_rooms
     from services.mapstore.store import MapStore
     from services.metrics import register_bus
     from shared.bus import Bus
+    from shared.world import WORLDS_DIR
 
     db_path = Path(settings.database or f"var/mapstore-{settings.robot}.sqlite").resolve()
     with contextlib.ExitStack() as cleanup:
@@ -130,7 +134,7 @@ def serve(settings: MapstoreSettings) -> int:
             lifespan=lifespan,
             admin_token=settings.admin_token,
             routers=lambda: len(bus.routers()),
-            load_world=world_rooms,
+            worlds=worlds_in(WORLDS_DIR),
             metrics=lambda: generate_latest(registry),
         )
         where = "a child process" if settings.mapping_process else "this process"

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import hmac
 import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
@@ -16,6 +15,7 @@ from fastapi.sse import EventSourceResponse, ServerSentEvent
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from pydantic import BaseModel, Field
 
+from services.metrics import register_bus
 from services.planner.executor import Executor
 from services.planner.mapview import MapView, Point2
 from services.planner.planning import PlanOutcome, TaskPlanner
@@ -23,6 +23,10 @@ from services.planner.ports import MapSource, MapUnavailable
 from services.planner.request import PlanRequest
 from services.planner.skills import plan_schema, skills_json
 from services.planner.tasks import FINAL, TERMINAL, TaskBook, TaskRecord
+from services.runtime import MAX_HTTP_BODY_BYTES, render_any_input, token_matches
+from shared.bus import BusMetrics
+
+MAX_SEQ = 2**63 - 1  # SQLite's largest integer: a larger event seq cannot be looked up, so it is a 422
 
 
 class MsgspecResponse(JSONResponse):
@@ -49,7 +53,7 @@ class PlannerCore:
     planner: TaskPlanner
     map_source: MapSource
     user_xy: Point2 | None
-    token: str = ""
+    token: str = ""  # empty: the mutating endpoints are open (allowed only on loopback: services/runtime.py)
 
 
 class Metrics:
@@ -67,10 +71,14 @@ class Metrics:
         self.goals = Gauge("planner_goals_sent", "ActionGoals sent since start", registry=self.registry)
 
 
-def create_app(core: PlannerCore) -> FastAPI:
-    """The planner's HTTP API; blocking work (planning, SQLite) runs in threads."""
-    app = FastAPI(title="timesight planner", version="1")
+def create_app(core: PlannerCore, bus_metrics: BusMetrics | None = None) -> FastAPI:
+    """The planner's HTTP API; blocking work (planning, SQLite) runs in threads. ``bus_metrics`` (the
+    samples the planner's bus received and dropped) are exported on /metrics beside the planner's own."""
+    app = FastAPI(title="timesight planner", version="1", max_body_size=MAX_HTTP_BODY_BYTES)
+    render_any_input(app)
     metrics = Metrics()
+    if bus_metrics is not None:
+        register_bus(bus_metrics, metrics.registry)
     app.state.core = core
     app.state.metrics = metrics
 
@@ -79,7 +87,7 @@ def create_app(core: PlannerCore) -> FastAPI:
             return
         if not authorization or not authorization.lower().startswith("bearer "):
             raise HTTPException(401, "a bearer token is required", headers={"WWW-Authenticate": "Bearer"})
-        if not hmac.compare_digest(authorization[7:].strip().encode(), core.token.encode()):
+        if not token_matches(authorization[7:].strip(), core.token):
             raise HTTPException(403, "the bearer token is not valid")
 
     def task_or_404(task_id: str) -> TaskRecord:
@@ -118,16 +126,12 @@ def create_app(core: PlannerCore) -> FastAPI:
             raise HTTPException(409, f"task {task_id} asks nothing (state {task.state})")
         return await asyncio.to_thread(_answer, core, metrics, task, body.answer)
 
-    @app.get("/tasks/{task_id}/events", response_class=EventSourceResponse)
+    # Both dependencies run before the stream's 200 is sent, so an unknown task or a bad resume point is a 4xx.
+    @app.get("/tasks/{task_id}/events", response_class=EventSourceResponse, dependencies=[Depends(task_or_404)])
     async def task_events(
-        task_id: str,
-        request: Request,
-        last_event_id: Annotated[str | None, Header()] = None,
-        after: int = 0,
+        task_id: str, request: Request, seq: Annotated[int, Depends(resume_after)]
     ) -> AsyncIterator[ServerSentEvent]:
         """The task's log as Server-Sent Events (id = seq; resumable with Last-Event-ID); ends with the task."""
-        task_or_404(task_id)
-        seq = int(last_event_id) if last_event_id and last_event_id.isdigit() else after
         while not await request.is_disconnected():
             events = await asyncio.to_thread(core.book.wait_events, task_id, seq, 1.0)
             for event in events:
@@ -160,6 +164,17 @@ def create_app(core: PlannerCore) -> FastAPI:
         return Response(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
     return app
+
+
+def resume_after(
+    last_event_id: Annotated[str | None, Header()] = None, after: Annotated[int, Query(ge=0, le=MAX_SEQ)] = 0
+) -> int:
+    """The seq an event stream resumes after: Last-Event-ID (as sent by EventSource), else ``after``."""
+    if not last_event_id:
+        return after
+    if not (last_event_id.isascii() and last_event_id.isdigit()) or int(last_event_id) > MAX_SEQ:
+        raise HTTPException(422, f"Last-Event-ID must be an event seq (0 to {MAX_SEQ}), got {last_event_id!r}")
+    return int(last_event_id)
 
 
 def _plan(core: PlannerCore, metrics: Metrics, instruction: str, answers: tuple[str, ...] = ()) -> PlanOutcome:

@@ -23,7 +23,7 @@ from services.planner.store import TaskStore
 from services.planner.tasks import TaskBook
 from services.planner.worldmap import facings, furniture_boxes, landmarks
 from services.planner.worldmap import user_xy as world_user_xy
-from services.runtime import add_common_arguments, run_service, settings_from_args
+from services.runtime import add_common_arguments, check_http_token, run_service, settings_from_args
 from shared.bus import Bus
 from shared.config import ConfigError
 from shared.topics import ACTION_FEEDBACK, ACTION_RESULT, DETECTIONS, MAP_EVENTS, STATE
@@ -140,7 +140,7 @@ def serve(settings: PlannerSettings, bus: Bus, stop: threading.Event) -> None:
         stack.callback(worker.join, 10.0)
         server = uvicorn.Server(
             uvicorn.Config(
-                create_app(core),
+                create_app(core, bus.metrics),
                 host=settings.http_host,
                 port=settings.http_port,
                 log_level=settings.log_level,
@@ -152,6 +152,9 @@ def serve(settings: PlannerSettings, bus: Bus, stop: threading.Event) -> None:
         log.info(
             "planner HTTP on http://%s:%d (%s backend)", settings.http_host, settings.http_port, settings.backend.value
         )
+        if not settings.token:
+            log.info("dev mode: no token and HTTP on loopback, so any local process may POST tasks, cancel and "
+                     "answer; set TIMESIGHT_PLANNER__TOKEN to require a bearer token")  # fmt: skip
         stop.wait()
         server.should_exit = True
         http.join(10.0)
@@ -160,6 +163,7 @@ def serve(settings: PlannerSettings, bus: Bus, stop: threading.Event) -> None:
 
 def main(args: argparse.Namespace) -> int:
     settings = settings_from_args(PlannerSettings, "planner", args, overrides(args))
+    check_http_token("TIMESIGHT_PLANNER__TOKEN", settings.token, settings.http_host, open_without_token=True)
     if settings.world:
         try:
             load_world(settings.world)

@@ -43,7 +43,8 @@ class PlannerSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, k
     map_url: str = "http://127.0.0.1:8077"  # the mapstore's HTTP API (its default http_port)
     http_host: str = "127.0.0.1"
     http_port: Annotated[int, Meta(ge=0, le=65535)] = 8082
-    token: str = ""  # bearer token required by POST /tasks and cancel when set
+    # bearer token of POST /tasks, cancel and answer; empty (open to any caller) is refused off loopback
+    token: str = ""
     database: str = "var/planner.sqlite3"  # SQLite file of tasks and their events
     world: str = ""  # a world file or shipped world name: the user's position and furniture obstacles
     user_position: list[float] = msgspec.field(default_factory=list)  # map-frame x, y of "me"; overrides world

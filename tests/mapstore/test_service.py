@@ -189,7 +189,7 @@ def test_admin_needs_the_bearer_token(router: str, mapstore: MapstoreProc) -> No
     assert httpx.post(f"{mapstore.url}/admin/reset", timeout=5).status_code == 401
     assert httpx.post(f"{mapstore.url}/admin/reset", headers=auth, timeout=5).json()["objects"] == 0
     r = httpx.post(f"{mapstore.url}/admin/world", params={"world": "atlantis"}, headers=auth, timeout=5)
-    assert r.status_code == 422 and "atlantis" in r.text
+    assert r.status_code == 404 and "atlantis" in r.text
     r = httpx.post(f"{mapstore.url}/admin/world", params={"world": "office"}, headers=auth, timeout=5)
     assert r.status_code == 200
     assert {room["id"] for room in mapstore.get("/rooms").json()} != {"kitchen", "living_room"}
