@@ -12,7 +12,7 @@ import numpy as np
 from services.planner.skills import USER
 from shared.geometry import points_in_polygon
 from shared.messages import MapObject, MapRelation, MapSnapshot, Room
-from shared.vocabulary import FURNITURE_CLASSES, OBJECT_CLASSES
+from shared.vocabulary import STUFF_CLASSES, Synonyms, shipped_synonyms
 
 Point2 = tuple[float, float]
 
@@ -25,11 +25,19 @@ def normalise_name(name: str) -> str:
 class MapView:
     """Index of a snapshot, plus what the map does not hold: where the user is.
 
-    ``now_ns`` is the clock ages are measured against (defaults to the snapshot's stamp).
+    ``now_ns`` is the clock ages are measured against (defaults to the snapshot's stamp); ``synonyms``
+    what people call the map's labels (defaults to the shipped ``shared/synonyms.toml``).
     """
 
-    def __init__(self, snapshot: MapSnapshot, user_xy: Point2 | None = None, now_ns: int | None = None) -> None:
+    def __init__(
+        self,
+        snapshot: MapSnapshot,
+        user_xy: Point2 | None = None,
+        now_ns: int | None = None,
+        synonyms: Synonyms | None = None,
+    ) -> None:
         self.snapshot = snapshot
+        self.synonyms = synonyms or shipped_synonyms()
         self.user_xy = user_xy
         self.now_ns = snapshot.stamp_ns if now_ns is None else now_ns
         self.objects: dict[str, MapObject] = {o.id: o for o in snapshot.objects}
@@ -47,12 +55,18 @@ class MapView:
             objects=[o for o in self.snapshot.objects if o.id not in ids],
             relations=[r for r in self.snapshot.relations if r.subject not in ids and r.object not in ids],
         )
-        return MapView(snapshot, self.user_xy, self.now_ns)
+        return MapView(snapshot, self.user_xy, self.now_ns, self.synonyms)
+
+    def using(self, synonyms: Synonyms) -> MapView:
+        """The same view reading labels through ``synonyms``."""
+        return self if synonyms is self.synonyms else MapView(self.snapshot, self.user_xy, self.now_ns, synonyms)
 
     def relabelled(self, object_id: str, label: str) -> MapView:
         """The same view with object ``object_id`` given class ``label``."""
         objects = [msgspec.structs.replace(o, label=label) if o.id == object_id else o for o in self.snapshot.objects]
-        return MapView(msgspec.structs.replace(self.snapshot, objects=objects), self.user_xy, self.now_ns)
+        return MapView(
+            msgspec.structs.replace(self.snapshot, objects=objects), self.user_xy, self.now_ns, self.synonyms
+        )
 
     # ----------------------------------------------------------------------- lookups
     @property
@@ -70,6 +84,14 @@ class MapView:
     def room_names(self) -> list[str]:
         """Normalised room names and ids, longest first (so "living room" wins over "room")."""
         return sorted(self._room_names, key=len, reverse=True)
+
+    def label(self, obj: MapObject) -> str:
+        """The object's canonical label ("refrigerator" -> "fridge"), what phrases are compared with."""
+        return self.synonyms.canonical(obj.label)
+
+    def labels(self) -> set[str]:
+        """The canonical labels of every object in the map."""
+        return {self.label(o) for o in self.objects.values()}
 
     def relations_of(self, subject: str) -> list[MapRelation]:
         return self._relations.get(subject, [])
@@ -185,8 +207,10 @@ class MapView:
 
 
 def is_furniture(obj: MapObject) -> bool:
-    return obj.label in FURNITURE_CLASSES
+    """Furniture (shared FURNITURE_CLASSES and synonyms.toml's ``[furniture]``): it stays where it is."""
+    return shipped_synonyms().is_furniture(obj.label)
 
 
 def is_graspable(obj: MapObject) -> bool:
-    return obj.label in OBJECT_CLASSES
+    """Anything the map holds that is neither furniture nor floor or wall: the open vocabulary's objects."""
+    return not is_furniture(obj) and obj.label not in STUFF_CLASSES

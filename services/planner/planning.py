@@ -14,7 +14,7 @@ from services.planner.grounding import AmbiguityError, GroundingError, NotInMapE
 from services.planner.mapview import MapView
 from services.planner.request import BackendError, BackendOutputError, PlanRequest, Rejection
 from services.planner.skills import Plan, Step
-from services.planner.validator import Issue, validate
+from services.planner.validator import ASKING, Issue, validate
 
 log = logging.getLogger("timesight.planner.planning")
 
@@ -92,6 +92,9 @@ class TaskPlanner:
             except BackendError as e:
                 return done("unavailable", attempt, error=str(e))
             issues = validate(plan, request)
+            if issues and all(i.code in ASKING for i in issues) and any(i.code == "substitute" for i in issues):
+                asked = next(i for i in issues if i.code == "substitute")
+                return done("clarify", attempt, question=asked.question, error=str(asked), issues=tuple(issues))
             if not issues:
                 if plan.question:
                     return done("clarify", attempt, question=plan.question, plan=plan)
@@ -99,7 +102,7 @@ class TaskPlanner:
                 return done("ok", attempt, plan=refined)
             log.info("%s attempt %d rejected: %s", name, attempt, "; ".join(map(str, issues)))
             rejections.append(Rejection(msgspec.json.encode(plan).decode(), tuple(str(i) for i in issues)))
-        if issues and all(i.code == "ambiguous" for i in issues):
+        if issues and all(i.code in ASKING for i in issues):
             return done("clarify", self.max_attempts, question=issues[0].question, issues=tuple(issues))
         reasons = rejections[-1].problems if rejections else ("no attempt",)
         return done(

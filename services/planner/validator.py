@@ -5,13 +5,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from services.planner.grounding import candidates, matches
+from services.planner.grounding import MAX_OFFERS, Referent, accepted, candidates, matches, offer_question, offers
 from services.planner.mapview import MapView, is_furniture, is_graspable
+from services.planner.phrasing import cannot_carry, cannot_hold
 from services.planner.request import PlanRequest
 from services.planner.rules import referents
 from services.planner.skills import SKILLS_BY_NAME, USER, Plan
 
-IssueCode = Literal["unknown_skill", "unknown_id", "wrong_argument", "precondition", "ambiguous", "empty_plan"]
+IssueCode = Literal[
+    "unknown_skill", "unknown_id", "wrong_argument", "precondition", "ambiguous", "substitute", "empty_plan"
+]
+ASKING: frozenset[str] = frozenset({"ambiguous", "substitute"})  # issues the user settles, not the backend
 
 
 @dataclass(frozen=True)
@@ -21,7 +25,7 @@ class Issue:
     code: IssueCode
     step: int
     message: str
-    question: str | None = None  # for ``ambiguous``: what to ask the user
+    question: str | None = None  # for ``ambiguous`` and ``substitute``: what to ask the user
 
     def __str__(self) -> str:
         where = "plan" if self.step < 0 else f"step {self.step + 1}"
@@ -58,8 +62,7 @@ def validate(plan: Plan, request: PlanRequest) -> list[Issue]:
         elif step.skill in ("PLACE", "HANDOVER"):
             holding = None
     issues.extend(_ambiguities(plan, request))
-    if not request.similar_colours:
-        issues.extend(_colour_mismatches(plan, request))
+    issues.extend(_substitutions(plan, request))
     return issues
 
 
@@ -88,7 +91,7 @@ def _check_step(
         need(target_obj is not None, "wrong_argument", f"PICK {target}: not an object")
         if target_obj is None:
             return out
-        need(is_graspable(target_obj), "wrong_argument", f"PICK {target}: a {target_obj.label} cannot be grasped")
+        need(is_graspable(target_obj), "wrong_argument", f"PICK {target}: {cannot_carry(view, target_obj)}")
         need(holding is None, "precondition", f"PICK {target}: the gripper already holds {holding}")
         need(at == target, "precondition", f"PICK {target}: the robot is not at it (GOTO {target} first)")
         return out
@@ -99,7 +102,8 @@ def _check_step(
         need(
             target_obj is not None and is_furniture(target_obj),
             "wrong_argument",
-            f"PLACE {carried} on {target}: not furniture",
+            f"PLACE {carried} on {target}: "
+            + (cannot_hold(view, target_obj) if target_obj is not None else "not furniture"),
         )
     else:
         need(target == USER, "wrong_argument", f"HANDOVER to {target}: only the user can take objects")
@@ -108,32 +112,58 @@ def _check_step(
     return out
 
 
-def _colour_mismatches(plan: Plan, request: PlanRequest) -> list[Issue]:
-    """PICKs of an object that reads another colour than the instruction names for its label, when the
-    request wants the exact colour (PlanRequest.similar_colours is off while a lost object is searched for:
-    a cup of a similar colour is then more often another cup). The rules backend grounds that way itself;
-    this holds an LLM's plan to it too."""
-    wanted: dict[str, set[str]] = {}
-    for readings in referents(request.instruction, request.view):
-        for ref in readings:
-            if ref.kind == "object" and ref.label and ref.colour:
-                wanted.setdefault(ref.label, set()).add(ref.colour)
+def _substitutions(plan: Plan, request: PlanRequest) -> list[Issue]:
+    """Steps that act on another object than the one the instruction names (the rules backend's grounding
+    holds every backend to it): when nothing fits the phrase, acting on what comes close (another colour,
+    room or label) is a question for the user, unless an answer already took it; when something fits, acting
+    on another object of its kind is wrong."""
+    view = request.view
+    readings = referents(request.instruction, view)
     out: list[Issue] = []
     for i, step in enumerate(plan.steps):
-        obj = request.view.objects.get(step.target) if step.skill == "PICK" else None
-        if obj is None or obj.label not in wanted or obj.attributes.get("colour") in wanted[obj.label]:
+        obj = view.objects.get(step.target) if step.skill in ("PICK", "LOOK_AT") else None
+        if obj is None or obj.id in (request.tracked, request.holding) or is_furniture(obj):
             continue
-        colour = obj.attributes.get("colour", "no colour")
-        asked = " or ".join(sorted(wanted[obj.label]))
+        related = [ref for group in readings for ref in group if _related(ref, view.label(obj), view)]
+        if not related or any(obj.id in {o.id for o in matches(ref, view)} for ref in related):
+            continue
+        ref = related[0]
+        exact = matches(ref, view)
+        if exact:
+            named = ", ".join(view.describe(o.id) for o in exact[:MAX_OFFERS])
+            out.append(
+                Issue("wrong_argument", i, f"{step.skill} {obj.id}: the instruction's {ref.phrase()!r} is {named}")
+            )
+            continue
+        close = offers(ref, view, request.robot_xy)
+        if close is None or obj.id not in {o.id for o in close[1]}:
+            continue
+        verdict = accepted(close[1], request.answers, view)
+        if verdict is not None and obj.id in {o.id for o in verdict}:
+            continue  # the user said yes to it
+        offered = [obj]
+        if not request.similar_colours:  # a search for the named object is on: what comes close is not it
+            out.append(Issue("wrong_argument", i, f"{step.skill} {obj.id}: nothing is {ref.phrase()!r} yet"))
+            continue
+        act = "bring" if any(s.skill == "HANDOVER" for s in plan.steps) else "take"
         out.append(
             Issue(
-                "wrong_argument",
+                "substitute",
                 i,
-                f"PICK {step.target}: it reads {colour}, and the instruction's {obj.label} is {asked}"
-                " (while it is searched for, a similar colour does not count)",
+                f"{step.skill} {obj.id}: nothing is {ref.phrase()!r}; {view.describe(obj.id)} is another object",
+                offer_question(ref, close[0], offered, view, act),
             )
         )
     return out
+
+
+def _related(ref: Referent, label: str, view: MapView) -> bool:
+    """Whether an object of ``label`` could be what ``ref`` names or is offered for it."""
+    return (
+        ref.kind == "object"
+        and ref.label is not None
+        and (label == ref.label or label in view.synonyms.close_labels(ref.label))
+    )
 
 
 def _ambiguities(plan: Plan, request: PlanRequest) -> list[Issue]:

@@ -5,11 +5,12 @@ from __future__ import annotations
 import msgspec
 import pytest
 
+from services.planner.clauses import normalise
 from services.planner.grounding import AmbiguityError, GroundingError
 from services.planner.mapview import MapView
 from services.planner.planning import TaskPlanner, Uncertainty
 from services.planner.request import PlanRequest
-from services.planner.rules import RulesBackend, normalise, parse_command
+from services.planner.rules import RulesBackend, parse_command
 from services.planner.validator import validate
 from tests.planner.golden import scene, view
 
@@ -109,7 +110,7 @@ def test_instruction_forms_ground_to_the_expected_plan(world: str, instruction: 
 
 
 def test_there_are_at_least_forty_distinct_forms() -> None:
-    assert len({normalise(c[1]) for c in CASES}) >= 40
+    assert len({normalise(c[1], view(c[0])) for c in CASES}) >= 40
 
 
 def test_placing_on_one_of_two_desks_asks_which() -> None:
@@ -132,10 +133,9 @@ def test_the_bottle_among_three_asks_a_question_naming_where_each_is() -> None:
         ("bring me the green bottle", "no object matching 'green bottle'"),
         ("pick up the guitar", "no object class in it"),
         ("go to the garage", "no room named 'garage'"),
-        ("pick up the cup in the bathroom", "no object matching 'cup in bathroom'"),
         ("dance for me", "do not know how to"),
-        ("pick up the sofa", "is furniture"),
-        ("put the apple in the bowl", "not a surface"),
+        ("pick up the sofa", "a sofa can't be carried"),
+        ("put the apple in the bowl", "a bowl can't have things put on it"),
         ("put it on the table", "cannot tell what 'it' refers to"),
     ],
 )
@@ -180,13 +180,17 @@ def test_task_planner_reports_clarify_and_failed_outcomes() -> None:
     planner = TaskPlanner(RulesBackend())
     v = view("apartment")
     assert planner.plan(PlanRequest("bring me the bottle", v)).status == "clarify"
-    failed = planner.plan(PlanRequest("bring me the green bottle", v))
-    assert failed.status == "failed" and failed.error is not None and "green bottle" in failed.error
+    offered = planner.plan(PlanRequest("bring me the green bottle", v))
+    assert offered.status == "clarify" and offered.question is not None
+    assert offered.question.startswith("There is no green bottle;"), offered.question
+    failed = planner.plan(PlanRequest("bring me the toothbrush", v))
+    assert failed.status == "failed" and failed.error is not None and "'toothbrush'" in failed.error
+    assert failed.missing is not None and failed.missing.label == "toothbrush"  # searched for, not refused
     assert failed.attempts == 1
 
 
 def test_clauses_split_on_and_then() -> None:
-    clauses = parse_command("Pick up the cup and then bring it to me")
+    clauses = parse_command("Pick up the cup and then bring it to me", view("apartment"))
     assert [c.kind for c in clauses] == ["pick", "deliver"]
 
 
@@ -245,17 +249,54 @@ def test_a_rarely_seen_duplicate_does_not_make_the_well_seen_object_ambiguous() 
             assert outcome.plan is not None and outcome.plan.steps[1].target == "book-2"
 
 
-def test_a_colour_read_differently_under_the_light_still_names_the_only_such_object() -> None:
+def test_a_colour_read_differently_under_the_light_is_offered_and_taken_only_after_a_yes() -> None:
     v = view("apartment")
     bottle = next(o for o in v.snapshot.objects if o.id == "bottle-3")  # the white bottle in the bedroom
     grey = msgspec.structs.replace(bottle, attributes={**bottle.attributes, "colour": "grey"})
     snap = msgspec.structs.replace(v.snapshot, objects=[grey if o.id == "bottle-3" else o for o in v.snapshot.objects])
     planner = TaskPlanner(RulesBackend())
-    read_grey = planner.plan(PlanRequest("bring me the white bottle from the bedroom", MapView(snap, v.user_xy)))
-    assert read_grey.plan is not None and read_grey.plan.steps[1].target == "bottle-3", read_grey
-    # an exact colour wins over a similar one; a colour with no similar reading still fails
+    instruction = "bring me the white bottle from the bedroom"
+    asked = planner.plan(PlanRequest(instruction, MapView(snap, v.user_xy)))
+    assert asked.status == "clarify" and asked.plan is None, asked
+    assert asked.question == (
+        "There is no white bottle in the bedroom; there is a grey bottle on the bedroom desk. Shall I bring that one?"
+    )
+    yes = planner.plan(PlanRequest(instruction, MapView(snap, v.user_xy), answers=("yes",)))
+    assert yes.plan is not None and yes.plan.steps[1].target == "bottle-3", yes
+    no = planner.plan(PlanRequest(instruction, MapView(snap, v.user_xy), answers=("no, thanks",)))
+    assert no.status == "failed" and no.missing is not None  # declined: the white one is searched for
+    # an exact colour wins over a similar one, without a question
     white = msgspec.structs.replace(bottle, id="bottle-8", position=[bottle.position[0] + 0.3, *bottle.position[1:]])
     both = msgspec.structs.replace(snap, objects=[*snap.objects, white])
-    exact = planner.plan(PlanRequest("bring me the white bottle from the bedroom", MapView(both, v.user_xy)))
+    exact = planner.plan(PlanRequest(instruction, MapView(both, v.user_xy)))
     assert exact.plan is not None and exact.plan.steps[1].target == "bottle-8", exact
-    assert planner.plan(PlanRequest("bring me the green bottle", MapView(snap, v.user_xy))).status == "failed"
+
+
+def test_the_same_object_in_another_room_is_offered_not_taken() -> None:
+    planner = TaskPlanner(RulesBackend())
+    asked = planner.plan(PlanRequest("bring me the red book from the kitchen", view("apartment")))
+    assert asked.status == "clarify"
+    assert asked.question == "The red book is on the living room shelf, not in the kitchen. Shall I bring that one?"
+    taken = planner.plan(PlanRequest("bring me the red book from the kitchen", view("apartment"), answers=("yes",)))
+    assert taken.plan is not None and taken.plan.steps[1].target == "book-2"
+
+
+def test_several_offers_are_told_apart_and_an_answer_picks_one() -> None:
+    planner = TaskPlanner(RulesBackend())
+    asked = planner.plan(PlanRequest("pick up the cup in the bathroom", view("apartment")))
+    assert asked.status == "clarify" and asked.question is not None
+    assert asked.question.startswith("There is no cup in the bathroom; there are the red cup on the kitchen table and")
+    assert asked.question.endswith("Shall I take one of them, and which?")
+    picked = planner.plan(PlanRequest("pick up the cup in the bathroom", view("apartment"), answers=("the blue one",)))
+    assert picked.plan is not None and picked.plan.steps[-1].target == "cup-2"
+    unsure = planner.plan(PlanRequest("pick up the cup in the bathroom", view("apartment"), answers=("yes",)))
+    assert unsure.status == "clarify"  # a yes to two offers does not say which
+
+
+def test_a_close_label_is_offered_when_the_label_is_absent() -> None:
+    v = view("office")
+    cups = {o.id for o in v.snapshot.objects if o.label == "cup"}
+    snap = msgspec.structs.replace(v.snapshot, objects=[o for o in v.snapshot.objects if o.label != "mug"])
+    asked = TaskPlanner(RulesBackend()).plan(PlanRequest("bring me a mug", MapView(snap, v.user_xy)))
+    assert asked.status == "clarify" and asked.question is not None and asked.question.startswith("There is no mug;")
+    assert cups, "the office map holds cups"

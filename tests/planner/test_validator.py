@@ -5,7 +5,8 @@ from __future__ import annotations
 import msgspec
 import pytest
 
-from services.planner.request import PlanRequest
+from services.planner.planning import TaskPlanner
+from services.planner.request import PlanRequest, Rejection
 from services.planner.skills import SKILL_NAMES, Plan, Step, decode_plan, inline_refs, plan_schema, skills_json
 from services.planner.validator import validate
 from tests.planner.golden import view
@@ -61,19 +62,38 @@ def test_guessing_one_of_three_bottles_is_ambiguous() -> None:
     assert qualified == []
 
 
-def test_a_similar_colour_is_refused_when_the_request_wants_the_exact_one() -> None:
-    # no orange cup in the map; the red cup-1 is a similar colour: fine for a first plan, not during a search
+def test_an_llm_plan_acting_on_a_substitute_becomes_a_question() -> None:
+    # no orange cup in the map; the red cup-1 comes close: acting on it needs the user's yes
     plan = Plan(steps=[Step(skill="GOTO", target="cup-1"), Step(skill="PICK", target="cup-1")])
-    assert validate(plan, PlanRequest("pick up the orange cup", view("apartment"))) == []
-    exact = PlanRequest("pick up the orange cup", view("apartment"), similar_colours=False)
-    issues = validate(plan, exact)
-    assert [(i.code, i.step) for i in issues] == [("wrong_argument", 1)]
-    assert "reads red, and the instruction's cup is orange" in issues[0].message
-    assert validate(plan, PlanRequest("pick up the red cup", view("apartment"), similar_colours=False)) == []
-    uncoloured = "pick up the cup-1"
-    assert validate(plan, PlanRequest(uncoloured, view("apartment"), similar_colours=False)) == validate(
-        plan, PlanRequest(uncoloured, view("apartment"))
+    issues = validate(plan, PlanRequest("pick up the orange cup", view("apartment")))
+    assert [(i.code, i.step) for i in issues] == [("substitute", 1)]
+    assert (
+        issues[0].question == "There is no orange cup; there is a red cup on the kitchen table. Shall I take that one?"
     )
+    assert validate(plan, PlanRequest("pick up the orange cup", view("apartment"), answers=("yes",))) == []
+    assert validate(plan, PlanRequest("pick up the orange cup", view("apartment"), answers=("no",))) != []
+    # while the named cup is searched for, what comes close is simply not it
+    searching = validate(plan, PlanRequest("pick up the orange cup", view("apartment"), similar_colours=False))
+    assert [i.code for i in searching] == ["wrong_argument"]
+    assert validate(plan, PlanRequest("pick up the red cup", view("apartment"))) == []
+    # when the named object exists, acting on another of its kind is wrong, not a question
+    wrong = validate(plan, PlanRequest("pick up the blue cup", view("apartment")))
+    assert [i.code for i in wrong] == ["wrong_argument"] and "cup-2" not in wrong[0].message
+    assert "the blue cup on the kitchen counter" in wrong[0].message
+
+
+def test_the_task_planner_asks_instead_of_running_an_llm_substitute() -> None:
+    class Substituting:
+        name = "llm"
+
+        def propose(self, request: PlanRequest, rejections: list[Rejection]) -> Plan:
+            return Plan(steps=[Step(skill="GOTO", target="cup-1"), Step(skill="PICK", target="cup-1")])
+
+    outcome = TaskPlanner(Substituting()).plan(PlanRequest("pick up the orange cup", view("apartment")))
+    assert outcome.status == "clarify" and outcome.plan is None and outcome.attempts == 1
+    assert outcome.question is not None and outcome.question.startswith("There is no orange cup;")
+    yes = TaskPlanner(Substituting()).plan(PlanRequest("pick up the orange cup", view("apartment"), answers=("yes",)))
+    assert yes.status == "ok"
 
 
 def test_questions_and_empty_plans() -> None:

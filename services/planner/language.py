@@ -1,0 +1,286 @@
+"""How people talk, read into the short imperative clauses the rules grammar knows (pure).
+
+Fillers, politeness and lead-ins go; contractions open; typos of a word the map or the grammar knows
+are read as that word (rapidfuzz, Damerau-Levenshtein); several sentences, first-person narratives,
+"go and ...", "before/after" and relative clauses become imperative clauses in the order they are
+to be done; "there is a plate on the sofa" becomes a ``mention`` the next "it" refers to."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from functools import cache
+
+from rapidfuzz import process
+from rapidfuzz.distance import DamerauLevenshtein
+
+from services.planner.grounding import BIG, DETERMINERS, NUMBERS, PRONOUNS, SMALL, UNCHECKED, USER_WORDS
+from services.planner.mapview import MapView
+
+
+def _words(text: str) -> set[str]:
+    return set(text.split())
+
+
+# Base forms of the verbs clauses start with, from the forms people use ("brings", "bringing", "brought").
+VERBS: dict[str, str] = {}
+for _base, _forms in {
+    "bring": "brings bringing brought", "take": "takes taking took taken", "put": "puts putting",
+    "get": "gets getting got", "pick": "picks picking picked", "go": "goes going went gone",
+    "walk": "walks walking walked", "move": "moves moving moved", "place": "places placing placed",
+    "grab": "grabs grabbing grabbed", "fetch": "fetches fetching fetched", "hand": "hands handing handed",
+    "carry": "carries carrying carried", "look": "looks looking looked", "find": "finds finding found",
+    "come": "comes coming came", "head": "heads heading headed", "give": "gives giving gave given",
+    "set": "sets setting", "drop": "drops dropping dropped", "leave": "leaves leaving left",
+    "return": "returns returning returned", "navigate": "navigates navigating navigated",
+    "locate": "locates locating located", "check": "checks checking checked",
+    "search": "searches searching searched", "collect": "collects collecting collected",
+    "deliver": "delivers delivering delivered", "pass": "passes passing passed", "lift": "lifts lifting lifted",
+    "grasp": "grasps grasping grasped", "drive": "drives driving drove", "inspect": "inspects inspecting",
+    "retrieve": "retrieves retrieving retrieved", "stack": "stacks stacking", "store": "stores storing",
+    "travel": "travels travelling traveling", "proceed": "proceeds proceeding", "enter": "enters entering",
+    "visit": "visits visiting", "lay": "lays laying laid", "relocate": "relocates relocating",
+    "transfer": "transfers transferring", "show": "shows showing showed", "need": "needs", "want": "wants",
+}.items():  # fmt: skip
+    VERBS[_base] = _base
+    VERBS.update(dict.fromkeys(_forms.split(), _base))
+
+# Verbs of things no skill does: a clause led by one is skipped and said so.
+UNDOABLE = _words(
+    "sit stand read open close turn switch wait clean wash cook eat drink sleep watch call sing wipe pour throw "
+    "push pull play write tell say answer lie use fill empty kick hug cut fold charge water feed wake knock ring "
+    "unlock lock sweep mop dust vacuum boil heat warm cool fry bake chop peel stir dance jump run smile wave "
+    "count listen speak talk think remember forget tidy arrange sort plug unplug flip rinse dry iron hang"
+)
+
+# Words the grammar reads; a word outside these and the map's own is corrected when it is close to one.
+GRAMMAR = _words(
+    """a an the and or but not no yes then first next finally after afterwards before once when while also
+    lastly later now please kindly could can would will should shall may might must need needs want wants
+    like i me my mine you your we us our it its them they their that this these those there here where which
+    who what is are was were be been being am do does did done have has had to too of in into inside on onto
+    upon at by for from with without near next beside besides behind front back over under off out up down
+    away again around toward towards across through along top side close right left one ones some any all
+    both each other another else than except apart just only really very quite so well okay ok hey hi hello
+    robot buddy thanks thank cheers sorry um uh er erm hmm uhm mean know sure maybe perhaps possibly mind
+    time task job help let lets see saw find found something thing things ahead try able possible appreciate
+    wonder if whether give hand pass bring take put get go come look check stuff belong belongs sits sitting
+    lies lying stands standing rests resting located kept placed stored somewhere anywhere everything
+    nothing am going gonna wanna gotta quick quickly carefully gently soon straight directly immediately
+    asap moment sec second later today tonight morning return room have had"""
+)
+GRAMMAR |= set(VERBS) | UNDOABLE | UNCHECKED | BIG | SMALL | DETERMINERS | PRONOUNS | USER_WORDS | set(NUMBERS)
+
+_CONTRACTIONS = {
+    r"\bwhat's\b": "what is", r"\bthere's\b": "there is", r"\bit's\b": "it is", r"\bi'm\b": "i am",
+    r"\bi'd\b": "i would", r"\bi'll\b": "i will", r"\bi've\b": "i have", r"\byou'll\b": "you will",
+    r"\byou're\b": "you are", r"\byou've\b": "you have", r"\bcan't\b": "cannot", r"\bdon't\b": "do not",
+    r"\bdoesn't\b": "does not", r"\bisn't\b": "is not", r"\baren't\b": "are not", r"\blet's\b": "let us",
+    r"\bwhere's\b": "where is", r"\bthat's\b": "that is", r"\bwe'll\b": "we will", r"\bwon't\b": "will not",
+    r"\bthey're\b": "they are", r"\bhere's\b": "here is", r"\bwanna\b": "want to", r"\bgonna\b": "going to",
+    r"\bgimme\b": "give me", r"\blemme\b": "let me", r"\bpls\b": "please", r"\bplz\b": "please",
+    r"\bthx\b": "thanks", r"\bu\b": "you", r"\br\b": "are", r"\bur\b": "your",
+}  # fmt: skip
+_FILLERS = re.compile(
+    r"\b(?:um+|uh+|er+m?|hmm+|uhm|you know|i mean|basically|actually|honestly|literally|kind of|sort of|"
+    r"maybe|perhaps|possibly|just|kindly|please|thanks|thank you|cheers|if you can|if you could|if possible|"
+    r"if you do not mind|when you get a chance|when you have a (?:moment|minute|sec(?:ond)?)|real quick|"
+    r"right now|right away|straight away|as soon as possible|asap|quickly|for a sec(?:ond)?|carefully|gently|"
+    r"now|okay|ok|alright|all right|hey|hi|hello|robot|buddy|dear|so|well|oh|ah|like(?=,)|for me please)\b,?"
+)
+_LEAD_INS = re.compile(
+    r"^(?:(?:could|can|would|will) you(?: possibly| please)?(?: be (?:a dear|so kind) and| mind)?|"
+    r"(?:would|do) you mind|i (?:want|need|would like|wish) you to|i would like to ask you to|"
+    r"i (?:was wondering|wonder) if you could|is it possible (?:for you )?to|are you able to|"
+    r"you (?:should|could|can|need to|have to|must|may)|go ahead and|try to|be (?:a dear|so kind) and|"
+    r"be so kind as to|let us|lets|your (?:task|job) is to|the (?:task|job) is to|time to|"
+    r"i would appreciate it if you (?:would|could)|how about you|why do not you|do me a favou?r and|"
+    r"help me (?:and|by)|please)\b[\s,]*"
+)
+_SUBJECT = re.compile(
+    r"^(?:i|we|you|the robot|it)\s+(?:(?:will|shall|should|must|can|could|would|then|first|now|also|"
+    r"need to|have to|want to|am going to|are going to|is going to|am to|are to|just|next)\s+)*(?=(\w+))"
+)
+_GO_AND = re.compile(r"^(?:go|come|run|hurry|head)(?: over| back)?(?: and)?\s+(?=(\w+))")
+_RELATIVE = re.compile(
+    r"\b(?:that|which|who)\s+(?:(?:is|are|was|were)\s+(?:currently\s+|now\s+)?"
+    r"(?:sitting|lying|standing|resting|kept|placed|located|stored|left|found|sat|lay)?\s*|"
+    r"(?:sits|sit|stands|stand|lies|lie|rests|rest|lives|live|belongs|stays|stay|sat|stood)\s+|"
+    r"(?:you|i|we)\s+(?:can\s+|will\s+|might\s+)?(?:see|find|left|put|placed|saw|noticed)\s+)"
+    r"(?=(?:on|in|inside|at|next|beside|near|by|under|from|close)\b)"
+)
+_REDUCED = re.compile(
+    r"(?<!\bi )(?<!\byou )(?<!\bwe )\b(?:sitting|lying|standing|resting|kept|placed|located|stored|left|"
+    r"sat|over there|over|currently|which is|that is)\s+(?=(?:on|in|inside|at|next|beside|near|by|under)\b)"
+)
+_ORDER_BEFORE = re.compile(r"^before (?:you )?(.+?),\s*(.+)$")
+_ORDER_AFTER = re.compile(r"^(?:after|once|when) (?:you )?(?:have |are )?(?:done )?(.+?),\s*(.+)$")
+_INFIX_BEFORE = re.compile(r"^(.+?),? (?:and )?before (?:you )?(.+)$")
+_INFIX_AFTER = re.compile(r"^(.+?),? (?:but )?after (?:you )?(?:have )?(.+)$")
+_SEPARATORS = re.compile(
+    r"\s*(?:,\s*and then\b|,\s*then\b|\band then\b|\bthen\b|\bafter that\b|\bafterwards\b|\band also\b|"
+    r"\bfollowed by\b|\bonce (?:you have |you are )?done(?: with that)?\b|\bwhen you are done\b|"
+    r"\band finally\b|\bfinally\b|\blastly\b|\band\b|,\s*next\b|^next\b|,|\bfirst\b|\balso\b)\s*"
+)
+_EXISTENTIAL = re.compile(
+    r"^(?:there is|there are|there was|here is|i (?:can )?see|i saw|i noticed|i left|i have left|"
+    r"you will find|you can find|you will see|you can see|i dropped) (?=(?:a|an|the|my|some|two|one)\b)"
+)
+_STATEMENT = re.compile(
+    r"^((?:the|my|a|an|your|our|some) .+?) (?:is|are|was|sits|stands|lies) "
+    r"((?:on|in|inside|next to|beside|near|by|under|at) .+)$"
+)
+_SENTENCES = re.compile(r"[.!?;:\n]+")
+_NEGATED_ONE = re.compile(r",?\s*(?:but |and )?(?:not|except(?: for)?|other than|apart from) (?=(?:the|a|that|this)\b)")
+
+
+@dataclass(frozen=True)
+class Reading:
+    """An instruction read: its clauses in the order to do them, and the typos read as known words."""
+
+    clauses: tuple[str, ...]
+    corrected: tuple[tuple[str, str], ...] = ()
+
+
+def read(text: str, view: MapView) -> Reading:
+    """The instruction as imperative clauses ("bring me the cup on the table", "mention a plate on the sofa")."""
+    text = text.lower().replace("’", "'").replace("-", " ")
+    text = re.sub(r"[^a-z0-9',.!?;:\n ]+", " ", text)
+    for pattern, full in _CONTRACTIONS.items():
+        text = re.sub(pattern, full, text)
+    text, corrected = _correct(text, view)
+    colours = "|".join(sorted(view.synonyms.colours, key=len, reverse=True))
+    clauses: list[str] = []
+    for sentence in _SENTENCES.split(text):
+        clauses.extend(_clauses(sentence, colours))
+    return Reading(tuple(c for c in clauses if c), tuple(corrected))
+
+
+def _clauses(sentence: str, colours: str) -> list[str]:
+    s = _tidy(sentence)
+    s = re.sub(rf"\b(\w+) (?:that|which) (?:is|are) not ({colours})\b", r"\1 but not the \2 one", s)
+    s = re.sub(rf"\b(\w+) (?:that|which) (?:is|are|looks|seems) ({colours})\b", r"\2 \1", s)
+    s = _NEGATED_ONE.sub(" but not ", s)
+    s = _RELATIVE.sub("", s)
+    s = _REDUCED.sub("", s)
+    s = re.sub(r"\bon top of\b|\bat the top of\b|\bontop of\b", "on", s)
+    s = re.sub(r"\s+(?:back|again|away|over)(?= (?:on|onto|in|into|to|inside|at)\b)", "", s)
+    s = _tidy(s)
+    for pattern, swap in ((_ORDER_BEFORE, True), (_ORDER_AFTER, False)):
+        m = pattern.match(_strip(s))
+        if m is not None:
+            first, second = (m.group(2), m.group(1)) if swap else (m.group(1), m.group(2))
+            return _clauses(first, colours) + _clauses(second, colours)
+    for pattern, swap in ((_INFIX_BEFORE, False), (_INFIX_AFTER, True)):
+        m = pattern.match(_strip(s))
+        if m is not None and m.group(2).split()[0] in {*VERBS, "i", "you", "going", "having"}:
+            first, second = (m.group(2), m.group(1)) if swap else (m.group(1), m.group(2))
+            return _clauses(first, colours) + _clauses(second, colours)
+    out: list[str] = []
+    for part in _SEPARATORS.split(s):
+        clause = _imperative(_strip(part))
+        if clause:
+            out.append(clause)
+    return out
+
+
+def _tidy(s: str) -> str:
+    return " ".join(s.replace(" ,", ",").split()).strip(" ,")
+
+
+def _strip(s: str) -> str:
+    """Fillers anywhere, lead-ins at the start, repeated until nothing changes."""
+    previous = None
+    s = _tidy(s)
+    while previous != s:
+        previous = s
+        s = _tidy(_FILLERS.sub(" ", f" {s} "))
+        s = _tidy(_LEAD_INS.sub("", s))
+    return s
+
+
+def _imperative(clause: str) -> str:
+    """A clause as an imperative with its verb in the base form: "i walk to the kitchen" -> "walk to the
+    kitchen", "would you mind bringing" -> "bring", "there is a plate" -> "mention a plate"."""
+    if not clause:
+        return ""
+    m = _EXISTENTIAL.match(clause)
+    if m is not None:
+        return "mention " + clause[m.end() :]
+    m = _STATEMENT.match(clause)
+    if m is not None and not clause.startswith(("where", "which")):
+        return f"mention {m.group(1)} {m.group(2)}"
+    m = _SUBJECT.match(clause)
+    if (
+        m is not None
+        and (m.group(1) in VERBS or m.group(1) in UNDOABLE)
+        and VERBS.get(m.group(1)) not in ("need", "want")
+    ):
+        clause = clause[m.end() :]
+    m = _GO_AND.match(clause)
+    if m is not None and VERBS.get(m.group(1)) not in (None, "go", "come") and m.group(1) not in ("to", "back"):
+        clause = clause[m.end() :]
+    words = clause.split()
+    if words and words[0] in VERBS and VERBS[words[0]] not in ("need", "want"):
+        words[0] = VERBS[words[0]]
+    return " ".join(words)
+
+
+# --------------------------------------------------------------------------- typos
+
+
+def _correct(text: str, view: MapView) -> tuple[str, list[tuple[str, str]]]:
+    """Each word neither the grammar nor the map knows, read as the one known word within one edit
+    (two from 7 letters on; a 3-letter word only as a label, colour or room word); others are kept."""
+    content, known = _vocabulary(view)
+    corrected: list[tuple[str, str]] = []
+
+    def fix(m: re.Match[str]) -> str:
+        word = m.group(0)
+        if word in content:
+            return content[word]
+        if word in known or view.synonyms.singular(word) in known or word.isdigit() or len(word) < 3:
+            return word
+        choices = tuple(content) if len(word) == 3 else known
+        best = _closest(word, choices, 2 if len(word) >= 7 else 1)
+        if best is None:
+            return word
+        read_as = content.get(best, best)
+        corrected.append((word, read_as))
+        return read_as
+
+    return re.sub(r"[a-z']+", fix, text), corrected
+
+
+def _closest(word: str, choices: tuple[str, ...], max_edits: int) -> str | None:
+    """The one choice within ``max_edits`` (ties broken by the same first letter; still tied: none)."""
+    found = process.extract(word, choices, scorer=DamerauLevenshtein.distance, score_cutoff=max_edits, limit=6)
+    if not found:
+        return None
+    best = min(d for _, d, _ in found)
+    tied = [c for c, d, _ in found if d == best]
+    if len(tied) > 1:
+        tied = [c for c in tied if c[0] == word[0]] or tied
+    return tied[0] if len(tied) == 1 else None
+
+
+def _vocabulary(view: MapView) -> tuple[dict[str, str], tuple[str, ...]]:
+    """The map's words (labels and their names, colours, rooms; "livingroom" -> "living room") and every
+    known word."""
+    names = tuple(sorted(view.synonyms.names))
+    rooms = tuple(sorted(view.room_names()))
+    labels = tuple(sorted(view.labels()))
+    return _vocabulary_of(names, rooms, labels, tuple(sorted(view.synonyms.colours)))
+
+
+@cache
+def _vocabulary_of(
+    names: tuple[str, ...], rooms: tuple[str, ...], labels: tuple[str, ...], colours: tuple[str, ...]
+) -> tuple[dict[str, str], tuple[str, ...]]:
+    content: dict[str, str] = {}
+    for phrase in (*names, *rooms, *labels, *colours):
+        for word in phrase.split():
+            content.setdefault(word, word)
+    content.update({room.replace(" ", ""): room for room in rooms if " " in room})
+    known = tuple(sorted(GRAMMAR | set(content)))
+    return content, known
