@@ -6,7 +6,7 @@ import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, Literal, cast
 
 import cv2
 import msgspec
@@ -24,7 +24,7 @@ from services.perception.postprocess import (
     Thresholds,
     Vocabulary,
 )
-from shared.config import ConfigError
+from services.perception.session import ModelContractError, open_session, resolve_providers
 
 __all__ = [
     "DEFAULT_MODEL_PATH",
@@ -50,36 +50,6 @@ OUTPUT_TYPES = {
     "rel_pairs": "tensor(int64)",
     "rel_logits": "tensor(float)",
 }
-# Providers tried in this order when the caller asks for "auto".
-PREFERRED_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
-
-
-class ModelContractError(ConfigError):
-    """The model file does not satisfy the scene-graph ONNX contract; the message names the part. A
-    ConfigError, so ``timesight perception`` exits 2 with the message, as for any unusable setting."""
-
-
-def resolve_providers(requested: list[str] | None, available: list[str] | None = None) -> list[str]:
-    """onnxruntime providers to use: CPU when ``requested`` is None, the best available for ``["auto"]``.
-
-    Requested providers this onnxruntime build lacks are dropped with a warning; CPU always comes last
-    as the fallback.
-    """
-    have = list(ort.get_available_providers() if available is None else available)
-    if requested is None:
-        wanted: list[str] = ["CPUExecutionProvider"]
-    elif requested == ["auto"]:
-        wanted = [p for p in PREFERRED_PROVIDERS if p in have]
-    else:
-        wanted = []
-        for p in requested:
-            if p in have:
-                wanted.append(p)
-            else:
-                log.warning("onnxruntime provider %s is not available here (have %s); skipped", p, have)
-    if "CPUExecutionProvider" in wanted:
-        wanted.remove("CPUExecutionProvider")
-    return [*wanted, "CPUExecutionProvider"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -196,6 +166,7 @@ class SceneGraphModel:
         metadata: dict[str, str] | None = None,
     ) -> None:
         self._session = session
+        self.kind: Literal["scene-graph"] = "scene-graph"
         self.spec = spec
         self.metadata = dict(metadata or {})  # the file's metadata_props as written, sg.* keys and any others
         self.name = spec.name
@@ -213,6 +184,11 @@ class SceneGraphModel:
         self._vocab = Vocabulary(self.class_names, frozenset(self.thing_class_ids), self.predicate_names)
         self._postprocess = POSTPROCESSORS[spec.postprocess]
 
+    @property
+    def input_hw(self) -> tuple[int, int]:
+        """(height, width) of the network input in pixels; ``infer`` resizes any image to it."""
+        return self.input_height, self.input_width
+
     @classmethod
     def load(
         cls, path: Path, providers: list[str] | None = None, intra_op_threads: int = 2, spinning: bool = False
@@ -227,19 +203,14 @@ class SceneGraphModel:
         Raises ModelContractError naming what is wrong.
         """
         path = Path(path)
-        if not path.is_file():
-            raise ModelContractError(f"model file {path} does not exist")
-        options = ort.SessionOptions()
-        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        options.intra_op_num_threads = intra_op_threads
-        options.inter_op_num_threads = 1
-        options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
-        try:
-            session = ort.InferenceSession(str(path), options, providers=resolve_providers(providers))
-        except Exception as e:  # onnxruntime raises its own untyped errors for unreadable graphs
-            raise ModelContractError(f"model file {path} is not a loadable ONNX model: {e}") from e
+        return cls.from_session(open_session(path, providers, intra_op_threads, spinning), path)
 
+    @classmethod
+    def from_session(cls, session: ort.InferenceSession, path: Path) -> SceneGraphModel:
+        """Validate an open session's inputs, outputs and metadata and run one probe inference (blocks).
+
+        Raises ModelContractError naming what is wrong.
+        """
         metadata = dict(session.get_modelmeta().custom_metadata_map)
         spec = parse_metadata(metadata, path.stem)
         inputs = session.get_inputs()

@@ -20,9 +20,9 @@ PostprocessKind = Literal["maskformer", "psgtr"]
 
 
 class Thresholds(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Post-processing thresholds; :meth:`for_kind` gives the defaults of each layout.
+    """Post-processing thresholds; :meth:`for_kind` gives the defaults of each scene-graph layout.
 
-    ``min_area_px`` counts pixels at mask resolution.
+    ``min_area_px`` counts pixels at mask resolution (the camera image's for yolo-seg and maskrcnn).
     """
 
     entity_score: float = 0.5  # class probability an entity (psgtr: subject and object) must exceed
@@ -32,14 +32,16 @@ class Thresholds(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     relation_score: float = 0.3  # predicate probability a relation must exceed
     max_relations: int = 100  # top-K triplets over slots x predicates
     merge_iou: float = 0.5  # psgtr: same-class masks (and duplicate triplets) above this IoU merge
+    nms_iou: float = 0.7  # yolo-seg: a box overlapping a better one of its class above this IoU is suppressed
+    max_detections: int = 300  # yolo-seg and maskrcnn: instances kept per frame, best first
 
     def __post_init__(self) -> None:
-        for name in ("entity_score", "mask_threshold", "overlap", "relation_score", "merge_iou"):
+        for name in ("entity_score", "mask_threshold", "overlap", "relation_score", "merge_iou", "nms_iou"):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"threshold {name}={value} is outside [0, 1]")
-        if self.min_area_px < 0 or self.max_relations < 0:
-            raise ValueError("min_area_px and max_relations must be >= 0")
+        if self.min_area_px < 0 or self.max_relations < 0 or self.max_detections < 0:
+            raise ValueError("min_area_px, max_relations and max_detections must be >= 0")
 
     @classmethod
     def for_kind(cls, kind: PostprocessKind, overrides: dict[str, float | int] | None = None) -> Thresholds:

@@ -16,15 +16,17 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import msgspec
 import numpy as np
 
+from services.perception.labels import LabelMap, UnmappedLabels
 from services.perception.nodes import Frame, NodeSettings, build_nodes, depth_coarse
+from services.perception.relations import GeometrySettings, geometric_relations, merge_relations
 from services.runtime import add_common_arguments, run_service, settings_from_args
 from shared.bus import Bus, Inbox
-from shared.config import CommonSettings
+from shared.config import CommonSettings, ConfigError
 from shared.geometry import decode_depth, pose_from_list
 from shared.images import decode_rgb
 from shared.messages import Detections, RGBDFrame
@@ -35,6 +37,13 @@ log = logging.getLogger("timesight.perception")
 
 class PerceptionSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, kw_only=True):
     model_path: str = ""  # empty: the shipped model
+    detector: Literal["auto", "scene-graph", "yolo-seg", "maskrcnn"] = "auto"  # auto: recognised from the file
+    input_size: list[int] = msgspec.field(
+        default_factory=list
+    )  # [height, width] for free-size exports; empty: the file's
+    label_map: str = ""  # TOML [labels] "detector name" = "label"; empty: the shipped COCO map
+    unmapped_labels: UnmappedLabels = UnmappedLabels.DROP  # a class neither mapped nor in the vocabulary
+    geometry: GeometrySettings = GeometrySettings()  # on / inside / next to from the entities' 3D boxes
     providers: list[str] = msgspec.field(
         default_factory=list
     )  # empty: the best available (TensorRT, CUDA, then CPU); e.g. ["CPUExecutionProvider"]
@@ -51,7 +60,9 @@ class PerceptionSettings(CommonSettings, frozen=True, forbid_unknown_fields=True
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_common_arguments(parser)
-    parser.add_argument("--model", help="ONNX scene-graph model (default: the shipped one)")
+    parser.add_argument(
+        "--model", help="ONNX detector: scene-graph, YOLO-seg or Mask R-CNN export (default: the shipped model)"
+    )
     parser.add_argument("--no-pipeline", action="store_true", help="run the stages one after another")
 
 
@@ -99,6 +110,9 @@ class StageMetrics:
                 buckets=(0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0),
             )  # fmt: skip
             self.frames = Counter("timesight_perception_frames_total", "frames by outcome", ["outcome"])
+            self.entities = Counter(
+                "timesight_perception_entities_dropped_total", "detected entities dropped, by cause", ["cause"]
+            )
 
     def observe(self, timings_ms: dict[str, float]) -> None:
         if self.enabled:
@@ -110,19 +124,29 @@ class StageMetrics:
         if self.enabled:
             self.frames.labels(cause).inc()
 
+    def dropped_entities(self, cause: str, count: int) -> None:
+        if self.enabled:
+            self.entities.labels(cause).inc(count)
+
 
 class Perception:
     """The service loop; construct with an open bus, then call :meth:`run` until ``stop`` is set."""
 
     def __init__(self, bus: Bus, settings: PerceptionSettings) -> None:
-        from services.perception.model import DEFAULT_MODEL_PATH, SceneGraphModel
+        from services.perception.detector import load_detector
+        from services.perception.model import DEFAULT_MODEL_PATH
 
         self.bus = bus
         self.settings = settings
         path = Path(settings.model_path) if settings.model_path else DEFAULT_MODEL_PATH
-        self.model = SceneGraphModel.load(
-            path, settings.providers or ["auto"], settings.intra_op_threads, settings.intra_op_spinning
-        )
+        if settings.input_size and (len(settings.input_size) != 2 or min(settings.input_size) <= 0):
+            raise ConfigError(f"perception input_size must be [height, width], got {settings.input_size}")
+        input_hw = (settings.input_size[0], settings.input_size[1]) if settings.input_size else None
+        self.model = load_detector(
+            path, settings.detector, settings.providers or ["auto"], settings.intra_op_threads,
+            settings.intra_op_spinning, input_hw,
+        )  # fmt: skip
+        self.labels = LabelMap.load(Path(settings.label_map) if settings.label_map else None, settings.unmapped_labels)
         base = self.model.default_thresholds
         self.thresholds = msgspec.structs.replace(base, **settings.thresholds) if settings.thresholds else base
         self.frames: Inbox[RGBDFrame] = bus.inbox(RGBD, capacity=1)
@@ -130,8 +154,8 @@ class Perception:
         self.metrics = StageMetrics(settings.metrics_port, settings.metrics_host, bus)
         self.published = 0
         log.info(
-            "model %s (%dx%d input), pipelined=%s", self.model.name, self.model.input_width,
-            self.model.input_height, settings.pipelined,
+            "model %s (%s, input %s), pipelined=%s", self.model.name, self.model.kind,
+            self.model.input_hw or "camera size", settings.pipelined,
         )  # fmt: skip
 
     # -- stages
@@ -163,9 +187,13 @@ class Perception:
         """Post-process, build nodes and publish; returns the published message."""
         assert work.frame is not None
         t0 = time.perf_counter()
-        graph = self.model.postprocess(work.raw, self.thresholds)
+        graph, unmapped = self.labels.apply(self.model.postprocess(work.raw, self.thresholds))
+        if unmapped:
+            self.metrics.dropped_entities("unmapped_label", unmapped)
         t1 = time.perf_counter()
         entities, relations, _stats = build_nodes(graph, work.frame, self.settings.nodes)
+        if self.settings.geometry.enabled:
+            relations = merge_relations(relations, geometric_relations(entities, self.settings.geometry))
         coarse = depth_coarse(work.frame.depth_m, self.settings.nodes.depth_coarse_factor)
         t2 = time.perf_counter()
         work.timings_ms["postprocess"] = (t1 - t0) * 1000
