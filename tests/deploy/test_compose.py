@@ -118,3 +118,48 @@ def test_image_entry_point_and_copied_sources_exist() -> None:
     from services.perception.model import DEFAULT_MODEL_PATH
 
     assert DEFAULT_MODEL_PATH.is_relative_to(ROOT / "services"), "the shipped model must be inside the image"
+
+
+ACL_OVERLAY = DEPLOY / "docker-compose.acl.yml"
+PASSWORDS = {f"TIMESIGHT_ZENOH_{u}_PASSWORD": f"pw-{u.lower()}" for u in ("ROBOT", "PERCEPTION", "MAPSTORE", "PLANNER")}
+
+
+def test_the_example_env_file_holds_no_secret_compose_would_accept() -> None:
+    example = (DEPLOY / ".env.example").read_text()
+    values = dict(line.split("=", 1) for line in example.splitlines() if line and not line.startswith("#"))
+    assert values.pop("TIMESIGHT_ROBOT") == "r1"
+    assert set(values) >= set(TOKENS) | set(PASSWORDS) and set(values.values()) == {""}
+    out = compose(["--env-file", str(DEPLOY / ".env.example"), "config", "--quiet"])
+    assert out.returncode != 0 and re.search(r"TIMESIGHT_(API|ADMIN)_TOKEN is missing a value", out.stderr), out.stderr
+
+
+def test_the_acl_overlay_gives_every_service_a_user_the_router_knows() -> None:
+    out = subprocess.run(
+        [str(compose_binary()), "-f", str(COMPOSE), "-f", str(ACL_OVERLAY), "--profile", "sim", "config",
+         "--format", "json"],
+        capture_output=True, text=True, env={"PATH": os.environ["PATH"], **TOKENS, **PASSWORDS}, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    resolved = json.loads(out.stdout)
+    router = resolved["services"]["zenoh-router"]
+    config_path = router["command"][router["command"].index("-c") + 1]
+    mounted = {m["target"]: Path(m["source"]) for m in router["volumes"]}
+    acl = mounted[config_path].read_text()
+    users_file = re.search(r'dictionary_file: "([^"]+)"', acl)
+    assert users_file and [c["target"] for c in router["configs"]] == [users_file.group(1)]
+    dictionary = dict(line.split(":", 1) for line in resolved["configs"]["zenoh-users"]["content"].splitlines())
+    subjects = set(re.findall(r'usernames: \["(\w+)"\]', acl))
+    assert set(dictionary) == subjects == {"robot", "perception", "mapstore", "planner"}
+    for name in ("mapstore", "perception", "planner", "sim"):
+        env = resolved["services"][name]["environment"]
+        assert env["TIMESIGHT_ZENOH__MODE"] == "client", name  # a peer-to-peer link would bypass the router's ACL
+        assert dictionary[env["TIMESIGHT_ZENOH__USER"]] == env["TIMESIGHT_ZENOH__PASSWORD"], name
+
+
+def test_the_acl_overlay_refuses_a_missing_password_by_name() -> None:
+    partial = {k: v for k, v in PASSWORDS.items() if "PLANNER" not in k}
+    out = subprocess.run(
+        [str(compose_binary()), "-f", str(COMPOSE), "-f", str(ACL_OVERLAY), "config", "--quiet"],
+        capture_output=True, text=True, env={"PATH": os.environ["PATH"], **TOKENS, **partial}, timeout=60,
+    )  # fmt: skip
+    assert out.returncode != 0 and "TIMESIGHT_ZENOH_PLANNER_PASSWORD" in out.stderr
