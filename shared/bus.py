@@ -3,13 +3,16 @@
 Zenoh callbacks run on Zenoh's own threads and must not block, so a subscription either
 decodes and hands the message to a quick callback, or pushes the raw sample into an
 :class:`Inbox` that the service's loop drains (drop-oldest for frames, lossless for commands
-and results). A sample that does not decode is counted, logged once per cause and dropped.
+and results). A sample that is too large or does not decode is counted by cause and dropped, with
+at most one log line per key and cause a minute; a consumer counts the samples it cannot use itself
+the same way (:meth:`Bus.reject`).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import re
 import threading
 import time
 from collections import Counter, deque
@@ -21,6 +24,7 @@ import msgspec
 import zenoh
 
 from shared.config import CommonSettings, ZenohSettings
+from shared.limits import MAX_SMALL_BYTES, LimitExceeded
 from shared.messages import Message
 from shared.topics import Delivery, Service, Topic, alive_key
 
@@ -33,7 +37,17 @@ class BusError(RuntimeError):
 
 
 class DecodeFailure(ValueError):
-    """A sample that is not a valid message of its topic's type."""
+    """A sample that is not a valid message of its topic's type (or too large to try)."""
+
+    def __init__(self, cause: str, detail: str) -> None:
+        super().__init__(f"{cause}: {detail}")
+        self.cause = cause
+        self.detail = detail
+
+
+class Rejected(ValueError):
+    """Raised by a subscriber's handler for a valid message it cannot use; the bus counts it under ``cause``
+    like a bad sample (one log line a minute, no traceback) instead of as a handler bug."""
 
     def __init__(self, cause: str, detail: str) -> None:
         super().__init__(f"{cause}: {detail}")
@@ -73,30 +87,49 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
 
 # Drops that are the design working (a newer frame replaced an older one), not a fault: counted, not warned.
 EXPECTED_DROPS = frozenset({"overwritten"})
+DROP_LOG_INTERVAL_S = 60.0  # at most one warning per key and cause this often: a bad publisher cannot flood the log
 
 
 class BusMetrics:
-    """Thread-safe counters of samples received and dropped, by key suffix and cause."""
+    """Thread-safe counters of samples received and dropped, by key suffix and cause.
 
-    def __init__(self) -> None:
+    ``clock`` (monotonic seconds) paces the drop warnings: the first drop of a key and cause is logged at
+    once, later ones at most every DROP_LOG_INTERVAL_S with the number dropped meanwhile.
+    """
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
         self._lock = threading.Lock()
+        self._clock = clock
         self.received: Counter[str] = Counter()
         self.dropped: Counter[tuple[str, str]] = Counter()
-        self._logged: set[tuple[str, str]] = set()
+        self._logged: dict[tuple[str, str], tuple[float, int]] = {}  # (name, cause) -> (time, count) of the last line
 
     def count_received(self, name: str) -> None:
         with self._lock:
             self.received[name] += 1
 
     def count_dropped(self, name: str, cause: str, detail: str) -> None:
+        kind = (name, cause)
+        now = self._clock()
         with self._lock:
-            self.dropped[(name, cause)] += 1
-            first = (name, cause) not in self._logged
-            self._logged.add((name, cause))
-        if first and cause not in EXPECTED_DROPS:
-            log.warning("dropped a sample on %s (%s): %s; further drops of this kind are counted", name, cause, detail)
-        else:
+            self.dropped[kind] += 1
+            total = self.dropped[kind]
+            last = self._logged.get(kind)
+            due = cause not in EXPECTED_DROPS and (last is None or now - last[0] >= DROP_LOG_INTERVAL_S)
+            if due:
+                self._logged[kind] = (now, total)
+        if not due:
             log.debug("dropped a sample on %s (%s): %s", name, cause, detail)
+        elif last is None:
+            log.warning(
+                "dropped a sample on %s (%s): %s; drops of this kind are counted, logged at most every %.0f s",
+                name, cause, detail, DROP_LOG_INTERVAL_S,
+            )  # fmt: skip
+        else:
+            log.warning(
+                "dropped %d samples on %s (%s) in the last %.0f s (%d in all), the latest: %s",
+                total - last[1], name, cause, now - last[0], total, detail,
+            )  # fmt: skip
 
     def snapshot(self) -> dict[str, Any]:
         with self._lock:
@@ -107,6 +140,21 @@ class BusMetrics:
 
 
 # --------------------------------------------------------------------------------- codec
+
+# msgspec names the field of a failed constraint: "Expected `array` of length <= 512 - at `$.entities`".
+_ERROR_PATH = re.compile(r" - at `\$([^`]*)`$")
+_INDEX = re.compile(r"\[\d+\]")
+# Fields whose length constraint is a message limit (shared/limits.py), with list indices written [].
+LIMITED_FIELDS = frozenset(
+    {".entities", ".relations", ".timings_ms"} | {".entities[]." + f for f in ("mask.counts", "points", "attributes")}
+)
+
+
+def _is_over_limit(error: msgspec.ValidationError) -> bool:
+    if isinstance(error.__cause__, LimitExceeded):
+        return True
+    at = _ERROR_PATH.search(str(error))
+    return at is not None and "of length <=" in str(error) and _INDEX.sub("[]", at.group(1)) in LIMITED_FIELDS
 
 
 class Codec(Generic[M]):
@@ -125,19 +173,28 @@ class Codec(Generic[M]):
         return self._encoder.encode(msg)
 
     def decode(self, payload: bytes, encoding: str = "") -> M:
-        """Decode one payload; raises DecodeFailure with cause schema, decode or invalid.
+        """Decode one payload; raises DecodeFailure with cause schema, decode, over_limit or invalid.
 
         A sample without a timesight schema in its encoding (e.g. a bridge that sets none)
         is decoded as the expected type; one naming another schema or version is refused.
+        A list over its limit (shared/limits.py) is refused from its length header, before its items
+        are decoded.
         """
         if encoding.startswith(self._schema_prefix) and encoding != self.encoding:
             raise DecodeFailure("schema", f"encoding {encoding!r}, expected {self.encoding!r}")
         try:
             return self._decoder.decode(payload)
         except msgspec.ValidationError as e:
-            raise DecodeFailure("invalid", str(e)) from e
+            raise DecodeFailure("over_limit" if _is_over_limit(e) else "invalid", str(e)) from e
         except msgspec.DecodeError as e:
             raise DecodeFailure("decode", str(e)) from e
+
+    def decode_sample(self, payload: zenoh.ZBytes, encoding: zenoh.Encoding, max_bytes: int) -> M:
+        """Decode a received payload; one over ``max_bytes`` is refused (cause too_large) before it is copied."""
+        size = len(payload)
+        if size > max_bytes:
+            raise DecodeFailure("too_large", f"{size} bytes, more than the {max_bytes} allowed on this key")
+        return self.decode(payload.to_bytes(), str(encoding))
 
 
 _CODECS: dict[type[Message], Codec[Any]] = {}
@@ -162,9 +219,12 @@ class Inbox(Generic[M]):
     microseconds), so every malformed sample is counted as such, even one a newer frame would replace.
     """
 
-    def __init__(self, name: str, codec: Codec[M], capacity: int | None, metrics: BusMetrics) -> None:
+    def __init__(
+        self, name: str, codec: Codec[M], capacity: int | None, metrics: BusMetrics, max_bytes: int = MAX_SMALL_BYTES
+    ) -> None:
         self.name = name
         self._codec = codec
+        self._max_bytes = max_bytes
         self._capacity = capacity
         self._metrics = metrics
         self._items: deque[M] = deque()
@@ -175,7 +235,7 @@ class Inbox(Generic[M]):
         """Zenoh callback: decode the sample, queue it and return at once."""
         self._metrics.count_received(self.name)
         try:
-            msg = self._codec.decode(sample.payload.to_bytes(), str(sample.encoding))
+            msg = self._codec.decode_sample(sample.payload, sample.encoding, self._max_bytes)
         except DecodeFailure as e:
             self._metrics.count_dropped(self.name, e.cause, e.detail)
             return
@@ -283,19 +343,24 @@ class Bus:
     def subscribe(
         self, topic: Topic[M], on_message: Callable[[M], None], robot: str | None = None
     ) -> zenoh.Subscriber[None]:
-        """Decode on Zenoh's thread and call ``on_message``, which must return quickly."""
+        """Decode on Zenoh's thread and call ``on_message``, which must return quickly.
+
+        ``on_message`` raises :class:`Rejected` for a message it cannot use: counted under its cause.
+        """
         codec = codec_for(topic.type)
         name = topic.suffix
 
         def callback(sample: zenoh.Sample) -> None:
             self.metrics.count_received(name)
             try:
-                msg = codec.decode(sample.payload.to_bytes(), str(sample.encoding))
+                msg = codec.decode_sample(sample.payload, sample.encoding, topic.max_bytes)
             except DecodeFailure as e:
                 self.metrics.count_dropped(name, e.cause, e.detail)
                 return
             try:
                 on_message(msg)
+            except Rejected as e:
+                self.metrics.count_dropped(name, e.cause, e.detail)
             except Exception as e:  # a handler bug must not kill Zenoh's thread
                 self.metrics.count_dropped(name, "handler_error", repr(e))
                 log.exception("handler for %s failed", name)
@@ -306,11 +371,16 @@ class Bus:
 
     def inbox(self, topic: Topic[M], capacity: int | None = None, robot: str | None = None) -> Inbox[M]:
         """Subscribe into a queue; ``capacity`` keeps only the newest samples (None: lossless)."""
-        box: Inbox[M] = Inbox(topic.suffix, codec_for(topic.type), capacity, self.metrics)
+        box: Inbox[M] = Inbox(topic.suffix, codec_for(topic.type), capacity, self.metrics, topic.max_bytes)
         sub = self.session.declare_subscriber(self.key(topic, robot), box.push)
         self._owned.append(sub)
         self._inboxes.append(box)
         return box
+
+    def reject(self, topic: Topic[Any], cause: str, detail: str) -> None:
+        """Count a message of ``topic`` that decoded but that this service cannot use (e.g. Detections the map
+        store's core refuses), under ``cause`` in the drop counters; logged like a bad sample, no traceback."""
+        self.metrics.count_dropped(topic.suffix, cause, detail)
 
     # -- queries
     def serve(
@@ -350,7 +420,7 @@ class Bus:
         for reply in self.session.get(selector, timeout=timeout_s):
             if reply.ok is not None:
                 try:
-                    return codec.decode(reply.ok.payload.to_bytes(), str(reply.ok.encoding))
+                    return codec.decode_sample(reply.ok.payload, reply.ok.encoding, service.max_bytes)
                 except DecodeFailure as e:
                     errors.append(str(e))
             elif reply.err is not None:

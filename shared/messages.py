@@ -16,6 +16,17 @@ from msgspec import Meta, Struct
 
 from shared.camera import CameraInfo
 from shared.geometry import check_transform_list
+from shared.limits import (
+    MAX_ATTRIBUTES,
+    MAX_ENTITIES,
+    MAX_MASK_PIXELS,
+    MAX_MASK_RUNS,
+    MAX_POINTS,
+    MAX_POINTS_BYTES,
+    MAX_RELATIONS,
+    MAX_TIMINGS,
+    LimitExceeded,
+)
 
 Vec3 = Annotated[list[float], Meta(min_length=3, max_length=3)]
 Vec2 = Annotated[list[float], Meta(min_length=2, max_length=2)]
@@ -125,9 +136,11 @@ class RLEMask(Struct, frozen=True):
 
     height: Annotated[int, Meta(gt=0)]
     width: Annotated[int, Meta(gt=0)]
-    counts: list[NonNegInt]
+    counts: Annotated[list[NonNegInt], Meta(max_length=MAX_MASK_RUNS)]
 
     def __post_init__(self) -> None:
+        if self.height * self.width > MAX_MASK_PIXELS:
+            raise LimitExceeded(f"mask is {self.height}x{self.width}, more than the {MAX_MASK_PIXELS} pixels allowed")
         if sum(self.counts) != self.height * self.width:
             raise ValueError(
                 f"mask runs cover {sum(self.counts)} pixels, {self.height}x{self.width} needs "
@@ -145,14 +158,14 @@ class Entity(Struct, frozen=True):
     bbox: BBox
     centroid: Vec3  # map frame, metres
     extent: Vec3  # map-frame axis-aligned size, metres
-    points: Blob = b""  # float32 (K, 3) map-frame surface sample, K <= 256
-    attributes: dict[str, str] = {}
+    points: Annotated[Blob, Meta(max_length=MAX_POINTS_BYTES)] = b""  # float32 (K, 3) map frame, K <= MAX_POINTS
+    attributes: Annotated[dict[str, str], Meta(max_length=MAX_ATTRIBUTES)] = {}
 
     def __post_init__(self) -> None:
         _finite("centroid", self.centroid)
         _finite("extent", self.extent)
-        if len(self.points) % 12 or len(self.points) > 256 * 12:
-            raise ValueError(f"points holds {len(self.points)} bytes, not K<=256 float32 xyz")
+        if len(self.points) % 12 or len(self.points) > MAX_POINTS_BYTES:
+            raise ValueError(f"points holds {len(self.points)} bytes, not K<={MAX_POINTS} float32 xyz")
 
 
 class Relation(Struct, frozen=True):
@@ -187,13 +200,19 @@ class Detections(Message, frozen=True):
     camera: CameraInfo
     T_map_camera: Pose
     model: str
-    entities: list[Entity]
-    relations: list[Relation]
-    timings_ms: dict[str, float]
+    entities: Annotated[list[Entity], Meta(max_length=MAX_ENTITIES)]
+    relations: Annotated[list[Relation], Meta(max_length=MAX_RELATIONS)]
+    timings_ms: Annotated[dict[str, float], Meta(max_length=MAX_TIMINGS)]
     depth_coarse: DepthCoarse
 
     def __post_init__(self) -> None:
         check_transform_list(self.T_map_camera, "T_map_camera")
+        size = (self.camera.height, self.camera.width)
+        for e in self.entities:
+            if (e.mask.height, e.mask.width) != size:
+                raise ValueError(
+                    f"entity {e.index}'s mask is {e.mask.height}x{e.mask.width}, the camera image {size[0]}x{size[1]}"
+                )
         indices = {e.index for e in self.entities}
         if len(indices) != len(self.entities):
             raise ValueError("entity indices are not unique")

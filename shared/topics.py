@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Generic, TypeVar
 
+from shared.limits import MAX_DETECTIONS_BYTES, MAX_FRAME_BYTES, MAX_MAP_BYTES, MAX_SMALL_BYTES
 from shared.messages import (
     ActionCancel,
     ActionFeedback,
@@ -50,11 +51,12 @@ class _Keyed:
 
 @dataclass(frozen=True)
 class Topic(_Keyed, Generic[M]):
-    """A pub/sub key ``{prefix}/{robot}/<suffix>`` carrying one message type."""
+    """A pub/sub key ``{prefix}/{robot}/<suffix>`` carrying one message type, at most ``max_bytes`` a sample."""
 
     type: type[M]
     delivery: Delivery
     doc: str
+    max_bytes: int = MAX_SMALL_BYTES
 
 
 def check_chunk(value: str, what: str) -> None:
@@ -63,17 +65,21 @@ def check_chunk(value: str, what: str) -> None:
         raise ValueError(f"{what} {value!r} must be a non-empty key chunk without / * $ ? # or spaces")
 
 
-RGBD = Topic("sensors/rgbd", RGBDFrame, Delivery.LATEST, "camera frames, bridge to perception")
+RGBD = Topic("sensors/rgbd", RGBDFrame, Delivery.LATEST, "camera frames, bridge to perception", MAX_FRAME_BYTES)
 STATE = Topic("state", RobotState, Delivery.BEST_EFFORT, "robot base pose and gripper")
 DETECTIONS = Topic(
-    "perception/detections", Detections, Delivery.RELIABLE, "per-frame scene graph, perception to mapstore"
+    "perception/detections",
+    Detections,
+    Delivery.RELIABLE,
+    "per-frame scene graph, perception to mapstore",
+    MAX_DETECTIONS_BYTES,
 )
 MAP_EVENTS = Topic("map/events", MapEvent, Delivery.RELIABLE, "every map change, in revision order")
 ACTION_GOAL = Topic("actions/goal", ActionGoal, Delivery.RELIABLE, "planner to robot")
 ACTION_FEEDBACK = Topic("actions/feedback", ActionFeedback, Delivery.BEST_EFFORT, "robot to planner")
 ACTION_RESULT = Topic("actions/result", ActionResult, Delivery.RELIABLE, "robot to planner")
 ACTION_CANCEL = Topic("actions/cancel", ActionCancel, Delivery.RELIABLE, "planner to robot")
-SIM_TRUTH = Topic("sim/truth", GroundTruth, Delivery.RELIABLE, "robotsim ground truth, evaluation only")
+SIM_TRUTH = Topic("sim/truth", GroundTruth, Delivery.RELIABLE, "robotsim ground truth, evaluation only", MAX_MAP_BYTES)
 
 TOPICS: tuple[Topic[Message], ...] = (
     RGBD,
@@ -90,10 +96,11 @@ TOPICS: tuple[Topic[Message], ...] = (
 
 @dataclass(frozen=True)
 class Service(_Keyed, Generic[M]):
-    """A queryable ``{prefix}/{robot}/<suffix>`` answering with one message type."""
+    """A queryable ``{prefix}/{robot}/<suffix>`` answering with one message type, at most ``max_bytes`` a reply."""
 
     reply_type: type[M]
     doc: str
+    max_bytes: int = MAX_MAP_BYTES
 
 
 MAP_QUERY = Service("map", MapSnapshot, "the current map; parameters room=, label=")

@@ -32,3 +32,29 @@ def test_encoding_example_is_what_the_code_sends() -> None:
     from shared.messages import RGBDFrame
 
     assert f"`{RGBDFrame.encoding()}`" in DOC
+
+
+def test_limits_table_is_what_the_code_enforces() -> None:
+    from shared import limits
+    from shared.topics import DETECTIONS, RGBD, SIM_TRUTH, STATE
+
+    section = DOC.split("## Limits", 1)[1].split("\n## ", 1)[0]
+    rows = {m[0]: m[1] for m in re.findall(r"^\| ([^|]+?) \| ([^|]+?) \|", section, re.M)}
+
+    def number(label: str) -> int:
+        value = rows[label].split(" (")[0]
+        if value.endswith("MiB"):
+            return int(value.split()[0]) * limits.MIB
+        return int(value.split(" = ")[-1].replace(",", "").split()[0])
+
+    assert number("payload bytes of `sensors/rgbd`") == RGBD.max_bytes
+    assert number("payload bytes of `perception/detections`") == DETECTIONS.max_bytes
+    assert number("payload bytes of `sim/truth` and of `map` replies") == SIM_TRUTH.max_bytes == MAP_QUERY.max_bytes
+    assert number("payload bytes of every other key") == STATE.max_bytes
+    assert number("entities per Detections") == limits.MAX_ENTITIES
+    assert number("relations per Detections") == limits.MAX_RELATIONS
+    assert number("mask size (height x width, equal to the camera's)") == limits.MAX_MASK_PIXELS
+    assert number("runs per mask (`counts`)") == limits.MAX_MASK_RUNS
+    assert number("points per entity") == limits.MAX_POINTS
+    assert number("attributes per entity") == limits.MAX_ATTRIBUTES
+    assert number("entries of `timings_ms`") == limits.MAX_TIMINGS

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from typing import Any
+
+import msgspec
 import numpy as np
 
 from shared.geometry import encode_depth_16uc1, make_transform, pose_to_list, rot_z
@@ -27,6 +30,7 @@ from shared.messages import (
     Room,
     Target,
     TruthObject,
+    encode,
 )
 
 CAMERA = CameraInfo(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5)
@@ -142,3 +146,9 @@ def examples() -> list[Message]:
 
 def map_relation_payload() -> MapRelation:
     return MapRelation(subject="bottle-0", predicate="on", object="table-0", confidence=0.7)
+
+
+def detections_builtins(n_entities: int = 3) -> dict[str, Any]:
+    """A valid Detections as msgpack builtins (dicts, lists, bytes), to edit into samples a receiver must refuse."""
+    decoded: dict[str, Any] = msgspec.msgpack.decode(encode(detections(n_entities)))
+    return decoded
