@@ -22,20 +22,26 @@ import argparse
 import json
 import logging
 import statistics
+import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from services.planner.llm import ChatClient, OpenAIBackend
-from services.planner.mapview import MapView
-from services.planner.planning import Backend, PlanOutcome, TaskPlanner
-from services.planner.request import PlanRequest
-from services.planner.rules import RulesBackend
-from services.planner.worldmap import map_from_world, user_xy
-from shared.vocabulary import COLOURS, OBJECT_CLASSES
-from shared.world import ObjectSpec, World, load_world
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # the instruction generator lives beside the planner's tests
+
+from services.planner.llm import ChatClient, OpenAIBackend  # noqa: E402
+from services.planner.mapview import MapView  # noqa: E402
+from services.planner.planning import Backend, PlanOutcome, TaskPlanner  # noqa: E402
+from services.planner.request import PlanRequest  # noqa: E402
+from services.planner.rules import RulesBackend  # noqa: E402
+from services.planner.worldmap import map_from_world, user_xy  # noqa: E402
+from shared.vocabulary import COLOURS, OBJECT_CLASSES  # noqa: E402
+from shared.world import ObjectSpec, World, load_world  # noqa: E402
+from tests.planner import instructions as grammar  # noqa: E402
+from tests.planner.heldout import HELD_OUT  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 WORLDS = ("apartment", "office", "hospital")
@@ -150,9 +156,9 @@ def cases(name: str) -> Iterator[Case]:
 def grounded(outcome: PlanOutcome, case: Case, view: MapView) -> bool:
     if case.kind == "clarify":
         return outcome.status == "clarify" and bool(outcome.question)
-    if case.kind == "refuse":
+    if case.kind == "refuse":  # an absent colour: asked about, naming it, never acted on
         phrase = case.instruction.removeprefix("bring me the ")
-        return outcome.status == "failed" and f"'{phrase}'" in (outcome.error or "")
+        return outcome.status == "clarify" and f"There is no {phrase}" in (outcome.question or "")
     if outcome.status != "ok" or outcome.plan is None:
         return False
     steps = [(s.skill, s.target) for s in outcome.plan.steps]
@@ -171,6 +177,102 @@ def grounded(outcome: PlanOutcome, case: Case, view: MapView) -> bool:
         if ok:
             i += 1
     return i == len(case.expect)
+
+
+def judge(outcome: PlanOutcome, case: grammar.Case, view: MapView) -> tuple[bool, bool, bool]:
+    """(valid, correct, silent substitution) of one generated case. Valid: the answer has the expected form
+    (a plan, a question, a refusal); correct: and it is the expected one (targets, or the words the question
+    or reason must hold); a silent substitution is a plan that picks an object the instruction did not name."""
+    expect = case.expect
+    picks = [s.target for s in outcome.plan.steps if s.skill == "PICK"] if outcome.plan is not None else []
+    substituted = outcome.status == "ok" and (
+        any(p not in expect.allowed for p in picks) if expect.status == "ok" else bool(picks) and case.kind == "absent"
+    )
+    if outcome.status != expect.status:
+        return False, False, substituted
+    if expect.status != "ok":
+        said = outcome.question if expect.status == "clarify" else outcome.error
+        options_apart = expect.status != "clarify" or _options_apart(outcome.question or "")
+        return True, all(w in (said or "") for w in expect.says) and options_apart, substituted
+    assert outcome.plan is not None
+    return True, _subsequence(expect.steps, [(s.skill, s.target) for s in outcome.plan.steps], view), substituted
+
+
+def _options_apart(question: str) -> bool:
+    """No option of a "Which ...: a, b or c?" question is said twice."""
+    if ":" not in question:
+        return True
+    listed = question.split(":", 1)[1].rstrip("?").replace(" or ", ", ").split(", ")
+    return len(listed) == len(set(listed))
+
+
+def _subsequence(expect: tuple[tuple[str, str], ...], steps: list[tuple[str, str]], view: MapView) -> bool:
+    """Whether the expected (skill, target) pairs occur in order ("@room": an object in the room)."""
+    i = 0
+    for skill, target in steps:
+        if i == len(expect):
+            break
+        want_skill, want = expect[i]
+        if skill != want_skill:
+            continue
+        if want.startswith("@"):
+            obj = view.objects.get(target)
+            ok = obj is not None and view.room_of(obj) == want[1:]
+        else:
+            ok = target == want
+        i += ok
+    return i == len(expect)
+
+
+def run_families(backend: Backend, families: tuple[grammar.Family, ...], label: str) -> dict[str, Any]:
+    """valid and correct rates per kind over the generated instructions of ``families`` in every world."""
+    planner = TaskPlanner(backend)
+    tally: dict[str, list[int]] = {}
+    latencies: list[float] = []
+    substitutions: list[dict[str, str]] = []
+    failures: list[dict[str, str]] = []
+    for name in WORLDS:
+        world = load_world(name)
+        view = MapView(map_from_world(world, STAMP_NS), user_xy(world))
+        robot = (world.robot.pose[0], world.robot.pose[1])
+        batch = list(grammar.cases(name, families))
+        t_world = time.perf_counter()
+        for case in batch:
+            t0 = time.perf_counter()
+            outcome = planner.plan(PlanRequest(case.instruction, view, robot_xy=robot))
+            latencies.append(time.perf_counter() - t0)
+            valid, correct, substituted = judge(outcome, case, view)
+            counts = tally.setdefault(case.kind, [0, 0, 0])
+            counts[0] += 1
+            counts[1] += valid
+            counts[2] += correct
+            plan = ", ".join(f"{s.skill} {s.target}" for s in outcome.plan.steps) if outcome.plan else ""
+            said = outcome.error or outcome.question or ""
+            record = {"world": name, "family": case.family, "kind": case.kind, "instruction": case.instruction,
+                      "status": outcome.status, "said": said, "plan": plan}  # fmt: skip
+            if substituted:
+                substitutions.append(record)
+            if not correct:
+                failures.append(record)
+        print(f"  {label} {name}: {len(batch)} instructions in {time.perf_counter() - t_world:.1f} s", flush=True)
+    ms = sorted(x * 1e3 for x in latencies)
+    by_family: dict[str, list[int]] = {}
+    for f in failures:
+        by_family.setdefault(f["family"], [0])[0] += 1
+    return {
+        "families": [f[0] for f in families],
+        "instructions": len(latencies),
+        "valid_rate": {k: v[1] / v[0] for k, v in sorted(tally.items())},
+        "correct_rate": {k: v[2] / v[0] for k, v in sorted(tally.items())},
+        "count": {k: v[0] for k, v in sorted(tally.items())},
+        "silent_substitutions": len(substitutions),
+        "latency_ms_p50": statistics.median(ms),
+        "latency_ms_p95": ms[int(0.95 * (len(ms) - 1))],
+        "latency_ms_max": ms[-1],
+        "misses_per_family": {k: v[0] for k, v in sorted(by_family.items(), key=lambda kv: -kv[1][0])},
+        "substitution_examples": substitutions[:20],
+        "failures": failures[:: max(1, len(failures) // 60)][:60],
+    }
 
 
 def run(backend: Backend, limit: int | None) -> dict[str, Any]:
@@ -219,7 +321,7 @@ def run(backend: Backend, limit: int | None) -> dict[str, Any]:
         "valid_grounded_rate": rate("act"),
         "baseline_label_only_rate": rate("baseline"),
         "clarification_rate": rate("clarify"),
-        "refusal_rate": rate("refuse"),
+        "absent_colour_question_rate": rate("refuse"),
         "instructions": totals["act"][1],
         "probes": totals["clarify"][1] + totals["refuse"][1],
         "latency_ms_p50": statistics.median(ms),
@@ -382,6 +484,12 @@ def main() -> int:
         metavar="N",
         help="also run N deliveries with the simulator, with and without the map-event controller",
     )
+    ap.add_argument(
+        "--families",
+        choices=("tuning", "heldout", "both", "none"),
+        default="both",
+        help="generated instruction families to run (tests/planner/instructions.py, heldout.py)",
+    )
     ap.add_argument("--time-scale", type=float, default=8.0, help="simulated seconds per wall second (--execute)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -389,6 +497,10 @@ def main() -> int:
     if args.llm_url:
         backend = OpenAIBackend(ChatClient(args.llm_url, args.llm_model, args.llm_key, timeout_s=60.0))
     result = run(backend, args.limit)
+    if args.families in ("tuning", "both"):
+        result["tuning_families"] = run_families(backend, grammar.TUNING, "tuning")
+    if args.families in ("heldout", "both"):
+        result["heldout_families"] = run_families(backend, HELD_OUT, "held-out")
     if args.execute:
         result["execution"] = execute(args.execute, args.time_scale)
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -397,12 +509,22 @@ def main() -> int:
     print(f"backend {result['backend']}: {result['instructions']} instructions over {', '.join(WORLDS)}")
     print(f"  valid grounded plans   {result['valid_grounded_rate']:.1%}  (label-only baseline "
           f"{result['baseline_label_only_rate']:.1%})")  # fmt: skip
-    print(f"  clarification probes   {result['clarification_rate']:.1%}, refusal probes {result['refusal_rate']:.1%}")
+    print(f"  clarification probes   {result['clarification_rate']:.1%}, absent-colour probes asked "
+          f"{result['absent_colour_question_rate']:.1%}")  # fmt: skip
     print(f"  latency ms p50/p95/max {result['latency_ms_p50']:.2f} / {result['latency_ms_p95']:.2f} / "
           f"{result['latency_ms_max']:.2f}")  # fmt: skip
     for mode, ex in result.get("execution", {}).items():
         print(f"  execution {mode:13s}: success {ex['success_rate']:.0%}, {ex['seconds_mean']:.1f} s per task, "
               f"{ex['goals_mean']:.1f} goals ({ex['failed_goals_mean']:.1f} failed)")  # fmt: skip
+    for key in ("tuning_families", "heldout_families"):
+        fam = result.get(key)
+        if fam is None:
+            continue
+        print(f"  {key}: {fam['instructions']} instructions, silent substitutions {fam['silent_substitutions']}, "
+              f"p50 {fam['latency_ms_p50']:.2f} ms, p95 {fam['latency_ms_p95']:.2f} ms")  # fmt: skip
+        for kind, correct in fam["correct_rate"].items():
+            valid = fam["valid_rate"][kind]
+            print(f"    {kind:11s} n={fam['count'][kind]:5d}  valid {valid:6.1%}  correct {correct:6.1%}")
     for f in result["failures"][:10]:
         print(f"  FAIL {f['world']}: {f['instruction']!r} -> {f['status']}: {f['error']}")
     print(f"wrote {args.out}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from functools import cache
+from weakref import WeakKeyDictionary
 
 from rapidfuzz import process
 from rapidfuzz.distance import DamerauLevenshtein
@@ -113,6 +114,11 @@ _REDUCED = re.compile(
     r"(?<!\bi )(?<!\byou )(?<!\bwe )\b(?:sitting|lying|standing|resting|kept|placed|located|stored|left|"
     r"sat|over there|over|currently|which is|that is)\s+(?=(?:on|in|inside|at|next|beside|near|by|under)\b)"
 )
+_GO_AND_VERB = re.compile(
+    r"\b(?:go|come|run|hurry|head)(?: over| back| ahead)? and (?=(?:"
+    + "|".join(sorted(v for v in VERBS if VERBS[v] not in ("go", "come", "need", "want")))
+    + r")\b)"
+)
 _ORDER_BEFORE = re.compile(r"^before (?:you )?(.+?),\s*(.+)$")
 _ORDER_AFTER = re.compile(r"^(?:after|once|when) (?:you )?(?:have |are )?(?:done )?(.+?),\s*(.+)$")
 _INFIX_BEFORE = re.compile(r"^(.+?),? (?:and )?before (?:you )?(.+)$")
@@ -143,7 +149,15 @@ class Reading:
 
 
 def read(text: str, view: MapView) -> Reading:
-    """The instruction as imperative clauses ("bring me the cup on the table", "mention a plate on the sofa")."""
+    """The instruction as imperative clauses ("bring me the cup on the table", "mention a plate on the sofa");
+    remembered per view, since a plan and its validation read the same instruction several times."""
+    readings = _READINGS.setdefault(view, {})
+    if text not in readings:
+        readings[text] = _read(text, view)
+    return readings[text]
+
+
+def _read(text: str, view: MapView) -> Reading:
     text = text.lower().replace("’", "'").replace("-", " ")
     text = re.sub(r"[^a-z0-9',.!?;:\n ]+", " ", text)
     for pattern, full in _CONTRACTIONS.items():
@@ -157,10 +171,11 @@ def read(text: str, view: MapView) -> Reading:
 
 
 def _clauses(sentence: str, colours: str) -> list[str]:
-    s = _tidy(sentence)
+    s = _tidy(_FILLERS.sub(" ", f" {sentence} "))
     s = re.sub(rf"\b(\w+) (?:that|which) (?:is|are) not ({colours})\b", r"\1 but not the \2 one", s)
     s = re.sub(rf"\b(\w+) (?:that|which) (?:is|are|looks|seems) ({colours})\b", r"\2 \1", s)
     s = _NEGATED_ONE.sub(" but not ", s)
+    s = _GO_AND_VERB.sub("", s)
     s = _RELATIVE.sub("", s)
     s = _REDUCED.sub("", s)
     s = re.sub(r"\bon top of\b|\bat the top of\b|\bontop of\b", "on", s)
@@ -230,57 +245,78 @@ def _imperative(clause: str) -> str:
 
 
 def _correct(text: str, view: MapView) -> tuple[str, list[tuple[str, str]]]:
-    """Each word neither the grammar nor the map knows, read as the one known word within one edit
-    (two from 7 letters on; a 3-letter word only as a label, colour or room word); others are kept."""
+    """Each word neither the grammar nor the map knows, read as the known word within one edit (two from 7
+    letters on); ties are settled by the neighbours (after "the" or before a label, a word of the map)."""
     content, known = _vocabulary(view)
     corrected: list[tuple[str, str]] = []
-
-    def fix(m: re.Match[str]) -> str:
-        word = m.group(0)
+    parts = re.split(r"([a-z']+)", text)  # words at odd indices
+    words = parts[1::2]
+    for k, word in enumerate(words):
         if word in content:
-            return content[word]
-        if word in known or view.synonyms.singular(word) in known or word.isdigit() or len(word) < 3:
-            return word
-        choices = tuple(content) if len(word) == 3 else known
-        best = _closest(word, choices, 2 if len(word) >= 7 else 1)
-        if best is None:
-            return word
-        read_as = content.get(best, best)
-        corrected.append((word, read_as))
-        return read_as
+            words[k] = content[word]
+            continue
+        if word in known or view.synonyms.singular(word) in known or len(word) < 3:
+            continue
+        before = words[k - 1] if k > 0 else ""
+        after = words[k + 1] if k + 1 < len(words) else ""
+        mapword = (
+            before in DETERMINERS or before in content or after in content or view.synonyms.singular(after) in content
+        )
+        best = _closest(word, known, 2 if len(word) >= 7 else 1, content, mapword)
+        if best is not None:
+            words[k] = content.get(best, best)
+            corrected.append((word, words[k]))
+    parts[1::2] = words
+    return "".join(parts), corrected
 
-    return re.sub(r"[a-z']+", fix, text), corrected
 
-
-def _closest(word: str, choices: tuple[str, ...], max_edits: int) -> str | None:
-    """The one choice within ``max_edits`` (ties broken by the same first letter; still tied: none)."""
-    found = process.extract(word, choices, scorer=DamerauLevenshtein.distance, score_cutoff=max_edits, limit=6)
+def _closest(word: str, known: tuple[str, ...], max_edits: int, content: dict[str, str], mapword: bool) -> str | None:
+    """The known word within ``max_edits``. Among equally close ones: the map's words when the neighbours say
+    a map word stands here (``mapword``), else the grammar's; then a letter dropped or doubled over one
+    replaced; then verbs; then the grammar's own words over verbs of what no skill does; a tie left is none."""
+    found = process.extract(word, known, scorer=DamerauLevenshtein.distance, score_cutoff=max_edits, limit=8)
     if not found:
         return None
     best = min(d for _, d, _ in found)
-    tied = [c for c, d, _ in found if d == best]
-    if len(tied) > 1:
-        tied = [c for c in tied if c[0] == word[0]] or tied
-    return tied[0] if len(tied) == 1 else None
+    tied = sorted({c for c, d, _ in found if d == best})
+    for keep in (
+        (lambda c: c in content) if mapword else (lambda c: c not in content),
+        lambda c: abs(len(c) - len(word)) == 1,
+        lambda c: c in VERBS,
+        lambda c: c not in UNDOABLE,
+        lambda c: c[0] == word[0],
+    ):
+        if len({content.get(c, c) for c in tied}) > 1:
+            tied = [c for c in tied if keep(c)] or tied
+    return tied[0] if len({content.get(c, c) for c in tied}) == 1 else None
 
 
 def _vocabulary(view: MapView) -> tuple[dict[str, str], tuple[str, ...]]:
-    """The map's words (labels and their names, colours, rooms; "livingroom" -> "living room") and every
-    known word."""
-    names = tuple(sorted(view.synonyms.names))
-    rooms = tuple(sorted(view.room_names()))
-    labels = tuple(sorted(view.labels()))
-    return _vocabulary_of(names, rooms, labels, tuple(sorted(view.synonyms.colours)))
+    """The map's words (labels and their names, colours as the map holds them, rooms; "livingroom" ->
+    "living room") and every known word; once per view."""
+    found = _VOCABULARIES.get(view)
+    if found is None:
+        names = tuple(sorted(view.synonyms.names))
+        rooms = tuple(sorted(view.room_names()))
+        labels = tuple(sorted(view.labels()))
+        found = _vocabulary_of(names, rooms, labels, tuple(sorted(view.synonyms.colours.items())))
+        _VOCABULARIES[view] = found
+    return found
+
+
+_VOCABULARIES: WeakKeyDictionary[MapView, tuple[dict[str, str], tuple[str, ...]]] = WeakKeyDictionary()
+_READINGS: WeakKeyDictionary[MapView, dict[str, Reading]] = WeakKeyDictionary()
 
 
 @cache
 def _vocabulary_of(
-    names: tuple[str, ...], rooms: tuple[str, ...], labels: tuple[str, ...], colours: tuple[str, ...]
+    names: tuple[str, ...], rooms: tuple[str, ...], labels: tuple[str, ...], colours: tuple[tuple[str, str], ...]
 ) -> tuple[dict[str, str], tuple[str, ...]]:
     content: dict[str, str] = {}
-    for phrase in (*names, *rooms, *labels, *colours):
+    for phrase in (*names, *rooms, *labels):
         for word in phrase.split():
             content.setdefault(word, word)
+    content.update(dict(colours))
     content.update({room.replace(" ", ""): room for room in rooms if " " in room})
     known = tuple(sorted(GRAMMAR | set(content)))
     return content, known

@@ -10,6 +10,8 @@ from services.planner.grounding import (
     AmbiguityError,
     GroundingError,
     Referent,
+    SubstituteOffer,
+    accepted,
     ground,
     ground_many,
     ground_support,
@@ -20,7 +22,7 @@ from services.planner.grounding import (
 )
 from services.planner.language import read
 from services.planner.mapview import MapView, is_furniture
-from services.planner.phrasing import cannot_carry
+from services.planner.phrasing import cannot_carry, listed
 from services.planner.request import PlanRequest, Rejection
 from services.planner.skills import USER, Plan, Step
 from shared.messages import MapObject
@@ -167,6 +169,10 @@ class RulesBackend:
             return it
         if ref.kind != "object":
             raise GroundingError(f"{ref.text!r} is not an object to act on")
+        if not allow_furniture and ref.label is not None and view.synonyms.is_furniture(ref.label):
+            raise GroundingError(
+                f"a {ref.label} can't be carried: it is furniture, and the robot carries small objects"
+            )
         held = state.holding
         if held is not None and held in view.objects and _fits(ref, held, view):
             return held  # "bring me the cup" while holding a cup means that cup
@@ -181,10 +187,26 @@ class RulesBackend:
             obj = self._ground(ref, request, view, act)
         if is_furniture(obj) and not allow_furniture:
             raise GroundingError(cannot_carry(view, obj))
-        for word in ref.unknown:
-            state.note(f"I don't know {word!r}; went by the rest of {ref.phrase()!r}")
+        if ref.unknown:
+            self._unknown_words(ref, obj, request, view, act)
+            state.note(f"I don't know {listed([repr(w) for w in ref.unknown], 'and')}; you said yes to {obj.id}")
         state.last = obj.id
         return obj.id
+
+    def _unknown_words(self, ref: Referent, obj: MapObject, request: PlanRequest, view: MapView, act: str) -> None:
+        """A phrase with words the planner cannot place ("the sparkly cup") is acted on only after a yes:
+        the word might have named another object."""
+        verdict = accepted([obj], request.answers, view)
+        unknown = listed([repr(w) for w in ref.unknown], "or")
+        if verdict == [obj]:
+            return
+        if verdict == []:
+            raise GroundingError(f"I don't know {unknown} in {ref.phrase()!r}, and {obj.id} was not it")
+        raise SubstituteOffer(
+            f"I don't know {unknown} in {ref.phrase()!r}; offering {obj.id}",
+            f"I don't know {unknown}. Shall I {act} {view.describe(obj.id)}?",
+            [obj.id],
+        )
 
     def _ground(self, ref: Referent, request: PlanRequest, view: MapView, act: str) -> MapObject:
         """The exact match; else a new object of the exact kind where a lost one may have gone; else (when the

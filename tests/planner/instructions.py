@@ -366,8 +366,8 @@ def _into(facts: Facts, template: str, shape: str) -> Iterator[tuple[str, Expect
     for i, obj in enumerate(carried):
         others = [o for o in singles if o.label != obj.label]
         keys = facts.keys(obj)
-        if not others or keys is None:
-            continue
+        if not others or keys not in (("label",), ("label", "colour")):
+            continue  # "put the cup on the table in the bowl" reads two ways
         other = others[i % len(others)]
         text = template.replace("{np}", noun_phrase(facts, obj, "plain", keys)).replace("{other}", other.label)
         yield text, Expect(status="failed", says=("can't have things put on it",))
