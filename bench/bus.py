@@ -4,9 +4,11 @@ Run: .venv/bin/python bench/bus.py [--frames 300] [--detections 400]
 Writes bench/results/bus.json (rgbd_fps, rgbd_overhead_ratio, detections_p99_ms, ...) and bus.png.
 
 Three processes: a router, this sender, and a receiver subprocess. For each payload the sender
-runs the same schedule twice: a raw ``put`` of the already-encoded bytes (baseline: what Zenoh alone
-costs) and the typed path (msgspec encode -> publisher -> subscriber -> msgspec decode with
-validation). Latency = receive time (after decode) minus send time, on this host's clock.
+runs the same schedule on two paths: a raw ``put`` of the already-encoded bytes (baseline: what Zenoh
+alone costs) and the typed path (msgspec encode -> publisher -> subscriber -> msgspec decode with
+validation). Latency = receive time (after decode) minus send time, on this host's clock. Each
+measurement runs in blocks ordered raw, typed, typed, raw (``--rounds`` times), so a host that slows
+down or speeds up during the run weighs on both paths alike; every path's figure pools its blocks.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import msgspec
 import numpy as np
@@ -35,6 +38,7 @@ from tests.shared.factories import detections, rgbd_frame  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results"
 RAW_KEYS = {"rgbd": "bench/raw/rgbd", "detections": "bench/raw/detections", "burst": "bench/raw/burst"}
+ABBA = ("raw", "typed", "typed", "raw")
 
 
 def settings(endpoint: str) -> CommonSettings:
@@ -42,19 +46,15 @@ def settings(endpoint: str) -> CommonSettings:
 
 
 def receiver(endpoint: str) -> None:
-    """Subprocess: record (path, kind, latency_ns) until told to stop, then print JSON."""
-    lat: dict[str, list[int]] = {f"{p}:{k}": [] for p in ("raw", "typed") for k in RAW_KEYS}
-    first_last: dict[str, list[int]] = {name: [0, 0] for name in lat}
+    """Subprocess: record (path:kind, sent_ns, received_ns) until told to stop, then print JSON."""
+    times: dict[str, list[tuple[int, int]]] = {f"{p}:{k}": [] for p in ("raw", "typed") for k in RAW_KEYS}
     lock = threading.Lock()
     done = threading.Event()
 
     def record(name: str, sent_ns: int) -> None:
         now = time.time_ns()
         with lock:
-            lat[name].append(now - sent_ns)
-            fl = first_last[name]
-            fl[0] = fl[0] or now
-            fl[1] = now
+            times[name].append((sent_ns, now))
 
     with Bus.open(settings(endpoint)) as bus:
         for kind, key in RAW_KEYS.items():
@@ -72,7 +72,7 @@ def receiver(endpoint: str) -> None:
         bus.declare_alive("bench-receiver")
         done.wait(600)
     with lock:
-        print(json.dumps({"latency_ns": lat, "first_last_ns": first_last}), flush=True)
+        print(json.dumps(times), flush=True)
 
 
 def pct(values: list[int], q: float) -> float:
@@ -102,32 +102,32 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             frame, det = rgbd_frame(), detections(30)
             frame_bytes = codec_for(RGBDFrame).encode(frame)
             det_bytes = codec_for(Detections).encode(det)
-            timings: dict[str, float] = {}
             codec_us = _codec_costs(frame, det)
 
+            order = ABBA * args.rounds
+            blocks = len(order) // 2  # blocks per path
             print(f"rgbd: {len(frame_bytes) / 1e6:.2f} MB per frame, {args.frames} frames per path at {args.fps} Hz")
             period = 1.0 / args.fps
-            for path in ("raw", "typed"):
+            for b, path in enumerate(order):
                 t0 = time.perf_counter()
-                for i in range(args.frames):
+                for i in range(args.frames // blocks):
                     _pace(t0, i, period)
                     if path == "raw":
                         raw_rgbd.put(frame_bytes, attachment=struct.pack("<q", time.time_ns()))
                     else:
                         frame_pub.put(msgspec.structs.replace(frame, seq=i, stamp_ns=time.time_ns()))
-                timings[f"{path}:rgbd"] = time.perf_counter() - t0
-                _progress(f"  {path} rgbd sent")
-            print(f"detections: {len(det_bytes)} B, {args.detections} messages each way, paced at 200 Hz")
-            for path in ("raw", "typed"):
+                _progress(f"  rgbd block {b + 1}/{len(order)} ({path}) sent")
+            print(f"detections: {len(det_bytes)} B, {args.detections} messages per path, paced at 200 Hz")
+            for b, path in enumerate(order):
                 t0 = time.perf_counter()
-                for i in range(args.detections):
+                for i in range(args.detections // blocks):
                     _pace(t0, i, 1 / 200)
                     if path == "raw":
                         raw_det.put(det_bytes, attachment=struct.pack("<q", time.time_ns()))
                     else:
                         det_pub.put(msgspec.structs.replace(det, seq=i, stamp_ns=time.time_ns()))
-                _progress(f"  {path} detections sent")
-            sent = _burst(frame, frame_bytes, raw_burst, burst_pub, args.burst)
+                _progress(f"  detections block {b + 1}/{len(order)} ({path}) sent")
+            bursts = [_burst(path, frame, frame_bytes, raw_burst, burst_pub, args.burst) for path in order]
             time.sleep(0.5)
             bus.session.put("bench/stop", b"")
         out, _ = recv.communicate(timeout=60)
@@ -136,8 +136,8 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             recv.kill()
         router.terminate()
         router.wait(10)
-    data = json.loads(out)
-    lat = data["latency_ns"]
+    times: dict[str, list[tuple[int, int]]] = json.loads(out)
+    lat = {name: [received - sent for sent, received in pairs] for name, pairs in times.items()}
     result: dict[str, object] = {
         "rgbd_bytes": len(frame_bytes),
         "detections_bytes": len(det_bytes),
@@ -150,18 +150,24 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         "detections_raw_p99_ms": pct(lat["raw:detections"], 99),
         "codec_us": codec_us,
         "burst_frames": args.burst,
-        "burst_sent_fps": sent,
+        "burst_order": list(order),
+        "burst_sent_fps": {p: _mean([b.sent_fps for b in bursts if b.path == p]) for p in ("raw", "typed")},
     }
-    # Received rate of the back-to-back burst: frames that arrived / (last arrival - first send).
-    fl = data["first_last_ns"]
-    burst_fps = {}
-    for p in ("raw", "typed"):
-        got = lat[f"{p}:burst"]
-        first_arrival, last_arrival = fl[f"{p}:burst"]
-        span_s = (last_arrival - first_arrival + (got[0] if got else 0)) / 1e9  # from the first send
-        burst_fps[p] = len(got) / span_s if got and span_s > 0 else 0.0
+    # Received rate of each back-to-back burst: frames that arrived / (last arrival - first send); a path's
+    # rate pools its bursts (all frames received over all their spans).
+    per_burst: dict[str, list[float]] = {"raw": [], "typed": []}
+    received = dict.fromkeys(("raw", "typed"), 0)
+    span = dict.fromkeys(("raw", "typed"), 0.0)
+    for b in bursts:
+        got = [(s, r) for s, r in times[f"{b.path}:burst"] if b.first_sent_ns <= s <= b.last_sent_ns]
+        span_s = (max(r for _, r in got) - b.first_sent_ns) / 1e9 if got else 0.0
+        per_burst[b.path].append(len(got) / span_s if span_s > 0 else 0.0)
+        received[b.path] += len(got)
+        span[b.path] += span_s
+    burst_fps = {p: received[p] / span[p] if span[p] > 0 else 0.0 for p in ("raw", "typed")}
     result["burst_fps"] = burst_fps
-    result["burst_received"] = {p: len(lat[f"{p}:burst"]) for p in ("raw", "typed")}
+    result["burst_fps_per_burst"] = per_burst
+    result["burst_received"] = received
     result["rgbd_fps"] = burst_fps["typed"]
     result["rgbd_overhead_ratio"] = burst_fps["raw"] / burst_fps["typed"] if burst_fps["typed"] else float("inf")
     result["rgbd_codec_share_of_raw_latency"] = (
@@ -175,20 +181,31 @@ def run(args: argparse.Namespace) -> dict[str, object]:
     return result
 
 
-def _burst(frame: RGBDFrame, frame_bytes: bytes, raw_pub: object, typed_pub: object, n: int) -> dict[str, float]:
-    """Send n frames back to back, raw then typed; returns the sender's put rate per path."""
-    fps = {}
-    for path in ("raw", "typed"):
-        t0 = time.perf_counter()
-        for i in range(n):
-            if path == "raw":
-                raw_pub.put(frame_bytes, attachment=struct.pack("<q", time.time_ns()))  # type: ignore[attr-defined]
-            else:
-                typed_pub.put(msgspec.structs.replace(frame, seq=i, stamp_ns=time.time_ns()))  # type: ignore[attr-defined]
-        fps[path] = n / (time.perf_counter() - t0)
-        _progress(f"  {path} burst of {n} sent at {fps[path]:.0f} frames/s")
-        time.sleep(0.5)
-    return fps
+class Burst(NamedTuple):
+    path: str
+    first_sent_ns: int
+    last_sent_ns: int
+    sent_fps: float
+
+
+def _burst(path: str, frame: RGBDFrame, frame_bytes: bytes, raw_pub: object, typed_pub: object, n: int) -> Burst:
+    """Send n frames back to back on one path; returns the window of send stamps and the sender's put rate."""
+    first = time.time_ns()
+    t0 = time.perf_counter()
+    for i in range(n):
+        if path == "raw":
+            raw_pub.put(frame_bytes, attachment=struct.pack("<q", time.time_ns()))  # type: ignore[attr-defined]
+        else:
+            typed_pub.put(msgspec.structs.replace(frame, seq=i, stamp_ns=time.time_ns()))  # type: ignore[attr-defined]
+    fps = n / (time.perf_counter() - t0)
+    last = time.time_ns()
+    _progress(f"  {path} burst of {n} sent at {fps:.0f} frames/s")
+    time.sleep(0.5)
+    return Burst(path, first, last, fps)
+
+
+def _mean(values: list[float]) -> float:
+    return sum(values) / len(values) if values else float("nan")
 
 
 def _codec_costs(frame: RGBDFrame, det: Detections) -> dict[str, float]:
@@ -248,7 +265,8 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=300, help="paced RGB-D frames per path")
     ap.add_argument("--fps", type=float, default=30.0, help="pacing of the latency run")
     ap.add_argument("--detections", type=int, default=400, help="Detections messages per path")
-    ap.add_argument("--burst", type=int, default=300, help="back-to-back frames per path for throughput")
+    ap.add_argument("--burst", type=int, default=300, help="back-to-back frames per burst for throughput")
+    ap.add_argument("--rounds", type=int, default=1, help="raw, typed, typed, raw block cycles per measurement")
     ap.add_argument("--receiver", metavar="ENDPOINT", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.receiver:

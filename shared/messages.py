@@ -207,13 +207,14 @@ class Detections(Message, frozen=True):
 
     def __post_init__(self) -> None:
         check_transform_list(self.T_map_camera, "T_map_camera")
-        size = (self.camera.height, self.camera.width)
-        for e in self.entities:
-            if (e.mask.height, e.mask.width) != size:
+        height, width = self.camera.height, self.camera.width
+        indices = set()
+        for e in self.entities:  # one pass: this runs for every Detections received
+            if e.mask.height != height or e.mask.width != width:
                 raise ValueError(
-                    f"entity {e.index}'s mask is {e.mask.height}x{e.mask.width}, the camera image {size[0]}x{size[1]}"
+                    f"entity {e.index}'s mask is {e.mask.height}x{e.mask.width}, the camera image {height}x{width}"
                 )
-        indices = {e.index for e in self.entities}
+            indices.add(e.index)
         if len(indices) != len(self.entities):
             raise ValueError("entity indices are not unique")
         for r in self.relations:
