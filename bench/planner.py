@@ -41,7 +41,7 @@ from services.planner.worldmap import map_from_world, user_xy  # noqa: E402
 from shared.vocabulary import COLOURS, OBJECT_CLASSES  # noqa: E402
 from shared.world import ObjectSpec, World, load_world  # noqa: E402
 from tests.planner import instructions as grammar  # noqa: E402
-from tests.planner.heldout import HELD_OUT  # noqa: E402
+from tests.planner.heldout import EXPOSED, HELD_OUT  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 WORLDS = ("apartment", "office", "hospital")
@@ -501,6 +501,7 @@ def main() -> int:
         result["tuning_families"] = run_families(backend, grammar.TUNING, "tuning")
     if args.families in ("heldout", "both"):
         result["heldout_families"] = run_families(backend, HELD_OUT, "held-out")
+        result["exposed_families"] = run_families(backend, EXPOSED, "exposed")
     if args.execute:
         result["execution"] = execute(args.execute, args.time_scale)
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -516,7 +517,7 @@ def main() -> int:
     for mode, ex in result.get("execution", {}).items():
         print(f"  execution {mode:13s}: success {ex['success_rate']:.0%}, {ex['seconds_mean']:.1f} s per task, "
               f"{ex['goals_mean']:.1f} goals ({ex['failed_goals_mean']:.1f} failed)")  # fmt: skip
-    for key in ("tuning_families", "heldout_families"):
+    for key in ("tuning_families", "exposed_families", "heldout_families"):
         fam = result.get(key)
         if fam is None:
             continue

@@ -1,13 +1,15 @@
-"""The held-out template families: phrasings the tuning families (tests/planner/instructions.py) never use.
+"""Template families the tuning families (tests/planner/instructions.py) never use, written apart from the grammar.
 
-Written apart from the grammar work and not tuned on; bench/planner.py reports them as ``heldout_families``.
+``HELD_OUT`` has never been looked at while the grammar was worked on; bench/planner.py reports it as
+``heldout_families``. ``EXPOSED`` was held out too until its misses were read to find what the grammar
+lacked, so it is reported apart (``exposed_families``) and is no longer a blind measure.
 """
 
 from __future__ import annotations
 
 from tests.planner.instructions import Family
 
-HELD_OUT: tuple[Family, ...] = (
+EXPOSED: tuple[Family, ...] = (
     (
         "h_fetch_polite",
         "fetch",
@@ -136,6 +138,133 @@ HELD_OUT: tuple[Family, ...] = (
             ("uhh bring me {np} pls", "fetch"),
             ("can u get {np}", "fetch"),
             ("put {np} onto {fp} thx", "place"),
+        ),
+    ),
+)
+
+HELD_OUT: tuple[Family, ...] = (
+    (
+        "b_fetch_ask",
+        "fetch",
+        (
+            ("Any chance you could bring me {np}?", "fetch"),
+            ("Do you think you could fetch {np} for me?", "fetch"),
+            ("Robot, I'd really like {np}.", "fetch"),
+            ("Could you go and get {np}, please?", "fetch"),
+        ),
+    ),
+    (
+        "b_fetch_terse",
+        "fetch",
+        (
+            ("{np} to me, please", "fetch"),
+            ("Bring {np} over here.", "fetch"),
+            ("Get {np} and bring it back to me", "fetch"),
+            ("I'm going to need {np}", "fetch"),
+            ("Would you hand me {np}?", "fetch"),
+        ),
+    ),
+    (
+        "b_fetch_not",
+        "fetch",
+        (
+            ("Bring me a {label}, any but the {not} one", "fetch_not"),
+            ("Not the {not} {label}, the other one, please bring it", "fetch_not"),
+        ),
+    ),
+    (
+        "b_place",
+        "place",
+        (
+            ("Could you put {np} onto {fp}, please?", "place"),
+            ("I'd like {np} on {fp}", "place"),
+            ("Please place {np} on {fp}.", "place"),
+            ("Move {np} so it's on {fp}", "place"),
+            ("Take {np} and put it on {fp}", "place"),
+        ),
+    ),
+    (
+        "b_place_near",
+        "place",
+        (
+            ("Put {np} down next to {anchor}", "beside"),
+            ("Set {np} beside {anchor}, please", "beside"),
+        ),
+    ),
+    (
+        "b_move",
+        "move",
+        (
+            ("Please take {np} to the {room}.", "move"),
+            ("I want {np} in the {room}", "move"),
+            ("Could {np} go to the {room}?", "move"),
+            ("Bring {np} into the {room}", "move"),
+        ),
+    ),
+    (
+        "b_goto",
+        "goto",
+        (
+            ("Go over to the {room}, please", "goto"),
+            ("Could you head into the {room}?", "goto"),
+            ("Move to the {room}", "goto"),
+            ("Off you go to the {room}", "goto"),
+            ("Navigate into the {room}", "goto"),
+        ),
+    ),
+    (
+        "b_multi",
+        "multi",
+        (
+            ("Go to the {room} first, then bring me {np}", "goto_fetch"),
+            ("Walk into the {room} and get me {np}", "goto_fetch"),
+            ("Put {np} on {fp}. Then come here.", "place_come"),
+            ("Bring me {np}, and then put {np2} on {fp}", "fetch_place"),
+        ),
+    ),
+    (
+        "b_pronoun",
+        "pronoun",
+        (
+            ("There should be {np_a}. Could you bring it here?", "fetch"),
+            ("Look for {np}. When you find it, bring it to me.", "fetch"),
+            ("Pick up {np} and take it to the {room}", "move"),
+            ("Take {np}. Put it on {fp}, please.", "place"),
+            ("I think there's {np_a}. Can you put it on {fp}?", "place"),
+        ),
+    ),
+    (
+        "b_ambiguous",
+        "ambiguous",
+        (
+            ("Could you pick up the {label}?", "clarify"),
+            ("Hand me the {label}", "clarify"),
+        ),
+    ),
+    (
+        "b_impossible",
+        "impossible",
+        (
+            ("Could you fetch {fp}?", "carry"),
+            ("Grab {fp} for me", "carry"),
+            ("Place {np} into the {other}", "into"),
+        ),
+    ),
+    (
+        "b_absent",
+        "absent",
+        (
+            ("Get me the {absent} {label}", "absent"),
+            ("Where's the {absent} {label}? Bring it to me.", "absent"),
+        ),
+    ),
+    (
+        "b_noisy",
+        "noisy",
+        (
+            ("hey um, could ya bring me {np}", "fetch"),
+            ("er pls put {np} on {fp}", "place"),
+            ("go to the {room} and uh fetch {np}", "goto_fetch"),
         ),
     ),
 )
