@@ -35,8 +35,8 @@ and bench/results/mapquality.png (each map over its floor plan: matched, duplica
     .venv/bin/python bench/mapquality.py --quick              # apartment, 6 viewpoints, 1 move: about 1.5 min
     .venv/bin/python bench/mapquality.py --worlds office --modes perfect --viewpoints 4
 
-``--jobs`` (2) stacks run at once, each with its own robot id on the one router (a model stack keeps
-about 0.8 of a core busy, a perfect one about 0.5, most of it the bench's own truth renders).
+``--jobs`` (2) stacks run at once, each with its own robot id on the one router; ``--jobs 1`` runs
+them one after another.
 """
 
 from __future__ import annotations
@@ -59,20 +59,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.mapquality_changes import do_changes, plan_changes  # noqa: E402
 from bench.mapquality_plot import plot  # noqa: E402
-from bench.mapquality_run import (  # noqa: E402
-    SIM_ENV,
-    Interrupted,
-    Run,
-    StackError,
-    do_changes,
-    plan_changes,
-    stack,
-    survey,
-)
+from bench.mapquality_run import CAMERAS, Interrupted, Run, Setup, StackError, in_view, sim_env, stack, survey  # noqa: E402
 from bench.mapquality_score import MATCH_M, MIN_SEEN, IdFrame, Mapped, Thing, idf1, score_map  # noqa: E402
 from services.demo import viewpoints  # noqa: E402
-from services.robotsim.settings import CameraSettings  # noqa: E402
 from services.robotsim.truth_detections import Seen, TruthCamera  # noqa: E402
 from services.supervisor import Supervisor, free_port, wait_for_port  # noqa: E402
 from shared.messages import GroundTruth, MapObject  # noqa: E402
@@ -99,7 +90,7 @@ class Job:
 
 def things(world: World, truth: GroundTruth, seen: dict[str, int]) -> list[Thing]:
     """Every true object and piece of furniture, with its box (map frame) and how many frames showed it."""
-    camera = TruthCamera(world, CameraSettings().info())
+    camera = TruthCamera(world, CAMERAS["e2e"].info())  # only its scene's boxes are read
     camera.set_truth(truth)
     out = []
     for s in camera.things():
@@ -133,8 +124,6 @@ def snapshot(run: Run, world: World) -> tuple[list[Thing], list[Mapped], dict[st
 
 def id_frames(run: Run) -> list[IdFrame]:
     """Each frame the map received: the things it showed, and the map's objects then in its view."""
-    from bench.mapquality_run import in_view
-
     record = run.observer.record
     with record.lock:
         frames = sorted(record.frames, key=lambda f: f.stamp_ns)
@@ -177,16 +166,9 @@ def run_job(job: Job, endpoint: str, log_dir: Path, args: argparse.Namespace) ->
         say(f"  {tag:<22} {text}")
 
     t0 = time.monotonic()
+    setup = Setup(CAMERAS[args.camera], args.seed, args.time_scale, args.start_timeout)
     with stack(
-        world,
-        job.mode == "perfect",
-        endpoint,
-        log_dir / f"{job.world}-{job.mode}",
-        job.robot,
-        args.seed,
-        args.time_scale,
-        args.start_timeout,
-        STOP,
+        world, job.mode == "perfect", setup, endpoint, log_dir / f"{job.world}-{job.mode}", job.robot, STOP
     ) as run:
         progress(f"stack up in {time.monotonic() - t0:.0f} s; surveying {len(views)} viewpoints")
         t_survey = time.monotonic()
@@ -203,7 +185,7 @@ def run_job(job: Job, endpoint: str, log_dir: Path, args: argparse.Namespace) ->
         )
         t_changes = time.monotonic()
         rng = np.random.default_rng([args.seed, WORLDS.index(job.world) if job.world in WORLDS else 99])
-        plan = plan_changes(world, run.grid, views, truth, args.moves, args.removals, rng)
+        plan = plan_changes(world, run.grid, setup.camera, views, truth, args.moves, args.removals, rng)
         changes = do_changes(run, views, plan, matched, args.dwell, progress)
         _, _, final = snapshot(run, world)
         identities = idf1(id_frames(run))
@@ -274,7 +256,8 @@ def run(args: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
             "seed": args.seed,
             "time_scale": args.time_scale,
             "jobs": args.jobs,
-            "sim_env": SIM_ENV,
+            "camera": args.camera,
+            "sim_env": sim_env(CAMERAS[args.camera]),
             "logs": str(log_dir),
         },
     }
@@ -314,6 +297,12 @@ def main() -> int:
     ap.add_argument("--dwell", type=float, default=1.0, help="wall seconds at each viewpoint")
     ap.add_argument("--moves", type=int, default=3, help="objects moved after the survey")
     ap.add_argument("--removals", type=int, default=2, help="objects removed after the survey")
+    ap.add_argument(
+        "--camera",
+        choices=list(CAMERAS),
+        default="e2e",
+        help="the simulator's camera: e2e (320x240, the e2e benchmark's) or demo (640x480, the default)",
+    )
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--time-scale", type=float, default=10.0, help="simulated seconds per wall second")
     ap.add_argument("--start-timeout", type=float, default=120.0, help="wall seconds for the services to come up")

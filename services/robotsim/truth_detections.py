@@ -32,8 +32,8 @@ from shared.vocabulary import THING_CLASSES
 from shared.world import World
 
 MODEL_NAME = "ground-truth"
-# About a 6x6 patch at 320x240: fewer pixels leave perception's 2-pixel erosion too few depth readings.
-VISIBLE_MIN_PIXELS = 40
+# Of the image's pixels: 40 at 320x240, a 6x6 patch, about the least the model's input shows an object by.
+VISIBLE_MIN_FRACTION = 40 / (320 * 240)
 
 
 @dataclass(frozen=True)
@@ -65,6 +65,7 @@ class TruthCamera:
         self.nodes = nodes or NodeSettings()
         self.builder = SceneBuilder(world)
         self.renderer = Renderer(camera)
+        self.min_pixels = max(1, round(VISIBLE_MIN_FRACTION * camera.width * camera.height))
         self.yaw = {o.id: math.radians(o.yaw_deg) for o in world.objects}
         ux, uy = world.user.position
         self.person = Distractor(PERSON_PARTS, COLOUR_RGB["green"], (ux, uy, 0.0))
@@ -90,15 +91,17 @@ class TruthCamera:
         return [s for s in self.scene.segments.values() if s.label is not None and s.isthing and s.object_id]
 
     def view(self, T_map_camera: NDArray[np.floating]) -> View:
-        """Render from ``T_map_camera`` (4x4); ``seen``: the objects and furniture with at least
-        VISIBLE_MIN_PIXELS pixels whose median depth lies within perception's range (``nodes.min_range_m``
-        to ``max_range_m``), what the frame can show the map. Blocks ~10-20 ms at 320x240."""
+        """Render from ``T_map_camera`` (4x4); blocks about 20 ms at 320x240.
+
+        ``seen``: the objects and furniture with at least ``min_pixels`` pixels (VISIBLE_MIN_FRACTION of the
+        image) whose median depth lies within perception's range (``nodes.min_range_m`` to ``max_range_m``),
+        what the frame can show the map."""
         r = self.renderer.render(self.scene, T_map_camera)
         ids, counts = np.unique(r.instance, return_counts=True)
         seen = []
         for sid, n in zip(ids.tolist(), counts.tolist(), strict=True):
             seg = self.scene.segments.get(sid)
-            if seg is None or seg.label is None or not seg.isthing or seg.object_id is None or n < VISIBLE_MIN_PIXELS:
+            if seg is None or seg.label is None or not seg.isthing or seg.object_id is None or n < self.min_pixels:
                 continue
             z = float(np.nanmedian(r.depth_true_m[r.instance == sid]))
             if self.nodes.min_range_m <= z <= self.nodes.max_range_m:
