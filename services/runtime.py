@@ -145,13 +145,33 @@ def token_matches(given: str, expected: str) -> bool:
 
 
 # The largest request body any of our endpoints takes (an instruction is at most 1000 characters); a larger
-# one is answered 413 before it is read (FastAPI's max_body_size checks Content-Length, then counts chunks).
+# one is answered 413 before it is read (FastAPI's max_body_size counts the chunks as they are read).
 MAX_HTTP_BODY_BYTES = 64 * 1024
 
 
-def render_any_input(app: Any) -> None:
-    """Make the app's 422s render any input they echo: a lone surrogate ("\\ud800") in a JSON string cannot be
-    encoded as UTF-8, which FastAPI's own handler turns into a 500; here it is escaped."""
+class DeclaredBodyLimit:
+    """ASGI middleware: a request that declares a Content-Length over ``max_bytes`` is answered 413 without
+    running its endpoint (FastAPI's limit acts when the body is read, so an endpoint reading none would run)."""
+
+    def __init__(self, app: Any, max_bytes: int = MAX_HTTP_BODY_BYTES) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
+        declared = dict(scope.get("headers", ())).get(b"content-length", b"")
+        if scope["type"] != "http" or not declared.isdigit() or int(declared) <= self.max_bytes:
+            await self.app(scope, receive, send)
+            return
+        body = json.dumps({"detail": f"a body of {int(declared)} bytes is over the limit of {self.max_bytes}"})
+        headers = [(b"content-type", b"application/json"), (b"connection", b"close")]
+        await send({"type": "http.response.start", "status": 413, "headers": headers})
+        await send({"type": "http.response.body", "body": body.encode()})
+
+
+def harden_http(app: Any) -> None:
+    """What every FastAPI app of ours adds (with ``FastAPI(max_body_size=MAX_HTTP_BODY_BYTES)``): the
+    declared-length check, and 422s that render any input they echo: a lone surrogate ("\\ud800") in a JSON
+    string cannot be encoded as UTF-8, which FastAPI's own handler turns into a 500; here it is escaped."""
     from fastapi.encoders import jsonable_encoder
     from fastapi.exceptions import RequestValidationError
     from fastapi.responses import Response
@@ -161,6 +181,7 @@ def render_any_input(app: Any) -> None:
         return Response(json.dumps({"detail": detail}), status_code=422, media_type="application/json")
 
     app.add_exception_handler(RequestValidationError, invalid_request)
+    app.add_middleware(DeclaredBodyLimit)
 
 
 def idle(bus: Bus, stop: Any) -> None:

@@ -13,10 +13,12 @@ from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request
 from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.sse import EventSourceResponse, ServerSentEvent
+from prometheus_client import CollectorRegistry, generate_latest
 
 from services.mapstore.prompt import render_map
 from services.mapstore.runner import MapSource
-from services.runtime import MAX_HTTP_BODY_BYTES, render_any_input, token_matches
+from services.metrics import HttpRejections
+from services.runtime import MAX_HTTP_BODY_BYTES, harden_http, token_matches
 from shared.messages import MapEvent, MapObject, MapRelation, MapSnapshot, Room
 from shared.vocabulary import COLOURS
 from shared.world import WORLD_SUFFIXES, WorldError
@@ -88,7 +90,9 @@ def create_app(
         lifespan=lifespan,
         max_body_size=MAX_HTTP_BODY_BYTES,
     )
-    render_any_input(app)
+    harden_http(app)
+    http_metrics = CollectorRegistry()
+    app.add_middleware(HttpRejections, registry=http_metrics)
     bearer = HTTPBearer(auto_error=False)
 
     def require_admin(creds: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> None:
@@ -246,7 +250,8 @@ def create_app(
     @app.get("/metrics", response_class=PlainTextResponse)
     def get_metrics() -> Response:
         """Prometheus exposition."""
-        return Response(metrics() if metrics else b"", media_type="text/plain; version=0.0.4")
+        exposition = (metrics() if metrics else b"") + generate_latest(http_metrics)
+        return Response(exposition, media_type="text/plain; version=0.0.4")
 
     # -------------------------------------------------------------------------- admin
 

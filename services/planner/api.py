@@ -15,7 +15,7 @@ from fastapi.sse import EventSourceResponse, ServerSentEvent
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from pydantic import BaseModel, Field
 
-from services.metrics import register_bus
+from services.metrics import HttpRejections, register_bus
 from services.planner.executor import Executor
 from services.planner.mapview import MapView, Point2
 from services.planner.planning import PlanOutcome, TaskPlanner
@@ -23,7 +23,7 @@ from services.planner.ports import MapSource, MapUnavailable
 from services.planner.request import PlanRequest
 from services.planner.skills import plan_schema, skills_json
 from services.planner.tasks import FINAL, TERMINAL, TaskBook, TaskRecord
-from services.runtime import MAX_HTTP_BODY_BYTES, render_any_input, token_matches
+from services.runtime import MAX_HTTP_BODY_BYTES, harden_http, token_matches
 from shared.bus import BusMetrics
 
 MAX_SEQ = 2**63 - 1  # SQLite's largest integer: a larger event seq cannot be looked up, so it is a 422
@@ -75,10 +75,11 @@ def create_app(core: PlannerCore, bus_metrics: BusMetrics | None = None) -> Fast
     """The planner's HTTP API; blocking work (planning, SQLite) runs in threads. ``bus_metrics`` (the
     samples the planner's bus received and dropped) are exported on /metrics beside the planner's own."""
     app = FastAPI(title="timesight planner", version="1", max_body_size=MAX_HTTP_BODY_BYTES)
-    render_any_input(app)
+    harden_http(app)
     metrics = Metrics()
     if bus_metrics is not None:
         register_bus(bus_metrics, metrics.registry)
+    app.add_middleware(HttpRejections, registry=metrics.registry)
     app.state.core = core
     app.state.metrics = metrics
 

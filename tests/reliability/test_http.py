@@ -142,3 +142,40 @@ def test_an_unknown_world_name_is_a_404_listing_the_worlds(stack: Stack) -> None
     auth = {"Authorization": f"Bearer {ADMIN_TOKEN}"}
     r = httpx.post(stack.mapstore.url + "/admin/world", params={"world": "atlantis"}, headers=auth, timeout=10)
     assert r.status_code == 404 and "atlantis" in r.text and "apartment" in r.text
+
+
+def rejected(url: str, route: str, status: int) -> float:
+    """``timesight_http_rejected_total`` for one route and status, from the service's /metrics."""
+    text = httpx.get(url + "/metrics", timeout=10, follow_redirects=True).text
+    line = f'timesight_http_rejected_total{{route="{route}",status="{status}"}} '
+    values = [float(s.removeprefix(line)) for s in text.splitlines() if s.startswith(line)]
+    return values[0] if values else 0.0
+
+
+@pytest.mark.parametrize(
+    ("service", "path", "route", "status"),
+    [
+        ("mapstore", "/events?since=-5", "/events", 422),
+        ("planner", "/tasks/nope/events", "/tasks/{task_id}/events", 404),
+        ("guarded", "/tasks/x/cancel", "/tasks/{task_id}/cancel", 401),
+    ],
+)
+def test_every_rejection_is_counted_and_logged_once_a_minute(
+    stack: Stack, service: str, path: str, route: str, status: int
+) -> None:
+    svc = {"mapstore": stack.mapstore, "planner": stack.planner, "guarded": stack.guarded}[service]
+    before = rejected(svc.url, route, status)
+    method = "POST" if path.endswith("cancel") else "GET"
+    for _ in range(20):
+        assert httpx.request(method, svc.url + path, timeout=10).status_code == status
+    assert rejected(svc.url, route, status) == before + 20
+    lines = [line for line in svc.proc.log().splitlines() if f"HTTP {status} on {method} {route}:" in line]
+    assert len(lines) == 1, lines
+
+
+def test_no_hostile_request_of_this_module_was_a_server_error(stack: Stack) -> None:
+    for svc in (stack.mapstore, stack.planner, stack.guarded):
+        text = httpx.get(svc.url + "/metrics", timeout=10).text
+        assert 'timesight_http_rejected_total{route="/tasks",status="413"}' in text or svc is stack.mapstore
+        assert 'status="5' not in text, text
+        assert "Traceback" not in svc.proc.log()
