@@ -1,8 +1,8 @@
 """Template families the tuning families (tests/planner/instructions.py) never use, written apart from the grammar.
 
 ``HELD_OUT`` has never been looked at while the grammar was worked on; bench/planner.py reports it as
-``heldout_families``. ``EXPOSED`` was held out too until its misses were read to find what the grammar
-lacked, so it is reported apart (``exposed_families``) and is no longer a blind measure.
+``heldout_families``. ``EXPOSED`` (two sets) were held out too until their misses were read to find what
+the grammar lacked, so they are reported apart (``exposed_families``) and are no longer a blind measure.
 """
 
 from __future__ import annotations
@@ -142,7 +142,7 @@ EXPOSED: tuple[Family, ...] = (
     ),
 )
 
-HELD_OUT: tuple[Family, ...] = (
+EXPOSED_B: tuple[Family, ...] = (
     (
         "b_fetch_ask",
         "fetch",
@@ -265,6 +265,125 @@ HELD_OUT: tuple[Family, ...] = (
             ("hey um, could ya bring me {np}", "fetch"),
             ("er pls put {np} on {fp}", "place"),
             ("go to the {room} and uh fetch {np}", "goto_fetch"),
+        ),
+    ),
+)
+
+EXPOSED += EXPOSED_B
+
+HELD_OUT: tuple[Family, ...] = (
+    (
+        "c_fetch",
+        "fetch",
+        (
+            ("I could really use {np} right now", "fetch"),
+            ("Please, bring {np} to me", "fetch"),
+            ("Can you bring me over {np}?", "fetch"),
+            ("Fetch {np}, would you", "fetch"),
+            ("Mind getting me {np}?", "fetch"),
+            ("Would you please go get {np} for me", "fetch"),
+        ),
+    ),
+    (
+        "c_fetch_not",
+        "fetch",
+        (
+            ("Bring me the {label} - not the {not} one", "fetch_not"),
+            ("I need a {label} other than the {not} one", "fetch_not"),
+        ),
+    ),
+    (
+        "c_place",
+        "place",
+        (
+            ("Kindly put {np} on {fp}", "place"),
+            ("Can {np} be put on {fp}?", "place"),
+            ("Please move {np} onto {fp}", "place"),
+            ("Leave {np} on {fp}, thanks", "place"),
+            ("Put {np} up on {fp}", "place"),
+        ),
+    ),
+    (
+        "c_place_near",
+        "place",
+        (
+            ("Can you place {np} by {anchor}?", "beside"),
+            ("Put {np} right next to {anchor}", "beside"),
+        ),
+    ),
+    (
+        "c_move",
+        "move",
+        (
+            ("Could you take {np} over to the {room}?", "move"),
+            ("{np} should be in the {room}; could you take it there?", "move"),
+            ("Move {np} into the {room}, please", "move"),
+            ("Bring {np} along to the {room}", "move"),
+        ),
+    ),
+    (
+        "c_goto",
+        "goto",
+        (
+            ("Could you go to the {room}?", "goto"),
+            ("Please head into the {room}", "goto"),
+            ("Go to the {room} now", "goto"),
+            ("Drive over to the {room}", "goto"),
+        ),
+    ),
+    (
+        "c_multi",
+        "multi",
+        (
+            ("Could you go to the {room} and then bring me {np}?", "goto_fetch"),
+            ("First head to the {room}. Then get me {np}.", "goto_fetch"),
+            ("Put {np} on {fp} and come back here", "place_come"),
+            ("Hand me {np}, then place {np2} on {fp}", "fetch_place"),
+        ),
+    ),
+    (
+        "c_pronoun",
+        "pronoun",
+        (
+            ("Grab {np} and bring it here", "fetch"),
+            ("Pick {np} up and put it on {fp}", "place"),
+            ("There is {np_a} - please take it to the {room}", "move"),
+            ("You will see {np_a}. Bring it to me, please.", "fetch"),
+            ("Get {np}. Then take it to the {room}.", "move"),
+        ),
+    ),
+    (
+        "c_ambiguous",
+        "ambiguous",
+        (
+            ("Please bring the {label} to me", "clarify"),
+            ("Can I have the {label}?", "clarify"),
+        ),
+    ),
+    (
+        "c_impossible",
+        "impossible",
+        (
+            ("Please bring {fp} to me", "carry"),
+            ("Pick {fp} up", "carry"),
+            ("Put {np} into the {other}, please", "into"),
+        ),
+    ),
+    (
+        "c_absent",
+        "absent",
+        (
+            ("Can I have the {absent} {label}?", "absent"),
+            ("Please get the {absent} {label}", "absent"),
+        ),
+    ),
+    (
+        "c_noisy",
+        "noisy",
+        (
+            ("um, bring me {np}, thanks", "fetch"),
+            ("could you, er, put {np} on {fp}", "place"),
+            ("i need {np} asap", "fetch"),
         ),
     ),
 )
