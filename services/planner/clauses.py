@@ -14,8 +14,8 @@ ClauseKind = Literal["deliver", "place", "pick", "goto", "look", "handover", "pu
 
 DEST_PREPS = ("to", "onto", "into", "on", "in", "inside", "at")
 NEAR_DESTS = (("next", "to"), ("in", "front", "of"), ("close", "to"), ("beside",), ("near",), ("by",))
-_PICK = r"(?:pick up|pick|grab|grasp|lift|collect|take|get|retrieve|fetch)"
-_DELIVER = r"(?:bring|fetch|get|give|hand|pass|take|carry|deliver|retrieve|return)"
+_PICK = r"(?:pick up|pick|grab|grasp|lift|collect|take|retrieve|fetch)"
+_DELIVER = r"(?:bring|fetch|get|give|hand|pass|take|carry|deliver|retrieve|return|grab)"
 _PLACE = (
     r"(?P<verb>put|place|set|move|take|bring|carry|drop|leave|return|stack|fetch|store|lay|deliver|relocate|"
     r"transfer|get)"
@@ -23,9 +23,12 @@ _PLACE = (
 _GO = r"(?:go|move|navigate|drive|head|walk|come|return|travel|proceed|get|make your way|enter|visit)"
 _LOOK = (
     r"(?:look at|look for|look around for|have a look at|take a look at|find|locate|check on|check|inspect|"
-    r"search for|where is|where are|show me|spot|look)"
+    r"search for|where is|where are|show me|spot|look|see|notice)"
 )
 _USER = r"(?:me|us|the user|myself)"
+
+
+BARE = "bare"  # a mention said as a bare noun phrase
 
 
 @dataclass(frozen=True)
@@ -102,7 +105,7 @@ def parse_clause(c: str) -> Clause:
             "place",
             "",
         ),
-        (r"^(?:bring|fetch|retrieve|deliver) (?P<obj>.+)$", "deliver", ""),
+        (r"^(?:bring|fetch|retrieve|deliver|get) (?P<obj>.+)$", "deliver", ""),
         (r"^pick (?P<obj>.+) up$", "pick", ""),
         (rf"^{_PICK} (?P<obj>.+?)(?: up)?$", "pick", ""),
     ]
@@ -116,6 +119,8 @@ def parse_clause(c: str) -> Clause:
         if fixed == "me":
             return Clause("goto", dest="me")
         return Clause(kind, obj=groups.get("obj"), dest=groups.get("dest"))
+    if c.split()[0] in DETERMINERS - {"that", "this", "one"}:
+        return Clause("mention", obj=c, dest=BARE)  # "the red cup, please": what "it" is, or what is wanted
     return Clause("skip", obj=c)
 
 

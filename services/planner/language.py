@@ -42,9 +42,10 @@ for _base, _forms in {
     "travel": "travels travelling traveling", "proceed": "proceeds proceeding", "enter": "enters entering",
     "visit": "visits visiting", "lay": "lays laying laid", "relocate": "relocates relocating",
     "transfer": "transfers transferring", "show": "shows showing showed", "need": "needs", "want": "wants",
+    "put ": "pop pops popping popped stick sticks sticking stuck shove shoves shoving plonk plonks",
 }.items():  # fmt: skip
-    VERBS[_base] = _base
-    VERBS.update(dict.fromkeys(_forms.split(), _base))
+    VERBS[_base.strip()] = _base.strip()
+    VERBS.update(dict.fromkeys(_forms.split(), _base.strip()))
 
 # Verbs of things no skill does: a clause led by one is skipped and said so.
 UNDOABLE = _words(
@@ -70,6 +71,18 @@ GRAMMAR = _words(
     nothing am going gonna wanna gotta quick quickly carefully gently soon straight directly immediately
     asap moment sec second later today tonight morning return room have had"""
 )
+# Everyday words of requests that are none of the above: kept as they are, never "corrected" into a verb.
+GRAMMAR |= _words(
+    """love adore enjoy fancy prefer really thank appreciate chance think guess suppose hope wish wonder
+    afraid happy glad mind favour favor hurry rush careful busy tired thirsty hungry cold hot warm hand
+    hands thing stuff ones place spot area floor wall home house lot bit little much many more less most least
+    very good great fine nice lovely cheers anyway meanwhile already still even though although because since
+    until unless instead rather somewhere someplace wherever whatever whichever whoever over under above below
+    between among beyond inside outside near far away soon later able enough same such own ever never always
+    usually often sometimes perhaps probably certainly definitely indeed yes sure right wrong true false should
+    would could might must shall will can may dear darling mate pal friend sir madam everyone anyone someone
+    nobody myself yourself itself ourselves see look watch notice spot hear feel smell taste"""
+)
 GRAMMAR |= set(VERBS) | UNDOABLE | UNCHECKED | BIG | SMALL | DETERMINERS | PRONOUNS | USER_WORDS | set(NUMBERS)
 
 _CONTRACTIONS = {
@@ -90,11 +103,12 @@ _FILLERS = re.compile(
     r"now|okay|ok|alright|all right|hey|hi|hello|robot|buddy|dear|so|well|oh|ah|like(?=,)|for me please)\b,?"
 )
 _LEAD_INS = re.compile(
-    r"^(?:(?:could|can|would|will) you(?: possibly| please)?(?: be (?:a dear|so kind) and| mind)?|"
+    r"^(?:(?:could|can|would|will) you(?: possibly| please)?(?: mind)?|"
+    r"be (?:a dear|(?:so )?kind(?: enough)?|so good)(?: as to| and| to)|"
     r"(?:would|do) you mind|i (?:want|need|would like|wish) you to|i would like to ask you to|"
     r"i (?:was wondering|wonder) if you could|is it possible (?:for you )?to|are you able to|"
-    r"you (?:should|could|can|need to|have to|must|may)|go ahead and|try to|be (?:a dear|so kind) and|"
-    r"be so kind as to|let us|lets|your (?:task|job) is to|the (?:task|job) is to|time to|"
+    r"you (?:should|could|can|need to|have to|must|may)|go ahead and|try to|"
+    r"any chance you could|do you think you could|let us|lets|your (?:task|job) is to|the (?:task|job) is to|time to|"
     r"i would appreciate it if you (?:would|could)|how about you|why do not you|do me a favou?r and|"
     r"help me (?:and|by)|please)\b[\s,]*"
 )
@@ -118,6 +132,12 @@ _GO_AND_VERB = re.compile(
     r"\b(?:go|come|run|hurry|head)(?: over| back| ahead)? and (?=(?:"
     + "|".join(sorted(v for v in VERBS if VERBS[v] not in ("go", "come", "need", "want")))
     + r")\b)"
+)
+# "the cup goes on the table", "the box needs to go to the kitchen": a placement said of the object.
+_GOES = re.compile(
+    r"^((?:the|my|a|an|this|that|your) .+?) (?:goes|go|needs to go|need to go|should go|has to go|have to go|"
+    r"must go|can go|could go|belongs|belong|should be|needs to be|has to be|must be|ought to go|is going) "
+    r"(on|onto|in|into|to|inside|next to|beside|near|by|in front of)\b"
 )
 _ORDER_BEFORE = re.compile(r"^before (?:you )?(.+?),\s*(.+)$")
 _ORDER_AFTER = re.compile(r"^(?:after|once|when) (?:you )?(?:have |are )?(?:done )?(.+?),\s*(.+)$")
@@ -179,7 +199,10 @@ def _clauses(sentence: str, colours: str) -> list[str]:
     s = _RELATIVE.sub("", s)
     s = _REDUCED.sub("", s)
     s = re.sub(r"\bon top of\b|\bat the top of\b|\bontop of\b", "on", s)
-    s = re.sub(r"\s+(?:back|again|away|over)(?= (?:on|onto|in|into|to|inside|at)\b)", "", s)
+    s = re.sub(
+        r"\s+(?:back|again|away|over|down|up|through|across|along)(?= (?:on|onto|in|into|to|inside|at)\b)", "", s
+    )
+    s = _GOES.sub(r"put \1 \2 ", s)
     s = _tidy(s)
     for pattern, swap in ((_ORDER_BEFORE, True), (_ORDER_AFTER, False)):
         m = pattern.match(_strip(s))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-from services.planner.clauses import Clause, is_beside, parse_clause, parse_command, place_splits, undoable
+from services.planner.clauses import BARE, Clause, is_beside, parse_clause, parse_command, place_splits, undoable
 from services.planner.grounding import (
     AmbiguityError,
     GroundingError,
@@ -85,6 +85,9 @@ class RulesBackend:
                 continue
             then = clauses[i + 1] if i + 1 < len(clauses) else None
             self._apply(clause, state, request, view, then)
+        bare = [c for c in clauses if c.kind == "mention" and c.dest == BARE]
+        if not state.steps and bare and state.last is not None:
+            self._apply(Clause("deliver", obj="it"), state, request, view, None)  # "the red cup, please."
         if not state.steps:
             raise GroundingError(f"{request.instruction!r} asks for nothing to do: the robot is already there")
         corrected = read(request.instruction, view).corrected
