@@ -45,7 +45,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from services.mapstore.service import MapstoreSettings  # noqa: E402
+from services.mapstore.settings import MapstoreSettings  # noqa: E402
 from services.mapstore.synthetic import Box, Renderer, look_at  # noqa: E402
 from services.supervisor import free_port, wait_for_port  # noqa: E402
 from shared.bus import Bus, TypedPublisher  # noqa: E402

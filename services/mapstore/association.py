@@ -18,7 +18,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from shared.messages import CameraInfo, RLEMask
+from shared.camera import CameraInfo
+from shared.messages import RLEMask
 
 F64 = NDArray[np.float64]
 B = NDArray[np.bool_]

@@ -15,7 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.mapstore.association import Grid, TrackPoints, project_points
-from shared.messages import CameraInfo, DepthCoarse
+from shared.camera import CameraInfo
+from shared.messages import DepthCoarse
 
 F64 = NDArray[np.float64]
 B = NDArray[np.bool_]

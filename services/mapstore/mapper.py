@@ -32,12 +32,12 @@ from collections import deque
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 from pathlib import Path
-from typing import Any
 
 import msgspec
 
 from services.mapstore.graph import RoomGraph
 from services.mapstore.runner import CachedSnapshot, EventListener
+from services.mapstore.settings import MapstoreSettings
 from services.mapstore.store import JournalReader, StoreError
 from shared.messages import MapEvent, MapSnapshot, RobotState, Room
 
@@ -148,7 +148,6 @@ def child_main(conn: Connection, settings_json: bytes, parent: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the front stops us
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     from services.mapstore.runner import MapRunner, world_rooms
-    from services.mapstore.service import MapstoreSettings
     from services.mapstore.store import MapStore
     from shared.bus import Bus
     from shared.lifecycle import setup_logging
@@ -218,8 +217,8 @@ class MapperProcess:
     process that maps. ``start()`` returns once the child has restored the map and subscribed;
     listeners run on the link thread with each committed batch, in revision order."""
 
-    def __init__(self, settings: Any, on_fatal: Callable[[], None] = lambda: None) -> None:
-        self.settings = settings  # MapstoreSettings, with an absolute database path
+    def __init__(self, settings: MapstoreSettings, on_fatal: Callable[[], None] = lambda: None) -> None:
+        self.settings = settings  # with an absolute database path
         self.on_fatal = on_fatal
         self.robot_state: RobotState | None = None
         self.frames_applied = 0
@@ -253,7 +252,7 @@ class MapperProcess:
         if self.failed is not None:
             self.stop()
             raise (StoreError if self._store_refused else RuntimeError)(self.failed)
-        self._store = JournalReader(self.settings.database)
+        self._store = JournalReader(Path(self.settings.database))
 
     def stop(self) -> None:
         """Stop the child (it stores the core state) and the link."""

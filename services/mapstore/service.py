@@ -16,37 +16,15 @@ import contextlib
 import logging
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import msgspec
 
-from services.mapstore.settings import CoreSettings
+from services.mapstore.settings import MapstoreSettings
 from services.runtime import add_common_arguments, check_http_token, serve_http, settings_from_args
-from shared.config import CommonSettings
 from shared.lifecycle import setup_logging, stop_on_signals
 
 log = logging.getLogger("timesight.mapstore")
-
-
-class MapstoreSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, kw_only=True):
-    world: str = "apartment"  # rooms and doors: a shipped world name or a world file
-    database: str = ""  # SQLite file; empty: var/mapstore-<robot>.sqlite
-    synchronous: Literal["NORMAL", "FULL"] = "NORMAL"  # FULL also survives power loss
-    http_host: str = "127.0.0.1"
-    http_port: int = 8077
-    admin_token: str = ""  # bearer token of the admin endpoints; empty disables them
-    seed: int = 0  # particle filter randomness
-    # map in a child process with its own interpreter lock (HTTP clients then cannot slow mapping down);
-    # false: in the HTTP process (one process less, for debugging or a platform without process spawn)
-    mapping_process: bool = True
-    # the mapping process's niceness (-20..19; only with mapping_process): a frame is mapped before HTTP
-    # clients and other work of the host get the CPU back. Below 0 needs CAP_SYS_NICE or RLIMIT_NICE
-    mapping_nice: Annotated[int, msgspec.Meta(ge=-20, le=19)] = -10
-    # the core state is journalled at least every so many revisions and seconds (and with every event the
-    # journal cannot redo); in between only events, which a restore re-applies on top of the state
-    snapshot_every_revisions: Annotated[int, msgspec.Meta(gt=0)] = 200
-    snapshot_interval_s: Annotated[float, msgspec.Meta(gt=0)] = 5.0
-    core: CoreSettings = msgspec.field(default_factory=CoreSettings)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,13 +1,14 @@
-"""Settings of the map store core: filter mode, association, existence and relation thresholds."""
+"""Settings of the map store: the service's (database, HTTP, mapping process) and its core's (filter, thresholds)."""
 
 from __future__ import annotations
 
 import enum
-from typing import Annotated
+from typing import Annotated, Literal
 
 import msgspec
 from msgspec import Meta, Struct
 
+from shared.config import CommonSettings
 from shared.vocabulary import FURNITURE_CLASSES
 
 PositiveFloat = Annotated[float, Meta(gt=0.0)]
@@ -103,3 +104,26 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     held_absorb_radius_m: PositiveFloat = 0.5  # detections of the held label this near it are the held object
     place_sigma_m: PositiveFloat = 0.05
     held_publish_min_move_m: PositiveFloat = 0.25
+
+
+class MapstoreSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    """The ``[mapstore]`` section (``TIMESIGHT_MAPSTORE__*``): the service's own settings and its core's."""
+
+    world: str = "apartment"  # rooms and doors: a shipped world name or a world file
+    database: str = ""  # SQLite file; empty: var/mapstore-<robot>.sqlite
+    synchronous: Literal["NORMAL", "FULL"] = "NORMAL"  # FULL also survives power loss
+    http_host: str = "127.0.0.1"
+    http_port: int = 8077
+    admin_token: str = ""  # bearer token of the admin endpoints; empty disables them
+    seed: int = 0  # particle filter randomness
+    # map in a child process with its own interpreter lock (HTTP clients then cannot slow mapping down);
+    # false: in the HTTP process (one process less, for debugging or a platform without process spawn)
+    mapping_process: bool = True
+    # the mapping process's niceness (-20..19; only with mapping_process): a frame is mapped before HTTP
+    # clients and other work of the host get the CPU back. Below 0 needs CAP_SYS_NICE or RLIMIT_NICE
+    mapping_nice: Annotated[int, msgspec.Meta(ge=-20, le=19)] = -10
+    # the core state is journalled at least every so many revisions and seconds (and with every event the
+    # journal cannot redo); in between only events, which a restore re-applies on top of the state
+    snapshot_every_revisions: Annotated[int, msgspec.Meta(gt=0)] = 200
+    snapshot_interval_s: Annotated[float, msgspec.Meta(gt=0)] = 5.0
+    core: CoreSettings = msgspec.field(default_factory=CoreSettings)

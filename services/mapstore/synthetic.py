@@ -13,9 +13,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from shared.camera import CameraInfo
 from shared.geometry import min_pool_depth, pose_to_list
 from shared.masks import encode_mask
-from shared.messages import CameraInfo, DepthCoarse, Detections, Entity, Relation
+from shared.messages import DepthCoarse, Detections, Entity, Relation
 
 F64 = NDArray[np.float64]
 

@@ -8,10 +8,8 @@ from dataclasses import replace
 import msgspec
 import numpy as np
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from services.mapstore.core import MapCore, _overlapping_footprints, replay
+from services.mapstore.core import MapCore, replay
 from services.mapstore.settings import CoreSettings, FilterMode
 from services.mapstore.synthetic import Box, Renderer, look_at
 from shared.geometry import make_transform, pose_to_list, rot_z
@@ -117,7 +115,7 @@ def test_a_track_keeps_its_points_or_a_spread_of_them_or_its_centroid(rooms: lis
         sc.stamp_ns += STEP_NS
         sc.feed(det)
         (t,) = sc.core._tracks.values()
-        kept = sc.core._points_of(np.array([t.slot])).points
+        kept = sc.core._table.points_of(np.array([t.slot])).points
         given = np.frombuffer(e.points, dtype="<f4").reshape(-1, 3)
         if n > 16:
             want = given[np.linspace(0, n - 1, 16).astype(int)]
@@ -125,24 +123,6 @@ def test_a_track_keeps_its_points_or_a_spread_of_them_or_its_centroid(rooms: lis
         else:
             want = given if n else np.asarray([e.centroid])
         np.testing.assert_array_equal(kept, want)
-
-
-@settings(max_examples=60, deadline=None)
-@given(st.integers(0, 40), st.integers(0, 2**32 - 1))
-def test_the_footprint_sweep_finds_the_pairs_of_the_dense_test(n: int, seed: int) -> None:
-    """The x sweep of the duplicate test gives the pairs of an n x n overlap test, in its order; boxes on a
-    coarse lattice give ties, touching edges and empty extents."""
-    rng = np.random.default_rng(seed)
-    lo = rng.integers(0, 6, (n, 3)) * 0.25
-    hi = lo + rng.integers(0, 4, (n, 3)) * 0.25
-    wx = np.minimum(hi[:, None, 0], hi[None, :, 0]) - np.maximum(lo[:, None, 0], lo[None, :, 0])
-    wy = np.minimum(hi[:, None, 1], hi[None, :, 1]) - np.maximum(lo[:, None, 1], lo[None, :, 1])
-    overlap = (wx > 0) & (wy > 0)
-    np.fill_diagonal(overlap, False)
-    i, j = _overlapping_footprints(lo, hi)
-    want_i, want_j = np.nonzero(overlap)
-    np.testing.assert_array_equal(i, want_i)
-    np.testing.assert_array_equal(j, want_j)
 
 
 def test_a_spurious_detection_creates_no_object(rooms: list[Room], seed: int) -> None:

@@ -1,0 +1,67 @@
+"""Step 5a, existence: detections raise it, a place seen empty lowers it, an occluded object keeps it."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from services.mapstore.existence import update_existence, visibility_params
+from services.mapstore.projection import FrameView, observe
+from services.mapstore.synthetic import Box
+from services.mapstore.tracks import Track, TrackTable
+from shared.messages import Detections
+from tests.mapstore.conftest import BOTTLE, EYE, TABLE
+
+SECOND_NS = 1_000_000_000
+# a person standing between the camera and the bottle
+PERSON = Box("person", None, (1.3, 1.4, 1.0), (0.4, 0.4, 2.0))
+
+
+def bottle_track(table: TrackTable, shoot: Callable[..., Detections], confirmed: bool = True) -> Track:
+    det = shoot([TABLE, BOTTLE])
+    obs = observe(FrameView.of(det), det.entities, 0.2, 4.0)
+    t = table.open(obs.entities[1], obs.depth_m[1], 0)
+    if confirmed:
+        t.id, t.state = "bottle-1", "present"
+    return t
+
+
+def existence_after(table: TrackTable, t: Track, det: Detections, hit: bool) -> float:
+    before = t.logodds
+    update_existence(table, [t], np.asarray([hit]), FrameView.of(det), visibility_params(table.settings), det.stamp_ns)
+    return t.logodds - before
+
+
+def test_a_detection_raises_existence(table: TrackTable, shoot: Callable[..., Detections]) -> None:
+    t = bottle_track(table, shoot)
+    assert existence_after(table, t, shoot([TABLE, BOTTLE], stamp_ns=SECOND_NS), hit=True) == table.settings.logodds_hit
+    assert t.miss_streak == 0
+
+
+def test_a_place_seen_empty_lowers_existence(table: TrackTable, shoot: Callable[..., Detections]) -> None:
+    t = bottle_track(table, shoot)
+    assert existence_after(table, t, shoot([TABLE], stamp_ns=SECOND_NS), hit=False) < 0
+    assert t.miss_streak == 1 and t.miss_at_ns == SECOND_NS
+
+
+def test_an_occluded_object_keeps_its_existence(table: TrackTable, shoot: Callable[..., Detections]) -> None:
+    t = bottle_track(table, shoot)
+    assert existence_after(table, t, shoot([TABLE, PERSON], stamp_ns=SECOND_NS), hit=False) == 0
+    assert t.miss_streak == 0
+
+
+def test_the_same_view_moments_later_counts_one_miss(table: TrackTable, shoot: Callable[..., Detections]) -> None:
+    """The detector failing twice from one viewpoint is one piece of evidence, not two; a tentative track
+    (likely spurious) loses every time."""
+    t = bottle_track(table, shoot)
+    assert existence_after(table, t, shoot([TABLE], stamp_ns=SECOND_NS), hit=False) < 0
+    assert existence_after(table, t, shoot([TABLE], stamp_ns=SECOND_NS + SECOND_NS // 5), hit=False) == 0
+    assert existence_after(table, t, shoot([TABLE], stamp_ns=3 * SECOND_NS), hit=False) < 0
+    moved_eye = (EYE[0], EYE[1] + 0.5, EYE[2])
+    assert existence_after(table, t, shoot([TABLE], eye=moved_eye, stamp_ns=3 * SECOND_NS + 1), hit=False) < 0
+    assert t.miss_streak == 4
+    tentative = bottle_track(table, shoot, confirmed=False)
+    assert existence_after(table, tentative, shoot([TABLE], stamp_ns=SECOND_NS), hit=False) < 0
+    assert existence_after(table, tentative, shoot([TABLE], stamp_ns=SECOND_NS + 1), hit=False) < 0
+    assert tentative.tentative_misses == 2
