@@ -8,6 +8,7 @@ will be tested on; the weights themselves stay random and the export is the fram
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -15,11 +16,11 @@ from numpy.typing import NDArray
 
 from tests.perception.scenes import camera_pose, render_boxes
 
-CLASS_PRIOR_SHIFT = 6.0
+CLASS_PRIOR_SHIFT = 4.5
 T_MAP_CAMERA = camera_pose((0.0, 0.0, 1.2), yaw=0.0, pitch=0.5)
 
 
-def test_image(seed: int = 0) -> NDArray[np.uint8]:
+def noisy_view(seed: int = 0) -> NDArray[np.uint8]:
     """A 480x640 RGB view of a few coloured boxes with sensor-like noise."""
     boxes = [
         ((1.5, 0.2, 0.85), (0.08, 0.08, 0.25), (30, 60, 200)),
@@ -39,8 +40,13 @@ def offline_ultralytics(config_dir: Path) -> None:
     os.environ["YOLO_VERBOSE"] = "False"
 
 
-def export_yolo_seg(folder: Path, yaml: str = "yolo11n-seg.yaml", imgsz: int = 640, seed: int = 0) -> Path:
-    """``YOLO(yaml)`` with random weights, batch norms set on noisy test images, exported to ONNX."""
+def export_yolo_seg(
+    folder: Path, yaml: str = "yolo11n-seg.yaml", imgsz: int = 640, end2end: bool = False, seed: int = 0
+) -> Path:
+    """``YOLO(yaml)`` with random weights, batch norms set on noisy test images, exported to ONNX.
+
+    ``end2end``: export the NMS-free one-to-one head (YOLO26's), else the head that needs NMS.
+    """
     import torch
     from ultralytics import YOLO
 
@@ -52,16 +58,52 @@ def export_yolo_seg(folder: Path, yaml: str = "yolo11n-seg.yaml", imgsz: int = 6
         if isinstance(module, torch.nn.BatchNorm2d):
             module.reset_running_stats()
             module.momentum = None  # a plain average over the calibration batch
-    images = np.stack([test_image(s) for s in range(2)])
+    images = np.stack([noisy_view(s) for s in range(2)])
     batch = torch.from_numpy(images).permute(0, 3, 1, 2).float() / 255
     net.train()
     with torch.no_grad():
         net(torch.nn.functional.interpolate(batch, size=(imgsz, imgsz)))
     net.eval()
     with torch.no_grad():  # Ultralytics' prior makes every class score ~1e-4: raise it so a few hundred pass 0.25
-        for branch in net.model[-1].cv3:
+        head = net.model[-1]
+        for branch in [*head.cv3, *getattr(head, "one2one_cv3", [])]:
             branch[-1].bias += CLASS_PRIOR_SHIFT
-    path = Path(model.export(format="onnx", imgsz=imgsz, verbose=False))
-    target = folder / f"{Path(yaml).stem}-{imgsz}.onnx"
+    with warnings.catch_warnings():  # the tracer warns about shape-dependent branches
+        warnings.simplefilter("ignore")
+        path = Path(model.export(format="onnx", imgsz=imgsz, nms=False if end2end else None, verbose=False))
+    target = folder / f"{Path(yaml).stem}-{imgsz}{'-end2end' if end2end else ''}.onnx"
     path.replace(target)
     return target
+
+
+def build_maskrcnn(height: int = 240, width: int = 320, detections: int = 20, seed: int = 0) -> object:
+    """torchvision's ``maskrcnn_resnet50_fpn`` with random weights in eval mode, resizing to ``height`` x ``width``
+    (the size it is fed, so its internal resize is the identity) and keeping at most ``detections``."""
+    import torch
+    import torchvision
+
+    torch.manual_seed(seed)
+    model = torchvision.models.detection.maskrcnn_resnet50_fpn(
+        weights=None, weights_backbone=None, min_size=height, max_size=width, box_detections_per_img=detections
+    )
+    with torch.no_grad():  # random box regressions squash boxes to slivers: keep the anchors' sizes instead
+        for layer in (model.rpn.head.bbox_pred, model.roi_heads.box_predictor.bbox_pred):
+            layer.weight.zero_()
+            layer.bias.zero_()
+    return model.eval()
+
+
+def export_maskrcnn(model: object, path: Path, height: int = 240, width: int = 320) -> Path:
+    """``torch.onnx.export`` of a torchvision Mask R-CNN as torchvision's own ONNX tests do: one [3, H, W] image
+    in (free size), boxes / labels / scores / masks out."""
+    import torch
+
+    image = torch.rand(3, height, width)
+    with warnings.catch_warnings():  # the tracer warns about torchvision's data-dependent shapes
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            model, ([image],), str(path), opset_version=17, dynamo=False,
+            input_names=["images"], output_names=["boxes", "labels", "scores", "masks"],
+            dynamic_axes={"images": [1, 2], "boxes": [0], "labels": [0], "scores": [0], "masks": [0, 2, 3]},
+        )  # fmt: skip
+    return path
