@@ -54,7 +54,8 @@ from services.mapstore.core import MapCore  # noqa: E402
 from services.mapstore.settings import CoreSettings, FilterMode  # noqa: E402
 from services.perception.model import DEFAULT_MODEL_PATH, SceneGraphModel  # noqa: E402
 from services.perception.nodes import Frame, NodeSettings, build_nodes, depth_coarse  # noqa: E402
-from services.planner.executor import ExecutorConfig, glance_target  # noqa: E402
+from services.planner.execution import glance_target  # noqa: E402
+from services.planner.executor_config import ExecutorConfig  # noqa: E402
 from services.planner.mapview import MapView, Point2  # noqa: E402
 from services.planner.skill_planner import Geometry, SkillPlanner, SkillPlanningError  # noqa: E402
 from services.planner.skills import Step  # noqa: E402

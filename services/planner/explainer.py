@@ -16,8 +16,8 @@ from shared.messages import ActionGoal, MapEvent, MapObject, RobotState
 
 log = logging.getLogger("timesight.planner.explainer")
 
-# What the Task Planner does with an explanation.
-Hint = Literal["replan", "look_again", "other_support", "give_up"]
+# What the Task Planner does with an explanation ("ask": the task waits for the user's answer).
+Hint = Literal["replan", "look_again", "other_support", "give_up", "ask"]
 
 
 @dataclass(frozen=True)

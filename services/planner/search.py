@@ -6,9 +6,10 @@ things on (tables, counters, shelves, desks, cabinets, and chairs, sofas and bed
 furniture when the planner has one, else the map's). The room the object was last believed in
 comes first; from there the tour goes to the nearest place not yet visited, finishing a room before
 it leaves it. After every LOOK_AT the executor tries to plan the instruction again; the search ends
-as soon as the map holds a matching object, or when every place has been looked at (the task then
-fails and says where it looked). When the object it ended on is lost again, the executor may search once
-more, leaving out the places already looked at (services/planner/executor.py, ``max_searches``).
+as soon as the map holds a matching object, or when every place has been looked at (the task then asks
+the user, naming what it saw instead: services/planner/clarification.py). When the object it ended on is
+lost again, the executor may search once more, leaving out the places already looked at
+(services/planner/replanning.py, ``max_searches``).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from collections.abc import Iterable, Sequence
 
 from services.planner.mapview import MapView, Point2
 from services.planner.skills import Step
+from services.planner.tasks import TaskRecord
 from shared.messages import MapObject
 
 # where people put things down: the work surfaces first in a tie, but a cup left on a chair counts too
@@ -86,3 +88,9 @@ def search_steps(places: Iterable[MapObject]) -> list[Step]:
         steps.append(Step(skill="LOOK_AT", target=f.id))
         here = f.position[:2]
     return steps
+
+
+def looked_at(task: TaskRecord) -> list[str]:
+    """The places the task's searches have looked at, in order, each once."""
+    steps = [s for s in task.steps if s.plan in task.search_plans and s.skill == "LOOK_AT" and s.status == "succeeded"]
+    return list(dict.fromkeys(s.target for s in steps))

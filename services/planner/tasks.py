@@ -23,7 +23,7 @@ TERMINAL: frozenset[str] = frozenset({"succeeded", "failed", "cancelled", "needs
 FINAL: frozenset[str] = frozenset({"succeeded", "failed", "cancelled"})
 TRANSITIONS: dict[str, frozenset[str]] = {
     "queued": frozenset({"running", "cancelled", "failed", "needs_clarification"}),
-    "running": frozenset({"replanning", "succeeded", "failed", "cancelled"}),
+    "running": frozenset({"replanning", "succeeded", "failed", "cancelled", "needs_clarification"}),
     "replanning": frozenset({"running", "failed", "cancelled", "needs_clarification"}),
     "succeeded": frozenset(),
     "failed": frozenset(),
@@ -74,10 +74,6 @@ class TaskRecord(msgspec.Struct, kw_only=True):
     error: str | None = None
     cancel_requested: bool = False
     search_plans: list[int] = []  # plans that look for a lost target (services/planner/search.py)
-    # sightings tried as the target after a failed search, in order; the live one and the class it stands in for
-    stand_ins: list[str] = []
-    stand_in: str | None = None
-    stand_in_label: str | None = None
 
     @property
     def searching(self) -> bool:

@@ -59,7 +59,7 @@ def test_a_target_moved_during_the_task_is_followed_and_delivered(stack: Stack) 
     assert task["plans"] >= 2 and task["explanations"], task  # it noticed the move and replanned
 
 
-def test_a_target_taken_away_is_searched_for_then_the_task_fails_and_says_why(stack: Stack) -> None:
+def test_a_target_taken_away_is_searched_for_then_the_robot_asks_and_says_why(stack: Stack) -> None:
     refused = stack.post_task("bring me the piano")  # no such thing: refused, with the reason
     assert refused.status_code == 422 and "piano" in refused.json()["detail"]["reason"]
     missing = stack.post_task("bring me the green banana")  # not in the map: searched for, first in the kitchen
@@ -75,8 +75,9 @@ def test_a_target_taken_away_is_searched_for_then_the_task_fails_and_says_why(st
     # a search that finds it cannot tell it from the kitchen's bottle carried there, and brings it
     stack.control("remove", id="bathroom_bottle")
     task = stack.wait_task(task_id, ended, timeout_s=400)
-    assert task["state"] == "failed", (task, stack.logs())
-    assert task["error"], task
+    assert task["state"] == "needs_clarification", (task, stack.logs())
+    assert task["question"].startswith("I did not find the blue bottle"), task
+    assert task["explanations"][-1]["reason"] == "not_found", task
     assert task["explanations"] and all(e["text"] for e in task["explanations"]), task
     # the first explanation is about the bottle not being where the map said; then it searched
     assert task["explanations"][0]["reason"] in ("no_object_at_target", "target_vanished", "target_moved"), task
@@ -86,6 +87,7 @@ def test_a_target_taken_away_is_searched_for_then_the_task_fails_and_says_why(st
     assert looks or len(tried) >= 2, [(s["plan"], s["skill"], s["target"], s["status"]) for s in task["steps"]]
     truth = stack.control("truth")
     assert not any(o.attributes.get("holder") == "user" for o in truth.objects)  # nothing else was handed over
+    assert not any(s["skill"] == "PICK" and s["status"] == "succeeded" for s in task["steps"])  # nor grasped
 
 
 def test_killing_the_mapstore_mid_task_loses_no_map_state_and_the_task_carries_on(stack: Stack) -> None:

@@ -14,7 +14,7 @@ import msgspec
 import pytest
 
 from services.planner.clients import HttpMapClient, ZenohRobotLink
-from services.planner.executor import Executor, ExecutorConfig, displacement
+from services.planner.executor import Executor, ExecutorConfig
 from services.planner.explainer import RulesExplainer
 from services.planner.mapview import MapView
 from services.planner.planning import TaskPlanner
@@ -43,7 +43,7 @@ def bus(router: str) -> Bus:
 class Planner:
     """The executor wired exactly as service.py does, minus HTTP, on its own Zenoh session."""
 
-    def __init__(self, router: str, map_url: str, db: Path) -> None:
+    def __init__(self, router: str, map_url: str, db: Path, config: ExecutorConfig | None = None) -> None:
         self.stack = ExitStack()
         self.bus = self.stack.enter_context(bus(router))
         self.map = HttpMapClient(map_url)
@@ -57,7 +57,7 @@ class Planner:
             self.map,
             ZenohRobotLink(self.bus),
             USER,
-            ExecutorConfig(result_grace_s=2.0, reconcile_s=3.0, look_settle_s=1.0),
+            config or ExecutorConfig(result_grace_s=2.0, reconcile_s=3.0, look_settle_s=1.0),
         )
         for topic in (ACTION_RESULT, ACTION_FEEDBACK, STATE, MAP_EVENTS, DETECTIONS):
             self.bus.subscribe(topic, self.executor.post)  # type: ignore[arg-type]
@@ -337,13 +337,13 @@ def test_a_vanished_target_is_searched_for_from_its_last_room_and_found_elsewher
         robot.close()
 
 
-def test_a_search_takes_an_object_of_only_a_similar_colour_once_every_place_is_seen(world: dict) -> None:  # type: ignore[type-arg]
-    # a purple bottle (blue's similar colour) turns up as soon as the blue one is lost: it is more often
-    # another bottle, so the search looks at all its places for a blue one before it settles for it. The
-    # map stays the same from look to look, so only the first look asks the backend (an LLM call each)
+def test_a_search_that_finds_the_target_only_in_another_colour_asks_which_one_and_grasps_nothing(world: dict) -> None:  # type: ignore[type-arg]
+    # a purple bottle turns up as soon as the blue one is lost: another colour is another object, so the
+    # search looks at all its places for a blue one, then asks the user instead of grasping the purple one.
+    # The map stays the same from look to look, so only the first look asks the backend (an LLM call each)
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
-    planner = Planner(world["router"], world["maps"].url, world["db"])
-    planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=3)
+    config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=3)
+    planner = Planner(world["router"], world["maps"].url, world["db"], config)
     asked: list[bool] = []  # each backend call's similar_colours
     rules = planner.planner.backend
 
@@ -368,15 +368,16 @@ def test_a_search_takes_an_object_of_only_a_similar_colour_once_every_place_is_s
         world["maps"].set(msgspec.structs.replace(now, revision=now.revision + 1, objects=[*now.objects, purple]))
         robot.release()
         task = planner.wait(task_id, ended)
-        assert task.state == "succeeded", task
+        assert task.state == "needs_clarification", task
         assert len(looks(robot.goals)) == 3, robot.goals
-        pick = next(g for g in robot.goals if g.action == "pick")
-        assert pick.target is not None and (pick.target.x, pick.target.y) == (8.7, 2.4)
-        messages = [e.message for e in planner.book.events(task_id)]
-        assert any("only an object of a similar colour" in m for m in messages), messages
-        # exact colour: the replan that started the search and the first look; then the search's end
-        assert asked.count(False) == 2, asked
-        assert asked[-1] is True, asked
+        assert not any(g.action == "pick" for g in robot.goals), robot.goals
+        assert task.question is not None and task.question.startswith("I did not find the blue bottle"), task
+        assert "a purple bottle on the living" in task.question and task.question.endswith("which one?"), task
+        why = task.explanations[-1]
+        assert why.reason == "not_found" and why.hint == "ask" and "bottle-9" in why.objects, why
+        # after the submission's own plan, the exact colour only: the replan that started the search and the
+        # first look
+        assert asked[1:] == [False, False], asked
     finally:
         planner.close()
         robot.close()
@@ -493,22 +494,23 @@ def test_a_second_empty_grasp_at_the_same_object_leads_to_a_search(world: dict) 
 
 def _searching_planner(world: dict, **config: Any) -> tuple[Planner, Any]:  # type: ignore[type-arg]
     """A planner that searches two places, quickly, and a publisher of map events to lose its target with."""
-    planner = Planner(world["router"], world["maps"].url, world["db"])
-    planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=2, **config)
+    searching = ExecutorConfig(result_grace_s=2.0, look_settle_s=0.2, search_places=2, **config)
+    planner = Planner(world["router"], world["maps"].url, world["db"], searching)
     return planner, world["robot_bus"].publisher(MAP_EVENTS)
 
 
-def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict) -> None:  # type: ignore[type-arg]
+def test_a_search_that_finds_nothing_asks_the_user_and_says_where_it_looked(world: dict) -> None:  # type: ignore[type-arg]
     # the first GOTO is held (then cancelled); the search's first GOTO finds no path: that place is skipped
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate"}, fail={"navigate": ["no_path"]})
     planner, events = _searching_planner(world)
     try:
         task_id = lose_the_bottle_during_the_first_goto(planner, robot, world, events)
         task = planner.wait(task_id, ended)
-        assert task.state == "failed", task
+        assert task.state == "needs_clarification", task
         assert task.explanations[-1].reason == "not_found"
         assert "1 places (counter-1)" in task.explanations[-1].text, task.explanations[-1]
-        assert task.error is not None and "not found" in task.error
+        assert task.question is not None and task.question.startswith("I did not find the blue bottle in the 1 place")
+        assert not any(g.action == "pick" for g in robot.goals)
         [look] = looks(robot.goals)
         assert any("search: skipping table-1 (no_path)" in e.message for e in planner.book.events(task_id))
         # the look is followed by a glance: the head turned 8° left and 6° lower, from where the robot stood
@@ -521,10 +523,10 @@ def test_a_search_that_finds_nothing_fails_and_says_where_it_looked(world: dict)
         tilt = math.atan2(h - glance.target.z, math.hypot(glance.target.x - x, glance.target.y - y))
         tilt -= math.atan2(h - look.target.z, math.hypot(look.target.x - x, look.target.y - y))
         assert math.degrees(turn) == pytest.approx(8.0) and math.degrees(tilt) == pytest.approx(6.0)
-        deadline = time.monotonic() + 5
-        while task_id in planner.executor._started_map_ns and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert task_id not in planner.executor._started_map_ns  # nothing is kept for a task that ended
+        # what the task found is kept while it waits for the answer, and dropped once it is cancelled
+        assert task_id in planner.executor.memory.started_map_ns
+        assert planner.executor.cancel(task_id).state == "cancelled"
+        assert task_id not in planner.executor.memory.started_map_ns
     finally:
         planner.close()
         robot.close()
@@ -543,59 +545,32 @@ def _new_blue_mug_and_red_plate(world: dict) -> None:  # type: ignore[type-arg]
     world["maps"].set(msgspec.structs.replace(snap, revision=snap.revision + 1, objects=[*snap.objects, *new]))
 
 
-def test_a_failed_search_names_new_objects_of_the_colour_under_another_name(world: dict) -> None:  # type: ignore[type-arg]
-    # with no sighting tried as the target (stand_ins 0), the failure names the blue mug alone, the
-    # detector's likely name for the blue bottle
+@pytest.mark.parametrize("offered", [2, 0])
+def test_a_failed_search_offers_new_objects_of_the_colour_under_another_name_and_grasps_none(
+    world: dict,  # type: ignore[type-arg]
+    offered: int,
+) -> None:
+    # the search finds no blue bottle, but a blue mug (the detector's likely name for it) and a red plate
+    # appeared since the task began: the robot asks, naming the blue mug first and never the red plate (another
+    # colour, another class); with nothing to offer (stand_ins 0) it asks where the bottle is. It grasps nothing
     _new_blue_mug_and_red_plate(world)
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
-    planner, events = _searching_planner(world, stand_ins=0)
+    planner, events = _searching_planner(world, stand_ins=offered)
     try:
         task_id = lose_the_bottle_during_the_first_goto(planner, robot, world, events)
         task = planner.wait(task_id, ended)
-        assert task.state == "failed", task
+        assert task.state == "needs_clarification", task
         why = task.explanations[-1]
-        assert why.reason == "not_found" and why.objects == ["mug-9"], why
-        assert "in that colour but under another name: the blue mug on the kitchen counter (mug-9)" in why.text, why
-        assert "whether it is one of those" in why.suggestion
-        assert not any(g.action == "pick" for g in robot.goals[1:])
-    finally:
-        planner.close()
-        robot.close()
-
-
-@pytest.mark.parametrize("outcome", ["picked", "handover_failed_once", "not_there"])
-def test_a_failed_search_grasps_a_new_object_of_the_colour_as_the_target(world: dict, outcome: str) -> None:  # type: ignore[type-arg]
-    # the search finds no blue bottle, but a blue mug appeared since the task began: the task tries it as the
-    # bottle, and the grasp (asking for a bottle) tells. Found: the task hands it over (a replan after a failed
-    # handover still knows the gripper holds it, and does not grasp again); not: it fails not_found, saying
-    # what it tried (the red plate, another colour, is never tried)
-    _new_blue_mug_and_red_plate(world)
-    fail = {
-        "not_there": {"pick": ["no_object_at_target"]},
-        "handover_failed_once": {"handover": ["user_not_reachable"]},
-    }
-    robot = ScriptedRobot(world["robot_bus"], hold={"navigate"}, fail=fail.get(outcome, {}))
-    planner, events = _searching_planner(world)
-    try:
-        task_id = lose_the_bottle_during_the_first_goto(planner, robot, world, events)
-        task = planner.wait(task_id, ended)
-        picks = [g for g in robot.goals if g.action == "pick"]
-        assert len(picks) == 1 and picks[0].label == "bottle", picks
-        mug = next(o for o in world["maps"].get().objects if o.id == "mug-9")
-        assert picks[0].target is not None and (picks[0].target.x, picks[0].target.y) == tuple(mug.position[:2])
-        assert task.stand_ins == ["mug-9"], task
-        assert any("trying it as the bottle" in e.message for e in planner.book.events(task_id))
-        if outcome != "not_there":
-            assert task.state == "succeeded", task
-            assert [s.skill for s in task.current_steps()][-2:] == ["GOTO", "HANDOVER"], task.current_steps()
-            assert robot.goals[-1].action == "handover" and robot.goals[-1].label == "bottle", robot.goals[-1]
-            assert sum(g.action == "handover" for g in robot.goals) == (2 if outcome == "handover_failed_once" else 1)
+        assert why.reason == "not_found" and "plate-9" not in why.objects, why
+        assert task.question is not None
+        if offered:
+            assert why.objects[0] == "mug-9" and len(why.objects) <= offered, why
+            assert "I found a blue mug on the kitchen counter" in task.question, task.question
+            assert task.question.endswith("which one?"), task.question
+            assert "the blue mug on the kitchen counter (mug-9)" in why.text, why
         else:
-            assert task.state == "failed", task
-            why = task.explanations[-1]
-            assert why.reason == "not_found" and why.objects == [], why
-            assert "Tried as the target, and not it: mug-9." in why.text, why
-            assert task.stand_in is None
+            assert why.objects == [] and task.question.endswith("Where is it now?"), task.question
+        assert not any(g.action == "pick" for g in robot.goals)
     finally:
         planner.close()
         robot.close()
@@ -603,8 +578,8 @@ def test_a_failed_search_grasps_a_new_object_of_the_colour_as_the_target(world: 
 
 def test_replanning_stops_at_max_replans(world: dict) -> None:  # type: ignore[type-arg]
     robot = ScriptedRobot(world["robot_bus"], fail={"navigate": ["no_path"] * 6})
-    planner = Planner(world["router"], world["maps"].url, world["db"])
-    planner.executor.config = ExecutorConfig(result_grace_s=2.0, max_replans=2)
+    config = ExecutorConfig(result_grace_s=2.0, max_replans=2)
+    planner = Planner(world["router"], world["maps"].url, world["db"], config)
     try:
         task = planner.wait(planner.submit("bring me the blue bottle"), ended)
         assert task.state == "failed" and task.plans == 3 and task.replans == 2, task
@@ -618,8 +593,8 @@ def test_replanning_stops_at_max_replans(world: dict) -> None:  # type: ignore[t
 def test_a_search_look_ends_once_perception_has_delivered_look_frames(world: dict) -> None:  # type: ignore[type-arg]
     # look_settle_s is a minute: without perception's frames, two looks would outlast the wait below
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
-    planner = Planner(world["router"], world["maps"].url, world["db"])
-    planner.executor.config = ExecutorConfig(result_grace_s=2.0, look_settle_s=60.0, look_frames=3, search_places=2)
+    config = ExecutorConfig(result_grace_s=2.0, look_settle_s=60.0, look_frames=3, search_places=2)
+    planner = Planner(world["router"], world["maps"].url, world["db"], config)
     events = world["robot_bus"].publisher(MAP_EVENTS)
     frames = world["robot_bus"].publisher(DETECTIONS)
     stop = threading.Event()
@@ -635,7 +610,7 @@ def test_a_search_look_ends_once_perception_has_delivered_look_frames(world: dic
         task_id = lose_the_bottle_during_the_first_goto(planner, robot, world, events)
         camera.start()
         task = planner.wait(task_id, ended, timeout_s=30.0)
-        assert task.state == "failed" and task.explanations[-1].reason == "not_found", task
+        assert task.state == "needs_clarification" and task.explanations[-1].reason == "not_found", task
         assert "2 places" in task.explanations[-1].text
         assert len(looks(robot.goals)) == 2
         assert len(robot.goals) - robot.goals.index(looks(robot.goals)[0]) == 5  # look, glance, GOTO, look, glance
@@ -644,15 +619,6 @@ def test_a_search_look_ends_once_perception_has_delivered_look_frames(world: dic
         camera.join(2)
         planner.close()
         robot.close()
-
-
-def test_displacement_counts_a_height_change_only_beyond_the_objects_height() -> None:
-    bottle = MapObject(id="b", label="bottle", position=[1.0, 2.0, 0.9], std=[0.01] * 3, extent=[0.07, 0.07, 0.25],
-                       room="kitchen", state="present", confidence=0.9, first_seen_ns=0, last_seen_ns=0,
-                       observations=5)  # fmt: skip
-    assert displacement(bottle, [1.0, 2.0, 0.78]) == 0.0  # its centroid seen 0.12 m higher
-    assert displacement(bottle, [1.0, 2.0, 0.4]) == pytest.approx(0.25)  # from the board 0.5 m below
-    assert displacement(bottle, [1.3, 2.4, 0.9]) == pytest.approx(0.5)  # along the table
 
 
 @pytest.mark.parametrize("news", ["removed", "risen"])

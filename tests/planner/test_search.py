@@ -87,10 +87,10 @@ def test_a_lost_target_may_be_replaced_only_by_a_match_first_seen_since_the_task
         RulesBackend().propose(PlanRequest(instruction, gone, new_since_ns=0), [])
 
 
-def test_a_new_object_of_a_similar_colour_stands_in_though_another_of_the_exact_colour_is_known() -> None:
+def test_a_new_object_of_only_a_similar_colour_is_never_planned_for_a_lost_target() -> None:
     # the blue bottle left the kitchen (and the map); a blue bottle the map knew before the task stands in
-    # the bedroom, another bottle; one read purple appeared in the living room during the search. Once
-    # every place was looked at (similar_colours), the new one is the lost one read in a similar colour.
+    # the bedroom, another bottle; one read purple appeared in the living room during the search. Neither is
+    # planned as the lost one, whether or not similar colours are allowed: the executor asks the user instead
     snap = snapshot("apartment")
     lost = next(o for o in snap.objects if o.id == "bottle-1")
     since = lost.last_seen_ns + 1
@@ -100,10 +100,9 @@ def test_a_new_object_of_a_similar_colour_stands_in_though_another_of_the_exact_
     objects = [o for o in snap.objects if o.id != lost.id]
     view = MapView(msgspec.structs.replace(snap, objects=[*objects, other, new], relations=[]))
     instruction = "bring me the blue bottle from the kitchen"
-    with pytest.raises(GroundingError):  # before the search has looked everywhere: only the exact colour
-        RulesBackend().propose(PlanRequest(instruction, view, new_since_ns=since, similar_colours=False), [])
-    plan = RulesBackend().propose(PlanRequest(instruction, view, new_since_ns=since, similar_colours=True), [])
-    assert plan.steps[1].target == "bottle-9"
+    for similar in (False, True):
+        with pytest.raises(GroundingError, match="no such object has appeared since it was lost"):
+            RulesBackend().propose(PlanRequest(instruction, view, new_since_ns=since, similar_colours=similar), [])
 
 
 def test_the_tracked_object_is_kept_even_when_its_colour_reads_differently() -> None:

@@ -180,17 +180,21 @@ def test_an_object_not_in_the_map_is_searched_for_and_fetched_once_seen(
         try:
             wait_for_port(port, 30)
             with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as http:
-                # nowhere in the map: searched for, and the search says so when it finds nothing
+                # nowhere in the map: searched for, and when the search finds nothing the robot says where it
+                # looked and asks, offering the banana of another colour it knows
                 r = http.post("/tasks", json={"instruction": "bring me the purple banana"})
                 assert r.status_code == 202, (r.text, proc.log())
                 assert r.json()["search_plans"] == [1]
                 assert [s["skill"] for s in r.json()["plan"]][:2] == ["GOTO", "LOOK_AT"]
                 deadline = time.monotonic() + 60
-                while http.get(f"/tasks/{r.json()['id']}").json()["state"] != "failed":
+                while http.get(f"/tasks/{r.json()['id']}").json()["state"] != "needs_clarification":
                     assert time.monotonic() < deadline, proc.log()
                     time.sleep(0.2)
-                failed = http.get(f"/tasks/{r.json()['id']}").json()
-                assert "4 places" in failed["error"] and "not in the map when the task was given" in failed["error"]
+                asked = http.get(f"/tasks/{r.json()['id']}").json()
+                why = asked["explanations"][-1]["text"]
+                assert "4 places" in why and "not in the map when the task was given" in why, asked
+                assert asked["question"].startswith("I did not find the purple banana"), asked
+                assert "a yellow banana" in asked["question"], asked
 
                 # a green bottle the map has not seen: it turns up during the search, and is brought
                 r = http.post("/tasks", json={"instruction": "bring me the green bottle"})
