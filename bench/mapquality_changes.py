@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import msgspec
@@ -97,6 +97,11 @@ def gone(ev: MapEvent, o: MapObject) -> bool:
     return ev.kind == "object_removed" or o.state == "missing"
 
 
+def dropped(map_id: str) -> Callable[[MapEvent, MapObject], bool]:
+    """An event that takes object ``map_id`` off the map or marks it missing."""
+    return lambda ev, m: m.id == map_id and gone(ev, m)
+
+
 def present_near(label: str, p: list[float], but: set[str]) -> Callable[[MapEvent, MapObject], bool]:
     """An event that leaves an object of ``label`` on the map within MATCH_M of ``p`` (not one of ``but``)."""
     return lambda ev, m: (
@@ -164,9 +169,9 @@ def plan_changes(
     for o in order[:n_moves]:
         others = [f for f in sorted(by_furniture) if f != home_of(world, o)]
         for k in rng.permutation(len(others)):
-            spot = free_spot(world, others[k], o.label, truth, rng)
-            if spot is not None and shows(by_furniture[others[k]], o.id, moved_to(truth, o.id, spot)):
-                moves.append((o.id, others[k], spot))
+            base = free_spot(world, others[k], o.label, truth, rng)
+            if base is not None and shows(by_furniture[others[k]], o.id, moved_to(truth, o.id, base)):
+                moves.append((o.id, others[k], base))
                 break
     removals = [o.id for o in order[n_moves : n_moves + n_removals]]
     return Plan(moves, removals, hidden)
@@ -274,7 +279,7 @@ def do_changes(
     for tid, mid in matched.items():
         if tid in touched:
             continue
-        ev = first_event(record.events, start_ns, lambda ev, m, mid=mid: m.id == mid and gone(ev, m))
+        ev = first_event(record.events, start_ns, dropped(mid))
         if ev is not None:
             false_removed.append({"id": tid, "map_id": mid, "event": ev.kind})
     out["false_removed"] = false_removed
@@ -293,4 +298,4 @@ def do_changes(
 
 def _unoccluded(f: FrameRecord) -> FrameRecord:
     """The frame with no surface at all: ``in_view`` then asks only whether a point is in the frustum."""
-    return FrameRecord(f.stamp_ns, f.T_map_camera, np.full_like(f.depth_coarse_m, np.nan), f.seen)
+    return replace(f, depth_coarse_m=np.full_like(f.depth_coarse_m, np.nan))

@@ -8,7 +8,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import motmetrics as mm
+import motmetrics as mm  # type: ignore[import-untyped]
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
