@@ -22,14 +22,18 @@ class DisturberRates:
     task_target_radius_m: float = 1.5
     start_after_s: float = 0.0
     min_objects: int = 3  # removals stop at this many objects
+    unseen_only: bool = False  # moves and removals take only objects the robot's camera does not see
+    stand_per_min: float = 0.0  # a person comes to stand in front of a piece of furniture ...
+    stand_s: float = 20.0  # ... for this long
 
 
 @dataclass(frozen=True)
 class Disturbance:
-    """One change a person makes: move (to a random support), remove, or add (a random object)."""
+    """One change a person makes: move (to a random support), remove, add (a random object), or stand in front
+    of a piece of furniture for ``DisturberRates.stand_s`` (hiding what is on it from the camera)."""
 
-    kind: Literal["move", "remove", "add"]
-    object_id: str | None = None  # move, remove
+    kind: Literal["move", "remove", "add", "stand"]
+    object_id: str | None = None  # move, remove; stand: the furniture
     label: str | None = None  # add
     colour: str | None = None  # add
     targeted: bool = False  # the move took the object a task is after
@@ -41,6 +45,10 @@ class World(Protocol):
     def movable_objects(self) -> list[tuple[str, tuple[float, float, float]]]: ...
 
     def current_task_target(self) -> tuple[float, float] | None: ...
+
+    def in_view(self, point: tuple[float, float, float]) -> bool: ...
+
+    def furniture_ids(self) -> list[str]: ...
 
 
 class Disturber:
@@ -59,6 +67,8 @@ class Disturber:
             return []
         out: list[Disturbance] = []
         objects = world.movable_objects()
+        if r.unseen_only:
+            objects = [o for o in objects if not world.in_view(o[1])]
         if objects and u[0] < 1.0 - math.exp(-r.move_per_min * dt_s / 60.0):
             target = world.current_task_target()
             picked: str | None = None
@@ -76,4 +86,9 @@ class Disturber:
         if u[2] < 1.0 - math.exp(-r.add_per_min * dt_s / 60.0):
             label = str(self.rng.choice(OBJECT_CLASSES))
             out.append(Disturbance("add", label=label, colour=str(self.rng.choice(COLOURS))))
+        if r.stand_per_min > 0.0:  # (draws only then, so scenarios without people keep their random stream)
+            u_stand, pick = self.rng.random(2)
+            furniture = world.furniture_ids()
+            if furniture and u_stand < 1.0 - math.exp(-r.stand_per_min * dt_s / 60.0):
+                out.append(Disturbance("stand", furniture[int(pick * len(furniture)) % len(furniture)]))
         return out

@@ -50,6 +50,10 @@ class SensorModel:
     max_range_m: float = 8.0
     edge_threshold_m: float = 0.04  # a neighbour this much nearer or farther makes an edge
     edge_dropout: float = 0.6
+    # flying pixels: an edge pixel that does return mixes the surfaces either side; this share of them reads
+    # a heavy-tailed error (Cauchy, scale edge_tail_scale_m, clipped at 2 m) instead of the Gaussian σ(z)
+    edge_tail: float = 0.0
+    edge_tail_scale_m: float = 0.05
     dark_luminance: float = 0.1  # albedo luminance below which IR returns are weak
     dark_dropout: float = 0.5
     speckle_dropout: float = 0.002
@@ -455,6 +459,13 @@ class Renderer:
         drop = (edge & (u < m.edge_dropout)) | ((lum < m.dark_luminance) & (u < m.dark_dropout))
         drop |= u > 1.0 - m.speckle_dropout
         drop |= ~finite | (z < m.min_range_m) | (z > m.max_range_m)
+        if m.edge_tail > 0.0:  # (draws only then, so a sensor without it keeps its noise stream)
+            tail = edge & ~drop & (u < m.edge_dropout + m.edge_tail)
+            ratio = self._window(self._normal_field, rng) / np.maximum(
+                np.abs(self._window(self._normal_field, rng)), 1e-3
+            )
+            error = np.clip(np.float32(m.edge_tail_scale_m) * ratio, -2.0, 2.0)
+            noisy = np.where(tail, noisy + error, noisy)
         out = np.where(drop, np.float32(np.nan), np.round(noisy * 1000.0) / 1000.0).astype(np.float32)
         return out
 

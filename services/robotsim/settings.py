@@ -48,6 +48,8 @@ class SensorSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=Tr
     min_range_m: NonNeg = 0.35
     max_range_m: Positive = 8.0
     edge_dropout: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.6
+    edge_tail: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.0  # share of edge pixels with a heavy-tailed error
+    edge_tail_scale_m: NonNeg = 0.05
     dark_dropout: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.5
     speckle_dropout: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.002
     rgb_sigma: NonNeg = 2.5
@@ -61,6 +63,8 @@ class SensorSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=Tr
             min_range_m=self.min_range_m,
             max_range_m=self.max_range_m,
             edge_dropout=self.edge_dropout,
+            edge_tail=self.edge_tail,
+            edge_tail_scale_m=self.edge_tail_scale_m,
             dark_dropout=self.dark_dropout,
             speckle_dropout=self.speckle_dropout,
             rgb_sigma=self.rgb_sigma,
@@ -96,6 +100,9 @@ class DisturberSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only
     task_target_radius_m: Positive = 1.5
     start_after_s: NonNeg = 0.0
     min_objects: Annotated[int, Meta(ge=0)] = 3
+    unseen_only: bool = False  # moves and removals take only objects out of the camera's view
+    stand_per_min: NonNeg = 0.0  # a person comes to stand in front of a piece of furniture
+    stand_s: Positive = 20.0  # ... for this long (simulated seconds)
 
     def rates(self) -> DisturberRates:
         return DisturberRates(**msgspec.structs.asdict(self))

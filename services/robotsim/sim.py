@@ -103,13 +103,15 @@ class Simulation:
         self.builder = SceneBuilder(world)
         ux, uy = world.user.position
         self._user_figure = Distractor(PERSON_PARTS, COLOUR_RGB["green"], (ux, uy, 0.0))
+        self.bystanders: list[tuple[Distractor, float]] = []  # people standing in front of furniture, until (s)
+        self._people = 0  # bumps when a bystander comes or goes (the scene is rebuilt)
         self.supports = world.supports()
         self.task: _Task | None = None
         self.task_target: tuple[float, float] | None = None  # latest pick/navigate target
         self.revision = 0  # bumps on every ground-truth change of the objects
         self.disturbances: list[Disturbance] = []  # every disturbance so far, in order
         self.camera_rate_radps = 0.0  # how fast the camera turned in the last step
-        self._scene: tuple[int, Scene] | None = None
+        self._scene: tuple[tuple[int, int], Scene] | None = None
         self._added = 0
         self.seen_goals: set[str] = set()
 
@@ -144,9 +146,10 @@ class Simulation:
 
     def scene(self) -> Scene:
         """The scene as it is now (rebuilt only after a change)."""
-        if self._scene is None or self._scene[0] != self.revision:
+        if self._scene is None or self._scene[0] != (self.revision, self._people):
             objects = [o for o in self.objects.values() if o.id not in self.holder]
-            self._scene = (self.revision, self.builder.build(objects, [self._user_figure]))
+            people = [self._user_figure, *(figure for figure, _ in self.bystanders)]
+            self._scene = ((self.revision, self._people), self.builder.build(objects, people))
         return self._scene[1]
 
     def object_position(self, o: ObjectState) -> list[float]:
@@ -213,6 +216,36 @@ class Simulation:
 
     def current_task_target(self) -> tuple[float, float] | None:
         return self.task_target
+
+    def in_view(self, point: tuple[float, float, float]) -> bool:
+        """Whether a map-frame point lies in the camera's field of view and range (occlusion not checked)."""
+        T = self.T_map_camera()
+        p = T[:3, :3].T @ (np.asarray(point, dtype=np.float64) - T[:3, 3])  # optical frame: z forward
+        cam, sensor = self.settings.camera, self.settings.sensor
+        if not 0.1 < p[2] <= sensor.max_range_m:
+            return False
+        return bool(abs(p[0] / p[2]) * cam.fx <= cam.width / 2 and abs(p[1] / p[2]) * cam.fy <= cam.height / 2)
+
+    def furniture_ids(self) -> list[str]:
+        """Furniture with a surface things stand on: where a person may come to stand in front of."""
+        return sorted({sup.furniture for sup in self.supports})
+
+    def stand_in_front(self, furniture: str, until_s: float) -> tuple[float, float] | None:
+        """A person stands on free floor 0.35 m off the side of ``furniture``'s surface that faces the robot,
+        until ``until_s``; returns where (None: no free side)."""
+        sides = []
+        for sup in (x for x in self.supports if x.furniture == furniture):
+            hu, hv = sup.half[0] + 0.35, sup.half[1] + 0.35
+            sides += [sup.to_map([u, v]) for u, v in ((hu, 0.0), (-hu, 0.0), (0.0, hv), (0.0, -hv))]
+        free = [xy for xy in sides if self.grid.is_free(xy)]
+        if not free:
+            return None
+        x, y = min(free, key=lambda xy: math.hypot(xy[0] - self.pose.x, xy[1] - self.pose.y))
+        facing = math.atan2(self.pose.y - y, self.pose.x - x)
+        figure = Distractor(PERSON_PARTS, COLOUR_RGB["blue"], (float(x), float(y), 0.0), facing)
+        self.bystanders.append((figure, until_s))
+        self._people += 1
+        return float(x), float(y)
 
     def move_object(
         self, object_id: str, base: tuple[float, float, float] | None = None, yaw: float | None = None
@@ -287,6 +320,8 @@ class Simulation:
             self.remove_object(d.object_id)
         elif d.kind == "add" and d.label is not None and d.colour is not None:
             d = replace(d, object_id=self.add_object(d.label, d.colour))
+        elif d.kind == "stand" and d.object_id is not None:
+            self.stand_in_front(d.object_id, self.now_s + self.disturber.rates.stand_s)
         self.disturbances.append(d)
 
     # ------------------------------------------------------------------ goals
@@ -383,6 +418,9 @@ class Simulation:
                 self.task = None
                 results.append(done)
         self.now_s += dt
+        if any(until <= self.now_s for _, until in self.bystanders):
+            self.bystanders = [(f, until) for f, until in self.bystanders if until > self.now_s]
+            self._people += 1
         for d in self.disturber.step(self.now_s, dt, self):
             self.apply(d)
         after = T_map_camera(self.pose, self.camera_height_m)

@@ -146,3 +146,25 @@ def test_looking_into_a_cup_sees_its_inner_floor() -> None:
     assert r.depth_m[cy, cx] == pytest.approx(1.5 - floor_z, abs=1e-3)
     cup = r.instance == r.instance[cy, cx]
     assert r.depth_m[cup].min() == pytest.approx(1.5 - (0.5 + height), abs=2e-3)  # the rim
+
+
+def test_edge_tail_gives_heavy_tailed_depth_on_edges_and_leaves_the_rest_as_it_was() -> None:
+    scene = SceneBuilder(empty_world()).build([], [shape(Kind.BOX, (2.05, 0.0, 1.0), (0.05, 0.4, 0.3))])
+    plain = SensorModel(edge_dropout=0.0, speckle_dropout=0.0, dark_dropout=0.0)
+    tailed = SensorModel(edge_dropout=0.0, speckle_dropout=0.0, dark_dropout=0.0, edge_tail=1.0, edge_tail_scale_m=0.1)
+    renderer = Renderer(CAMERA)
+    a = renderer.render(scene, FORWARD, noise=True, rng=np.random.default_rng(5), sensor=plain)
+    b = renderer.render(scene, FORWARD, noise=True, rng=np.random.default_rng(5), sensor=tailed)
+    seg = a.instance
+    edge = np.zeros(seg.shape, dtype=bool)
+    edge[:, 1:] |= seg[:, 1:] != seg[:, :-1]
+    edge[:, :-1] |= seg[:, 1:] != seg[:, :-1]
+    edge[1:, :] |= seg[1:, :] != seg[:-1, :]
+    edge[:-1, :] |= seg[1:, :] != seg[:-1, :]
+    box = seg == seg[120, 160]
+    inside = box & ~edge
+    np.testing.assert_array_equal(a.depth_m[inside], b.depth_m[inside])  # off the edges: the same readings
+    on = box & edge & np.isfinite(a.depth_m) & np.isfinite(b.depth_m)  # the box's rim, 2 m away
+    err_a, err_b = (np.abs(r.depth_m[on] - r.depth_true_m[on]) for r in (a, b))
+    assert np.percentile(err_a, 99) < 0.03  # Gaussian: a few sigma at 2 m
+    assert np.percentile(err_b, 90) > 0.1 and err_b.max() > 1.0  # Cauchy: a tenth beyond its scale, some far

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from services.robotsim.disturber import Disturbance
 from services.robotsim.settings import DisturberSettings, RobotSettings, SimSettings
 from services.robotsim.sim import Simulation
 from shared.geometry import invert, transform_points
@@ -269,3 +271,29 @@ def test_people_put_things_on_the_floor_when_no_surface_is_left() -> None:
         sim.step()
     assert sim.disturbances
     assert all(o.position[2] < 0.3 and o.room == "room" for o in sim.truth().objects)
+
+
+def test_moves_and_removals_out_of_view_take_only_objects_the_camera_does_not_see() -> None:
+    sim = make_sim(disturber=DisturberSettings(move_per_min=60.0, remove_per_min=30.0, unseen_only=True))
+    assert all(sim.in_view(base) for _, base in sim.movable_objects())  # the robot faces both objects
+    for _ in range(int(20.0 / sim.settings.step_s)):
+        sim.step()
+    assert sim.disturbances == []
+    sim.pose = replace(sim.pose, yaw=math.pi)  # it turns its back on them
+    assert not any(sim.in_view(base) for _, base in sim.movable_objects())
+    for _ in range(int(20.0 / sim.settings.step_s)):
+        sim.step()
+    assert any(d.kind in ("move", "remove") for d in sim.disturbances)
+
+
+def test_a_person_stands_in_front_of_furniture_for_stand_s_then_leaves() -> None:
+    sim = make_sim(disturber=DisturberSettings(stand_s=2.0))
+    before = len(sim.scene().kind)
+    furniture = sim.furniture_ids()[0]
+    sim.apply(Disturbance("stand", furniture))
+    assert len(sim.bystanders) == 1 and len(sim.scene().kind) > before  # the person is in the rendered scene
+    x, y, _ = sim.bystanders[0][0].base
+    assert sim.grid.is_free((x, y))
+    for _ in range(int(2.1 / sim.settings.step_s)):
+        sim.step()
+    assert sim.bystanders == [] and len(sim.scene().kind) == before
