@@ -115,13 +115,17 @@ class RulesExplainer:
         name = f"the {view.name(obj)}" if obj is not None else "the target"
         at = "" if goal is None or goal.target is None else f" at ({goal.target.x:.2f}, {goal.target.y:.2f})"
         if reason == "no_object_at_target":
+            # where, in words, and the likeliest cause: the map's belief is older than the object's last move
+            place = f" on {view.place_phrase(obj.position, obj.room)}" if obj is not None else ""
             belief = (
-                f" The map believed it there ±{max(obj.std):.2f} m, last seen {_ago(view, obj.last_seen_ns)}."
+                f" The map believed it there ±{max(obj.std):.2f} m, last seen {_ago(view, obj.last_seen_ns)}; "
+                "someone may have moved it."
                 if obj is not None
                 else ""
             )
+            label = goal.label if goal and goal.label else "object"
             return (
-                f"No {goal.label if goal and goal.label else 'object'} was within grasp tolerance{at}.{belief}",
+                f"No {label} was within grasp tolerance{place}{at}.{belief}",
                 f"Look at {name} again to refresh its position before picking.",
                 "look_again",
             )

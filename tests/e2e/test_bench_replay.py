@@ -27,11 +27,8 @@ e2e = load_bench()
 
 
 def result(records: list[dict[str, Any]]) -> dict[str, Any]:
-    """The part of an e2e result that a replay reads: who chose each world's targets, and their records."""
-    return {
-        "targets_chosen_from_map_of": {"office": "robust_replan", "apartment": "robust_replan"},
-        "arms": {"robust_replan": {"records": records}, "paper_replan": {"records": []}},
-    }
+    """The part of an e2e result that a replay reads: the first arm's records (every arm ran the same)."""
+    return {"arms": {"robust_replan": {"records": records}, "paper_replan": {"records": []}}}
 
 
 def record(world: str, index: int, target: str, seed: int) -> dict[str, Any]:
@@ -53,7 +50,8 @@ def test_episodes_come_back_per_world_in_episode_order_with_their_seeds(tmp_path
     ("content", "reason"),
     [
         ("{not json", "not JSON"),
-        (json.dumps({"arms": {}}), "not an e2e result (no 'targets_chosen_from_map_of')"),
+        (json.dumps({"episodes": 3}), "not an e2e result (no 'arms')"),
+        (json.dumps({"arms": {}}), "it has no arms"),
         (json.dumps(result([record("office", 0, "blue_bottle", 1100)])), "it has no episodes in hospital"),
         (json.dumps(result([record("office", 0, "blue_unicorn", 1100)])), "office has no object ['blue_unicorn']"),
     ],

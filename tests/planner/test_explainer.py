@@ -84,3 +84,10 @@ def test_uncertain_belief_is_quoted_and_the_robot_state_mentioned() -> None:
     state = RobotState(robot="r1", stamp_ns=1, T_map_base=IDENTITY, holding="cup")
     e = RulesExplainer().explain(failure("no_object_at_target", target="phone-1"), v, [], state)
     assert "±0.25 m" in e.text and "holding a cup" in e.text
+
+
+def test_an_empty_grasp_names_the_object_the_place_and_the_likely_cause() -> None:
+    # what bench/e2e.py scores (explainer_cause_accuracy): the class, that it is not there, and where
+    e = RulesExplainer().explain(failure("no_object_at_target"), view("apartment"), [], None)
+    assert e.text.startswith("No bottle was within grasp tolerance on the kitchen table at (1.70, 2.10)."), e.text
+    assert e.text.endswith("someone may have moved it."), e.text
