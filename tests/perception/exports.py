@@ -1,8 +1,10 @@
 """Real detector exports built offline from random weights: Ultralytics YOLO-seg and torchvision Mask R-CNN.
 
-Random weights give degenerate outputs (YOLO's activations fade to zero through untrained batch norms,
-so every anchor scores the same), so each builder first sets the batch-norm statistics on the images it
-will be tested on; the weights themselves stay random and the export is the framework's own.
+Random weights give degenerate outputs: YOLO's activations fade to zero through untrained batch norms (so
+every anchor scores the same) and its class prior keeps every score near 1e-4; Mask R-CNN's random box
+regressions squash boxes to slivers a pixel wide. So the YOLO builder sets the batch-norm statistics on the
+test images and raises the class prior, and the Mask R-CNN builder zeroes the box regressions (boxes are
+the anchors); every other weight stays random and the export is the framework's own.
 """
 
 from __future__ import annotations
@@ -11,26 +13,34 @@ import os
 import warnings
 from pathlib import Path
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from shared.messages import RGBDFrame
 from tests.perception.scenes import camera_pose, render_boxes
 
 CLASS_PRIOR_SHIFT = 4.5
 T_MAP_CAMERA = camera_pose((0.0, 0.0, 1.2), yaw=0.0, pitch=0.5)
 
 
-def noisy_view(seed: int = 0) -> NDArray[np.uint8]:
-    """A 480x640 RGB view of a few coloured boxes with sensor-like noise."""
+def noisy_frame(seed: int = 0) -> RGBDFrame:
+    """A 480x640 RGB-D frame of a few coloured boxes before a wall 3.5 m away, colour with sensor-like noise."""
     boxes = [
         ((1.5, 0.2, 0.85), (0.08, 0.08, 0.25), (30, 60, 200)),
         ((1.4, -0.3, 0.8), (0.3, 0.3, 0.12), (200, 30, 30)),
         ((2.2, 0.6, 0.5), (0.6, 0.5, 1.0), (40, 160, 60)),
     ]
-    frame = render_boxes(T_MAP_CAMERA, boxes)
+    frame = render_boxes(T_MAP_CAMERA, boxes, seq=seed, background_m=3.5)
     rgb = np.frombuffer(frame.rgb, np.uint8).reshape(480, 640, 3).astype(np.int64)
     rng = np.random.default_rng(seed)
-    return np.clip(rgb + rng.integers(-40, 41, rgb.shape), 0, 255).astype(np.uint8)
+    noisy = np.clip(rgb + rng.integers(-40, 41, rgb.shape), 0, 255).astype(np.uint8)
+    return msgspec.structs.replace(frame, rgb=noisy.tobytes())
+
+
+def noisy_view(seed: int = 0) -> NDArray[np.uint8]:
+    """The (480, 640, 3) RGB image of :func:`noisy_frame`."""
+    return np.frombuffer(noisy_frame(seed).rgb, np.uint8).reshape(480, 640, 3)
 
 
 def offline_ultralytics(config_dir: Path) -> None:

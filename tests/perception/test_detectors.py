@@ -23,7 +23,14 @@ from services.perception.session import ModelContractError
 from services.perception.yolo import YoloSegDetector
 from tests.conftest import ROOT
 from tests.perception.colour_model import write_colour_model
-from tests.perception.exports import build_maskrcnn, export_maskrcnn, export_yolo_seg, noisy_view, offline_ultralytics
+from tests.perception.exports import (
+    build_maskrcnn,
+    export_maskrcnn,
+    export_yolo_seg,
+    noisy_frame,
+    noisy_view,
+    offline_ultralytics,
+)
 
 MR_H, MR_W = 240, 320
 
@@ -177,3 +184,40 @@ def test_the_runtime_imports_neither_torch_nor_ultralytics() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.strip() == "[]", out.stderr
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("which", ["yolo", "maskrcnn"])
+def test_the_service_runs_a_detector_export_into_labelled_3d_entities(
+    exports: Exports, which: str, router: str, spawn: Any
+) -> None:
+    import msgspec
+    import zenoh
+
+    from services.perception.labels import LabelMap, UnmappedLabels
+    from shared.bus import Bus
+    from shared.config import CommonSettings, ZenohSettings
+    from shared.messages import Detections
+    from shared.topics import DETECTIONS, RGBD
+    from shared.vocabulary import COLOURS
+
+    path = getattr(exports, which)
+    env = {"TIMESIGHT_PERCEPTION__UNMAPPED_LABELS": "keep"}  # random weights name random COCO classes
+    if which == "maskrcnn":
+        env["TIMESIGHT_PERCEPTION__INPUT_SIZE"] = f"[{MR_H}, {MR_W}]"  # a quarter of the camera's pixels
+    proc = spawn(["perception", "--connect", router, "--robot", "r1", "--model", str(path)], env)
+    settings = CommonSettings(robot="r1", zenoh=ZenohSettings(mode="client", connect=[router]))
+    with Bus.open(settings) as bus:
+        box = bus.inbox(DETECTIONS)
+        assert bus.wait_for_services({"perception"}, 60) == set(), proc.log()
+        payload = msgspec.msgpack.encode(noisy_frame(seed=7))
+        bus.session.put(bus.key(RGBD), payload, congestion_control=zenoh.CongestionControl.BLOCK)  # never dropped
+        det: Detections | None = box.get(timeout=60)
+    assert det is not None, proc.log()
+    assert det.model == path.stem and det.seq == 7
+    detector = load_detector(path)
+    labels = LabelMap.load(None, UnmappedLabels.KEEP)
+    names = {labels.label(n) for n in detector.class_names}  # type: ignore[attr-defined]
+    assert det.entities and {e.label for e in det.entities} <= names
+    assert all(e.attributes["colour"] in COLOURS for e in det.entities)
+    assert {r.predicate for r in det.relations} <= {"on", "inside", "next to"}  # geometry's: the detector gives none
