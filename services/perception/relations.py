@@ -66,7 +66,8 @@ def geometric_relations(entities: list[Entity], settings: GeometrySettings) -> l
     def over(pad: float) -> NDArray[np.bool_]:
         inside_lo = c[:, None, :2] >= lo[None, :, :2] - pad
         inside_hi = c[:, None, :2] <= hi[None, :, :2] + pad
-        return np.all(inside_lo & inside_hi, axis=2)
+        out: NDArray[np.bool_] = np.all(inside_lo & inside_hi, axis=2)
+        return out
 
     below_top = (c[:, None, 2] >= lo[None, :, 2]) & (c[:, None, 2] < hi[None, :, 2])
     inside = _smallest(over(0.0) & below_top & (volume[:, None] < volume[None, :]), volume)
