@@ -1,7 +1,7 @@
 """``timesight demo``: the whole stack as separate processes, a survey of the world, then one task.
 
-Starts a router, the simulated robot (``--world``), perception with the shipped model, the mapstore and
-the planner; waits for every liveliness token; drives the robot to look at each table, counter, shelf
+Starts a router, the simulated robot (``--world``), perception with the shipped model (or ``--model``), the
+mapstore and the planner; waits for every liveliness token; drives the robot to look at each table, counter, shelf
 and desk so the map fills up; then hands ``--instruction`` to the planner and follows it (steps,
 replans, explanations) to the end. As the robot sets off, a person moves the target along its table
 or shelf (``--no-move`` to leave it; ``--scenario busy`` for people moving things all along), so the
@@ -49,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--keep", action="store_true", help="keep the stack running after the task, until Ctrl-C")
     parser.add_argument("--status-only", action="store_true", help="start the stack and report, without a task")
     parser.add_argument("--timeout", type=float, default=90.0, help="seconds to wait for the services")
+    parser.add_argument(
+        "--model", type=Path, help="ONNX detector for perception: YOLO-seg or Mask R-CNN export (docs/DETECTORS.md)"
+    )
     parser.add_argument("--task-timeout", type=float, default=600.0, help="seconds to let the task run")
     parser.add_argument("--no-move", action="store_true", help="nobody moves the target while the task runs")
     parser.add_argument(
@@ -129,7 +132,7 @@ def main(args: argparse.Namespace) -> int:
         scenario = ["--config", str(SCENARIOS / f"{args.scenario}.toml")] if args.scenario else []
         sup.start("sim", ["sim", *common, *scenario, "--world", args.world, "--seed", str(args.seed),
                           "--time-scale", str(args.time_scale)])  # fmt: skip
-        sup.start("perception", ["perception", *common])
+        sup.start("perception", ["perception", *common, *(["--model", str(args.model)] if args.model else [])])
         sup.start("mapstore", ["mapstore", *common, "--world", args.world, "--port", str(map_port),
                                "--database", str(log_dir / "map.sqlite")])  # fmt: skip
         sup.start("planner", ["planner", *common, "--world", args.world, "--port", str(planner_port),
