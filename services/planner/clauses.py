@@ -18,7 +18,7 @@ _PICK = r"(?:pick up|pick|grab|grasp|lift|collect|take|retrieve|fetch)"
 _DELIVER = r"(?:bring|fetch|get|give|hand|pass|take|carry|deliver|retrieve|return|grab)"
 _PLACE = (
     r"(?P<verb>put|place|set|move|take|bring|carry|drop|leave|return|stack|fetch|store|lay|deliver|relocate|"
-    r"transfer|get)"
+    r"transfer|get|want)"
 )
 _GO = r"(?:go|move|navigate|drive|head|walk|come|return|travel|proceed|get|make your way|enter|visit)"
 _LOOK = (
@@ -81,12 +81,19 @@ def parse_clause(c: str) -> Clause:
     """One clause matched to the first command form it fits; ``skip`` when none fits."""
     patterns: list[tuple[str, ClauseKind, str]] = [
         (r"^mention (?P<obj>.+)$", "mention", ""),
+        (rf"^(?P<obj>(?:the|a|an|my|your|our) .+?) (?:back |over )?(?:to|for) {_USER}$", "deliver", ""),
         (rf"^{_GO} (?:back )?(?:over )?(?:to )?(?:me|here|us|the user|where i am)$", "goto", "me"),
         (r"^come (?:back|over|along)$", "goto", "me"),
         (rf"^{_DELIVER} (?:me|us) (?P<obj>.+?)(?: back| here| over)?$", "deliver", ""),
         (
+            r"^(?:i want|i would like|i need) (?P<rest>.+ (?:on|onto|in|into|inside|next to|beside|near|by) .+)$",
+            "place",
+            "want",
+        ),
+        (
             r"^(?:i need|i want|i would like|i would love|can i have|could i have|could i get|can i get|may i have|"
-            r"i could use|i will have|i will take|i am looking for|i would like to have) (?P<obj>.+?)(?: back)?$",
+            r"i could use|i will have|i will take|i am looking for|i would like to have|i am going to need|"
+            r"i will need|i would need|i will want) (?P<obj>.+?)(?: back)?$",
             "deliver",
             "",
         ),
@@ -115,7 +122,8 @@ def parse_clause(c: str) -> Clause:
             continue
         groups = m.groupdict()
         if kind == "place":
-            return Clause("place", obj=groups["rest"], dest=groups["verb"])  # split later, against the map
+            verb = fixed or groups["verb"]
+            return Clause("place", obj=groups["rest"], dest=verb)  # split later, against the map
         if fixed == "me":
             return Clause("goto", dest="me")
         return Clause(kind, obj=groups.get("obj"), dest=groups.get("dest"))

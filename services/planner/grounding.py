@@ -172,6 +172,8 @@ def parse_referent(text: str, view: MapView) -> Referent:
     phrase = " ".join(head)
     ref = _parse_head(head, phrase, definite, view)
     if qualifier is not None and rest:
+        if ref.kind == "room":  # "the kitchen in the study": no room lies in another
+            raise GroundingError(f"{phrase!r} is a room; it cannot be {_preposition(qualifier)} {' '.join(rest)!r}")
         inner = parse_referent(" ".join(rest), view)
         if qualifier == "near":
             ref = replace(ref, near=inner)

@@ -74,14 +74,15 @@ GRAMMAR = _words(
 # Everyday words of requests that are none of the above: kept as they are, never "corrected" into a verb.
 GRAMMAR |= _words(
     """love adore enjoy fancy prefer really thank appreciate chance think guess suppose hope wish wonder
-    afraid happy glad mind favour favor hurry rush careful busy tired thirsty hungry cold hot warm hand
+    afraid happy glad mind favour favor hurry rush careful busy tired thirsty hungry hand
     hands thing stuff ones place spot area floor wall home house lot bit little much many more less most least
     very good great fine nice lovely cheers anyway meanwhile already still even though although because since
     until unless instead rather somewhere someplace wherever whatever whichever whoever over under above below
     between among beyond inside outside near far away soon later able enough same such own ever never always
     usually often sometimes perhaps probably certainly definitely indeed yes sure right wrong true false should
     would could might must shall will can may dear darling mate pal friend sir madam everyone anyone someone
-    nobody myself yourself itself ourselves see look watch notice spot hear feel smell taste"""
+    nobody myself yourself itself ourselves see look watch notice spot hear feel smell taste make way kind
+    chance ya thx pls"""
 )
 GRAMMAR |= set(VERBS) | UNDOABLE | UNCHECKED | BIG | SMALL | DETERMINERS | PRONOUNS | USER_WORDS | set(NUMBERS)
 
@@ -93,11 +94,11 @@ _CONTRACTIONS = {
     r"\bwhere's\b": "where is", r"\bthat's\b": "that is", r"\bwe'll\b": "we will", r"\bwon't\b": "will not",
     r"\bthey're\b": "they are", r"\bhere's\b": "here is", r"\bwanna\b": "want to", r"\bgonna\b": "going to",
     r"\bgimme\b": "give me", r"\blemme\b": "let me", r"\bpls\b": "please", r"\bplz\b": "please",
-    r"\bthx\b": "thanks", r"\bu\b": "you", r"\br\b": "are", r"\bur\b": "your",
+    r"\bthx\b": "thanks", r"\bu\b": "you", r"\bya\b": "you", r"\br\b": "are", r"\bur\b": "your",
 }  # fmt: skip
 _FILLERS = re.compile(
     r"\b(?:um+|uh+|er+m?|hmm+|uhm|you know|i mean|basically|actually|honestly|literally|kind of|sort of|"
-    r"maybe|perhaps|possibly|just|kindly|please|thanks|thank you|cheers|if you can|if you could|if possible|"
+    r"maybe|perhaps|possibly|just|kindly|please|really|thanks|thank you|cheers|if you can|if you could|if possible|"
     r"if you do not mind|when you get a chance|when you have a (?:moment|minute|sec(?:ond)?)|real quick|"
     r"right now|right away|straight away|as soon as possible|asap|quickly|for a sec(?:ond)?|carefully|gently|"
     r"now|okay|ok|alright|all right|hey|hi|hello|robot|buddy|dear|so|well|oh|ah|like(?=,)|for me please)\b,?"
@@ -134,9 +135,17 @@ _GO_AND_VERB = re.compile(
     + r")\b)"
 )
 # "the cup goes on the table", "the box needs to go to the kitchen": a placement said of the object.
+_PARTICLE = (
+    r"\s+(?:back|again|away|over|down|up|through|across|along|right)"
+    r"(?= (?:on|onto|in|into|to|inside|at|next to|beside|near|by|in front of)\b)"
+)
+_SO_IT_IS = re.compile(
+    r"\bso (?:that )?(?:it|they) (?:is|are|ends up|end up|sits|stands)\s+(?=(?:on|in|next|beside|near)\b)"
+)
 _GOES = re.compile(
-    r"^((?:the|my|a|an|this|that|your) .+?) (?:goes|go|needs to go|need to go|should go|has to go|have to go|"
-    r"must go|can go|could go|belongs|belong|should be|needs to be|has to be|must be|ought to go|is going) "
+    r"^(?:(?:could|can|would|should|will|may) )?((?:the|my|a|an|this|that|your) .+?) "
+    r"(?:goes|go|needs to go|need to go|should go|has to go|have to go|must go|can go|could go|belongs|belong|"
+    r"should be|needs to be|has to be|must be|ought to go|is going|be put) "
     r"(on|onto|in|into|to|inside|next to|beside|near|by|in front of)\b"
 )
 _ORDER_BEFORE = re.compile(r"^before (?:you )?(.+?),\s*(.+)$")
@@ -149,7 +158,9 @@ _SEPARATORS = re.compile(
     r"\band finally\b|\bfinally\b|\blastly\b|\band\b|,\s*next\b|^next\b|,|\bfirst\b|\balso\b)\s*"
 )
 _EXISTENTIAL = re.compile(
-    r"^(?:there is|there are|there was|here is|i (?:can )?see|i saw|i noticed|i left|i have left|"
+    r"^(?:(?:i think|i believe|i guess|i am sure|probably|maybe) )?"
+    r"(?:there (?:is|are|was|should be|might be|may be|must be|could be|ought to be)|here is|i (?:can )?see|"
+    r"i saw|i noticed|i left|i have left|"
     r"you will find|you can find|you will see|you can see|i dropped) (?=(?:a|an|the|my|some|two|one)\b)"
 )
 _STATEMENT = re.compile(
@@ -157,7 +168,11 @@ _STATEMENT = re.compile(
     r"((?:on|in|inside|next to|beside|near|by|under|at) .+)$"
 )
 _SENTENCES = re.compile(r"[.!?;:\n]+")
-_NEGATED_ONE = re.compile(r",?\s*(?:but |and )?(?:not|except(?: for)?|other than|apart from) (?=(?:the|a|that|this)\b)")
+_NEGATED_ONE = re.compile(
+    r",?\s*(?:but |and )?(?:any(?:thing)? but|any (?:except|other than)|not|except(?: for)?|other than|apart from) "
+    r"(?=(?:the|a|that|this)\b)"
+)
+_OTHER_ONE = re.compile(r"^not the ((?:\w+ )*?)(\w+), (?:but )?the other one\b")
 
 
 @dataclass(frozen=True)
@@ -182,6 +197,7 @@ def _read(text: str, view: MapView) -> Reading:
     text = re.sub(r"[^a-z0-9',.!?;:\n ]+", " ", text)
     for pattern, full in _CONTRACTIONS.items():
         text = re.sub(pattern, full, text)
+    text = _FILLERS.sub(" ", " " + _SO_IT_IS.sub("", text) + " ")  # before typos: they are no neighbours
     text, corrected = _correct(text, view)
     colours = "|".join(sorted(view.synonyms.colours, key=len, reverse=True))
     clauses: list[str] = []
@@ -191,7 +207,8 @@ def _read(text: str, view: MapView) -> Reading:
 
 
 def _clauses(sentence: str, colours: str) -> list[str]:
-    s = _tidy(_FILLERS.sub(" ", f" {sentence} "))
+    s = _tidy(_FILLERS.sub(" ", " " + _SO_IT_IS.sub("", sentence) + " "))
+    s = _OTHER_ONE.sub(r"mention the \2 but not the \1\2", s)
     s = re.sub(rf"\b(\w+) (?:that|which) (?:is|are) not ({colours})\b", r"\1 but not the \2 one", s)
     s = re.sub(rf"\b(\w+) (?:that|which) (?:is|are|looks|seems) ({colours})\b", r"\2 \1", s)
     s = _NEGATED_ONE.sub(" but not ", s)
@@ -199,9 +216,8 @@ def _clauses(sentence: str, colours: str) -> list[str]:
     s = _RELATIVE.sub("", s)
     s = _REDUCED.sub("", s)
     s = re.sub(r"\bon top of\b|\bat the top of\b|\bontop of\b", "on", s)
-    s = re.sub(
-        r"\s+(?:back|again|away|over|down|up|through|across|along)(?= (?:on|onto|in|into|to|inside|at)\b)", "", s
-    )
+    s = re.sub(_PARTICLE, "", s)
+    s = _SO_IT_IS.sub("", s)
     s = _GOES.sub(r"put \1 \2 ", s)
     s = _tidy(s)
     for pattern, swap in ((_ORDER_BEFORE, True), (_ORDER_AFTER, False)):
@@ -269,7 +285,8 @@ def _imperative(clause: str) -> str:
 
 def _correct(text: str, view: MapView) -> tuple[str, list[tuple[str, str]]]:
     """Each word neither the grammar nor the map knows, read as the known word within one edit (two from 7
-    letters on); ties are settled by the neighbours (after "the" or before a label, a word of the map)."""
+    letters on); ties are settled by the neighbours, fillers skipped (after "the" or a colour, or before a
+    label, a word of the map)."""
     content, known = _vocabulary(view)
     corrected: list[tuple[str, str]] = []
     parts = re.split(r"([a-z']+)", text)  # words at odd indices
@@ -280,10 +297,15 @@ def _correct(text: str, view: MapView) -> tuple[str, list[tuple[str, str]]]:
             continue
         if word in known or view.synonyms.singular(word) in known or len(word) < 3:
             continue
-        before = words[k - 1] if k > 0 else ""
-        after = words[k + 1] if k + 1 < len(words) else ""
+        before = next((w for w in reversed(words[:k]) if w not in FILLER_WORDS), "")
+        after = next((w for w in words[k + 1 :] if w not in FILLER_WORDS), "")
+        names = view.synonyms.names
         mapword = (
-            before in DETERMINERS or before in content or after in content or view.synonyms.singular(after) in content
+            before in DETERMINERS
+            or before in view.synonyms.colours
+            or before in ("is", "are", "looks", "seems")
+            or after in names
+            or view.synonyms.singular(after) in names
         )
         best = _closest(word, known, 2 if len(word) >= 7 else 1, content, mapword)
         if best is not None:
@@ -295,8 +317,9 @@ def _correct(text: str, view: MapView) -> tuple[str, list[tuple[str, str]]]:
 
 def _closest(word: str, known: tuple[str, ...], max_edits: int, content: dict[str, str], mapword: bool) -> str | None:
     """The known word within ``max_edits``. Among equally close ones: the map's words when the neighbours say
-    a map word stands here (``mapword``), else the grammar's; then a letter dropped or doubled over one
-    replaced; then verbs; then the grammar's own words over verbs of what no skill does; a tie left is none."""
+    a map word stands here (``mapword``), else the grammar's; then two letters swapped; then verbs; then any
+    word but verbs of what no skill does; then a neighbouring key hit; then a letter dropped or doubled over
+    one replaced; then the same first letter; a tie left is none."""
     found = process.extract(word, known, scorer=DamerauLevenshtein.distance, score_cutoff=max_edits, limit=8)
     if not found:
         return None
@@ -304,14 +327,34 @@ def _closest(word: str, known: tuple[str, ...], max_edits: int, content: dict[st
     tied = sorted({c for c, d, _ in found if d == best})
     for keep in (
         (lambda c: c in content) if mapword else (lambda c: c not in content),
-        lambda c: abs(len(c) - len(word)) == 1,
+        lambda c: sorted(c) == sorted(word),  # two letters swapped
         lambda c: c in VERBS,
         lambda c: c not in UNDOABLE,
+        lambda c: _neighbour_key(c, word),
+        lambda c: abs(len(c) - len(word)) == 1,
         lambda c: c[0] == word[0],
     ):
         if len({content.get(c, c) for c in tied}) > 1:
             tied = [c for c in tied if keep(c)] or tied
     return tied[0] if len({content.get(c, c) for c in tied}) == 1 else None
+
+
+FILLER_WORDS = frozenset(
+    {"um", "umm", "uh", "uhh", "er", "erm", "hmm", "uhm", "so", "well", "like", "okay", "ok", "oh", "ah"}
+)
+_QWERTY = ("qwertyuiop", "asdfghjkl", "zxcvbnm")
+_KEY_AT = {ch: (r, c) for r, row in enumerate(_QWERTY) for c, ch in enumerate(row)}
+
+
+def _neighbour_key(candidate: str, word: str) -> bool:
+    """Whether ``word`` is ``candidate`` with one letter replaced by a key next to it ("coyld" for "could")."""
+    if len(candidate) != len(word):
+        return False
+    diff = [(a, b) for a, b in zip(candidate, word, strict=True) if a != b]
+    if len(diff) != 1 or diff[0][0] not in _KEY_AT or diff[0][1] not in _KEY_AT:
+        return False
+    (r1, c1), (r2, c2) = _KEY_AT[diff[0][0]], _KEY_AT[diff[0][1]]
+    return abs(r1 - r2) <= 1 and abs(c1 - c2) <= 1
 
 
 def _vocabulary(view: MapView) -> tuple[dict[str, str], tuple[str, ...]]:

@@ -32,6 +32,8 @@ from shared.vocabulary import Synonyms
 ACTS = {"deliver": "bring", "pick": "take", "place": "take", "put_down": "take", "look": "look at", "goto": "go to"}
 USES_IT = ("deliver", "pick", "place", "put_down", "handover")
 PLURAL_PRONOUNS = {"them", "they", "those", "these"}
+WHOLE_FIRST = {"get", "fetch", "retrieve"}  # verbs whose "X in/on Y" names X where it is, before a destination
+WHOLE_AFTER = {"bring", "take", "carry", "want"}  # ... and verbs whose "X on Y" may name X alone, after one
 
 __all__ = ["Clause", "RulesBackend", "parse_clause", "parse_command", "referents"]
 
@@ -261,6 +263,18 @@ class RulesBackend:
         """ "put X on Y": try each split of the rest, "to" first; "bring X on the table" may mean X alone."""
         first_error: GroundingError | None = None
         ambiguous: AmbiguityError | None = None
+        if verb in WHOLE_FIRST:  # "get the cup in the kitchen": that cup, brought
+            try:
+                whole = self._objects(rest, state, request, view, ACTS["deliver"])
+            except AmbiguityError as e:
+                ambiguous = e
+            except GroundingError as e:
+                first_error = e
+            else:
+                for obj in whole:
+                    self._pick(obj, state, view)
+                    self._hand(obj, state)
+                return
         for obj_phrase, dest_phrase, prep in place_splits(rest):
             try:
                 dest_ref = parse_referent(dest_phrase, view)
@@ -283,7 +297,7 @@ class RulesBackend:
                 self._pick(obj, state, view)
                 self._place(obj, support, state)
             return
-        if verb in ("bring", "fetch", "take", "carry", "get"):
+        if verb in WHOLE_AFTER:
             try:
                 whole = self._objects(rest, state, request, view, ACTS["deliver"])
             except GroundingError as e:
@@ -291,7 +305,7 @@ class RulesBackend:
             else:
                 for obj in whole:
                     self._pick(obj, state, view)
-                    if verb not in ("take", "get"):
+                    if verb != "take":
                         self._hand(obj, state)
                 return
         raise ambiguous or first_error or GroundingError(f"cannot tell what to put where in {rest!r}")
@@ -330,7 +344,7 @@ def referents(instruction: str, view: MapView) -> list[list[Referent]]:
             continue
         if clause.kind == "place":
             phrases = [s[0] for s in place_splits(clause.obj or "")]
-            if clause.dest in ("bring", "fetch", "take", "carry", "get"):
+            if clause.dest in WHOLE_FIRST | WHOLE_AFTER:
                 phrases.append(clause.obj or "")
         else:
             phrases = [clause.obj or clause.dest or ""]
