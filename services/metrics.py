@@ -94,6 +94,6 @@ class HttpRejections:
             return
         self._last_logged[key] = now
         more = self._unlogged.pop(key, 0)
-        level = logging.ERROR if status >= 500 else logging.INFO
+        level = logging.ERROR if status == 500 else logging.INFO  # a 503 (not ready) is the design working
         log.log(level, "HTTP %d on %s %s: %s%s", status, scope.get("method"), route, reason,
                 f" ({more} more since the last line)" if more else "")  # fmt: skip
