@@ -66,6 +66,7 @@ from bench.mapquality_score import MATCH_M, MIN_SEEN, IdFrame, Mapped, Thing, id
 from services.demo import viewpoints  # noqa: E402
 from services.robotsim.truth_detections import Seen, TruthCamera  # noqa: E402
 from services.supervisor import Supervisor, free_port, wait_for_port  # noqa: E402
+from shared.bus import EXPECTED_DROPS  # noqa: E402
 from shared.messages import GroundTruth, MapObject  # noqa: E402
 from shared.world import World, load_world  # noqa: E402
 
@@ -156,6 +157,15 @@ def near_shown(o: MapObject, seen: list[Seen]) -> bool:
     return any(s.label == o.label and math.dist(s.position, o.position) <= MATCH_M for s in seen)
 
 
+def check_flow(run: Run, surveyed: dict[str, Any], logs: Path) -> None:
+    """Refuse to score a run whose detections never reached the bench or the map (a version mismatch, say)."""
+    drops = {f"{k[0]} ({k[1]})": n for k, n in run.bus.metrics.dropped.items() if k[1] not in EXPECTED_DROPS}
+    if not run.observer.record.frames:
+        raise StackError(f"no detections reached the bench during the survey (its drops: {drops}); logs in {logs}")
+    if not surveyed["map_objects"]:
+        raise StackError(f"the map is empty after the survey (the bench's drops: {drops}); see {logs / 'mapstore.log'}")
+
+
 def run_job(job: Job, endpoint: str, log_dir: Path, args: argparse.Namespace) -> dict[str, Any]:
     """Start one stack, survey, score, run the scripted changes, score again; the world's figures."""
     world = load_world(job.world)
@@ -176,6 +186,7 @@ def run_job(job: Job, endpoint: str, log_dir: Path, args: argparse.Namespace) ->
         run.settle()
         truth = run.control(op="truth")
         ts, ms, surveyed = snapshot(run, world)
+        check_flow(run, surveyed, log_dir / f"{job.world}-{job.mode}")
         matched = surveyed["roles"]["matched"]
         progress(
             f"surveyed in {time.monotonic() - t_survey:.0f} s: {surveyed['map_objects']} map objects for "

@@ -73,6 +73,6 @@ def plot(result: dict[str, Any], path: Path) -> None:
             ax.autoscale_view()
             ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7)
     fig.suptitle("map after the survey over the floor plan (grey boxes: true furniture and objects)", fontsize=11)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.97))  # room for the title above the top row
     fig.savefig(path, dpi=100)
     plt.close(fig)
