@@ -23,6 +23,7 @@ import numpy as np
 
 from services.perception.labels import LabelMap, UnmappedLabels
 from services.perception.nodes import Frame, NodeSettings, build_nodes, depth_coarse
+from services.perception.postprocess import Thresholds
 from services.perception.relations import GeometrySettings, geometric_relations, merge_relations
 from services.runtime import add_common_arguments, run_service, settings_from_args
 from shared.bus import Bus, Inbox
@@ -147,8 +148,7 @@ class Perception:
             settings.intra_op_spinning, input_hw,
         )  # fmt: skip
         self.labels = LabelMap.load(Path(settings.label_map) if settings.label_map else None, settings.unmapped_labels)
-        base = self.model.default_thresholds
-        self.thresholds = msgspec.structs.replace(base, **settings.thresholds) if settings.thresholds else base
+        self.thresholds = _thresholds(self.model.default_thresholds, settings.thresholds)
         self.frames: Inbox[RGBDFrame] = bus.inbox(RGBD, capacity=1)
         self.publisher = bus.publisher(DETECTIONS)
         self.metrics = StageMetrics(settings.metrics_port, settings.metrics_host, bus)
@@ -272,6 +272,14 @@ class Perception:
             log.exception("frame %d failed in %s", work.msg.seq, stage.__name__)
             self._drop("stage_error", f"{stage.__name__}: {e!r}")
             return False
+
+
+def _thresholds(base: Thresholds, overrides: dict[str, float]) -> Thresholds:
+    """The detector's defaults with the configured overrides, validated (a count may come as 20.0 from TOML)."""
+    try:
+        return msgspec.convert({**msgspec.structs.asdict(base), **overrides}, Thresholds, strict=False)
+    except (msgspec.ValidationError, ValueError) as e:
+        raise ConfigError(f"perception thresholds {overrides}: {e}") from e
 
 
 def _put(q: queue.Queue[Work], item: Work, stop: threading.Event) -> None:

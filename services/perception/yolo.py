@@ -46,7 +46,7 @@ class Letterbox:
 class YoloRaw:
     """One frame's outputs without the batch axis, and the letterbox that produced the input."""
 
-    predictions: F32  # (4+nc+nm, N) xywh, class scores, mask coefficients; end2end: (N, 6+nm) xyxy, score, class
+    predictions: F32  # (4+nc+nm, N) xywh, class scores, mask coefficients; end2end or nms=True: (N, 6+nm)
     protos: F32  # (nm, H/4, W/4) mask prototypes
     letterbox: Letterbox
 
@@ -62,6 +62,15 @@ def _class_names(meta: dict[str, str]) -> list[str]:
     if not isinstance(names, dict) or sorted(names) != list(range(len(names))) or not names:
         raise ModelContractError(f"metadata names must map 0..nc-1 to class names, got {meta['names'][:80]!r}")
     return [str(names[i]) for i in range(len(names))]
+
+
+def _embedded_nms(meta: dict[str, str]) -> bool:
+    """Exported with ``nms=True``: NMS inside the graph gives the end2end layout, best rows first."""
+    try:
+        args = ast.literal_eval(meta.get("args", "{}"))
+    except (ValueError, SyntaxError):
+        return False
+    return isinstance(args, dict) and args.get("nms") is True
 
 
 def _input_hw(session: ort.InferenceSession, meta: dict[str, str], wanted: tuple[int, int] | None) -> tuple[int, int]:
@@ -130,7 +139,7 @@ class YoloSegDetector:
         meta = dict(session.get_modelmeta().custom_metadata_map)
         names = _class_names(meta)
         hw = _input_hw(session, meta, input_hw)
-        end2end = meta.get("end2end", "False") == "True"
+        end2end = meta.get("end2end", "False") == "True" or _embedded_nms(meta)
         outputs = session.get_outputs()
         if len(outputs) != 2:
             raise ModelContractError(
