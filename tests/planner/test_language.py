@@ -18,6 +18,7 @@ from shared.vocabulary import canonical_label, load_synonyms
 from tests.planner.golden import scene, view
 
 DELIVER = "GOTO {o}, PICK {o}, GOTO user, HANDOVER user"
+PICK3 = "GOTO bottle-3, PICK bottle-3"
 
 
 def place(o: str, s: str) -> str:
@@ -46,7 +47,7 @@ PHRASINGS: list[tuple[str, str, str]] = [
     ("apartment", "bring me the cup that sits on the kitchen counter", DELIVER.format(o="cup-2")),
     ("apartment", "There's a red book on the shelf. Take it to the kitchen.", place("book-2", "table-1")),
     ("apartment", "The banana is on the kitchen table. Bring it here, please.", DELIVER.format(o="banana-1")),
-    ("apartment", "Walk to the bedroom. Find the white bottle. Pick it up.", "GOTO bedroom, GOTO bottle-3, PICK bottle-3"),
+    ("apartment", "Walk to the bedroom. Find the white bottle. Pick it up.", "GOTO bedroom, " + PICK3),
     ("apartment", "I go to the kitchen and take the banana", "GOTO kitchen, GOTO banana-1, PICK banana-1"),
     ("apartment", "find the apple and bring it to me", DELIVER.format(o="apple-1")),  # find X and ... it
     ("apartment", "before you bring me the apple, go to the kitchen", "GOTO kitchen, " + DELIVER.format(o="apple-1")),
