@@ -94,7 +94,8 @@ _CONTRACTIONS = {
     r"\bwhere's\b": "where is", r"\bthat's\b": "that is", r"\bwe'll\b": "we will", r"\bwon't\b": "will not",
     r"\bthey're\b": "they are", r"\bhere's\b": "here is", r"\bwanna\b": "want to", r"\bgonna\b": "going to",
     r"\bgimme\b": "give me", r"\blemme\b": "let me", r"\bpls\b": "please", r"\bplz\b": "please",
-    r"\boff you go\b": "go", r"\bthx\b": "thanks", r"\bu\b": "you", r"\bya\b": "you", r"\br\b": "are", r"\bur\b": "your",
+    r"\boff you go\b": "go", r"\bthx\b": "thanks", r"\bu\b": "you", r"\bya\b": "you", r"\br\b": "are",
+    r"\bur\b": "your",
 }  # fmt: skip
 _FILLERS = re.compile(
     r",?\s*\b(?:um+|uh+|er+m?|hmm+|uhm|you know|i mean|basically|actually|honestly|literally|kind of|sort of|"
