@@ -146,7 +146,7 @@ _ERROR_PATH = re.compile(r" - at `\$([^`]*)`$")
 _INDEX = re.compile(r"\[\d+\]")
 # Fields whose length constraint is a message limit (shared/limits.py), with list indices written [].
 LIMITED_FIELDS = frozenset(
-    {".entities", ".relations", ".timings_ms"} | {".entities[]." + f for f in ("mask.counts", "points", "attributes")}
+    {".entities", ".relations", ".timings_ms"} | {".entities[]." + f for f in ("mask.runs", "points", "attributes")}
 )
 
 

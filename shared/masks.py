@@ -15,15 +15,20 @@ def encode_mask(mask: NDArray[np.bool_]) -> RLEMask:
     flat = np.asarray(mask, dtype=bool).reshape(-1)
     changes = np.flatnonzero(flat[1:] != flat[:-1]) + 1
     bounds = np.concatenate(([0], changes, [flat.size]))
-    runs = np.diff(bounds).tolist()
+    runs = np.diff(bounds)
     if flat.size and flat[0]:
-        runs.insert(0, 0)
-    return RLEMask(height=mask.shape[0], width=mask.shape[1], counts=runs)
+        runs = np.concatenate(([0], runs))
+    return RLEMask(height=mask.shape[0], width=mask.shape[1], runs=runs.astype("<u4").tobytes())
+
+
+def run_lengths(rle: RLEMask) -> NDArray[np.uint32]:
+    """The runs as a read-only uint32 array (a view of the message, no copy)."""
+    return np.frombuffer(rle.runs, dtype="<u4")
 
 
 def decode_mask(rle: RLEMask) -> NDArray[np.bool_]:
     """Run lengths back to an (H, W) boolean mask."""
-    counts = np.asarray(rle.counts, dtype=np.int64)
+    counts = run_lengths(rle)
     values = np.zeros(counts.size, dtype=bool)
     values[1::2] = True
     flat = np.repeat(values, counts)
@@ -31,4 +36,4 @@ def decode_mask(rle: RLEMask) -> NDArray[np.bool_]:
 
 
 def mask_area(rle: RLEMask) -> int:
-    return int(sum(rle.counts[1::2]))
+    return int(run_lengths(rle)[1::2].sum())

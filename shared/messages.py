@@ -2,8 +2,9 @@
 
 Every struct validates itself when decoded (``__post_init__``), so a receiver that holds
 a message holds a well-formed one: poses are finite rigid transforms, buffers match the
-camera size, vectors have their stated length. New fields get defaults and go last; a
-field's type never changes (bump ``SCHEMA_VERSION`` instead).
+camera size, vectors have their stated length (a Detections checks all its masks' runs at
+once). New fields get defaults and go last; a field's type never changes (bump
+``SCHEMA_VERSION`` instead).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import math
 from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
 
 import msgspec
+import numpy as np
 from msgspec import Meta, Struct
 
 from shared.camera import CameraInfo
@@ -132,20 +134,27 @@ class RobotState(Message, frozen=True):
 
 
 class RLEMask(Struct, frozen=True):
-    """Binary mask, row-major run lengths starting with a run of zeros (see shared.masks)."""
+    """Binary mask, row-major run lengths starting with a run of zeros (see shared.masks).
+
+    The runs travel as uint32 little-endian bytes: a receiver decodes them as one zero-copy view, not one
+    Python int per run. The Detections that carries a mask checks that its runs cover height x width.
+    """
 
     height: Annotated[int, Meta(gt=0)]
     width: Annotated[int, Meta(gt=0)]
-    counts: Annotated[list[NonNegInt], Meta(max_length=MAX_MASK_RUNS)]
+    runs: Annotated[Blob, Meta(max_length=MAX_MASK_RUNS * 4)]
 
     def __post_init__(self) -> None:
         if self.height * self.width > MAX_MASK_PIXELS:
             raise LimitExceeded(f"mask is {self.height}x{self.width}, more than the {MAX_MASK_PIXELS} pixels allowed")
-        if sum(self.counts) != self.height * self.width:
-            raise ValueError(
-                f"mask runs cover {sum(self.counts)} pixels, {self.height}x{self.width} needs "
-                f"{self.height * self.width}"
-            )
+        if not self.runs or len(self.runs) % 4:
+            raise ValueError(f"mask runs hold {len(self.runs)} bytes, not one or more uint32")
+
+    @property
+    def counts(self) -> list[int]:
+        """The run lengths as Python ints (``shared.masks.run_lengths`` gives them as an array)."""
+        values: list[int] = np.frombuffer(self.runs, dtype="<u4").tolist()
+        return values
 
 
 class Entity(Struct, frozen=True):
@@ -194,6 +203,8 @@ class DepthCoarse(Struct, frozen=True):
 class Detections(Message, frozen=True):
     """The scene graph of one processed frame; published also when it holds no entity."""
 
+    SCHEMA_VERSION: ClassVar[int] = 2  # masks carry their runs as uint32 bytes (RLEMask.runs)
+
     robot: str
     seq: NonNegInt
     stamp_ns: NonNegInt
@@ -209,14 +220,28 @@ class Detections(Message, frozen=True):
         check_transform_list(self.T_map_camera, "T_map_camera")
         height, width = self.camera.height, self.camera.width
         indices = set()
+        runs = []
         for e in self.entities:  # one pass: this runs for every Detections received
             if e.mask.height != height or e.mask.width != width:
                 raise ValueError(
                     f"entity {e.index}'s mask is {e.mask.height}x{e.mask.width}, the camera image {height}x{width}"
                 )
             indices.add(e.index)
+            runs.append(e.mask.runs)
         if len(indices) != len(self.entities):
             raise ValueError("entity indices are not unique")
+        if runs:  # every mask's runs sum to the image, in one numpy pass over all of them
+            lengths = np.fromiter(map(len, runs), dtype=np.int64, count=len(runs)) // 4
+            covered = np.add.reduceat(
+                np.frombuffer(b"".join(runs), dtype="<u4"), np.cumsum(lengths) - lengths, dtype=np.int64
+            )
+            wrong = np.flatnonzero(covered != height * width)
+            if wrong.size:
+                e = self.entities[int(wrong[0])]
+                raise ValueError(
+                    f"entity {e.index}'s mask runs cover {int(covered[wrong[0]])} pixels, {height}x{width} needs "
+                    f"{height * width}"
+                )
         for r in self.relations:
             if r.subject not in indices or r.object not in indices:
                 raise ValueError(f"relation {r.subject} {r.predicate} {r.object} names a missing entity")

@@ -54,7 +54,7 @@ def test_limits_table_is_what_the_code_enforces() -> None:
     assert number("entities per Detections") == limits.MAX_ENTITIES
     assert number("relations per Detections") == limits.MAX_RELATIONS
     assert number("mask size (height x width, equal to the camera's)") == limits.MAX_MASK_PIXELS
-    assert number("runs per mask (`counts`)") == limits.MAX_MASK_RUNS
+    assert number("runs per mask (`runs`)") == limits.MAX_MASK_RUNS
     assert number("points per entity") == limits.MAX_POINTS
     assert number("attributes per entity") == limits.MAX_ATTRIBUTES
     assert number("entries of `timings_ms`") == limits.MAX_TIMINGS

@@ -85,8 +85,9 @@ def test_a_few_maximal_messages_stay_within_the_memory_bound(router: str) -> Non
             tracemalloc.stop()
     assert [d.seq for d in got if d is not None] == [0, 1, 2]
     assert rx.metrics.snapshot()["dropped"] == {}
-    # the inbox holds all three: the bound is per message held
-    assert peak <= len(payloads) * DECODED_BYTES_PER_PAYLOAD_BYTE * limits.MAX_DETECTIONS_BYTES, peak
+    # the inbox holds all three, each with the payload copy its byte fields are views of
+    per_message = (1 + DECODED_BYTES_PER_PAYLOAD_BYTE) * limits.MAX_DETECTIONS_BYTES
+    assert sum(map(len, payloads)) < peak <= len(payloads) * per_message, peak
 
 
 def test_a_consumer_counts_the_messages_it_rejects(router: str, caplog: pytest.LogCaptureFixture) -> None:

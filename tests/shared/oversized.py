@@ -6,6 +6,7 @@ from collections.abc import Callable
 from typing import Any
 
 import msgspec
+import numpy as np
 
 from shared import limits
 from tests.shared.factories import CAMERA, detections_builtins
@@ -23,15 +24,19 @@ def _relations(d: Builtins) -> None:
     d["relations"] = d["relations"][:1] * (limits.MAX_RELATIONS + 1)
 
 
+def runs(*counts: int) -> bytes:
+    return np.asarray(counts, dtype="<u4").tobytes()
+
+
 def _mask_runs(d: Builtins) -> None:
-    d["entities"][0]["mask"]["counts"] = [0] * limits.MAX_MASK_RUNS + [PIXELS]
+    d["entities"][0]["mask"]["runs"] = runs(*[0] * limits.MAX_MASK_RUNS, PIXELS)
 
 
 def _mask_pixels(d: Builtins) -> None:
     height, width = limits.MAX_MASK_PIXELS // 1024 + 1, 1024
     d["camera"] = {**d["camera"], "height": height, "width": width}
     for e in d["entities"]:
-        e["mask"] = {"height": height, "width": width, "counts": [height * width]}
+        e["mask"] = {"height": height, "width": width, "runs": runs(height * width)}
 
 
 def _points(d: Builtins) -> None:
@@ -81,16 +86,17 @@ def many_entities(n: int = 30_000) -> bytes:
 
 def maximal(seq: int = 0) -> bytes:
     """A valid Detections just within MAX_DETECTIONS_BYTES whose decoded form is as large as the limits allow:
-    every mask at MAX_MASK_RUNS one-byte runs (a run length is the costliest byte to decode: 8 bytes of list)."""
-    d = detections_builtins(1)
+    every count at its limit with the objects that cost the most per byte (entities, attributes, relations),
+    the rest of the bytes in the model name."""
+    d = detections_builtins(2)
     d["seq"] = seq
-    template = d["entities"][0]
-    counts = [0] * (limits.MAX_MASK_RUNS - 1) + [PIXELS]
-    template["mask"]["counts"] = counts
-    template["attributes"] = {f"a{i}": "x" for i in range(limits.MAX_ATTRIBUTES)}
-    one = len(msgspec.msgpack.encode(template))
-    d["entities"] = [{**template, "index": i} for i in range((limits.MAX_DETECTIONS_BYTES - 4096) // one)]
-    d["relations"] = []
+    template = d["entities"][1]
+    template["attributes"] = {f"attribute{i:02d}": f"value{i:02d}" for i in range(limits.MAX_ATTRIBUTES)}
+    d["entities"] = [{**template, "index": i} for i in range(limits.MAX_ENTITIES)]
+    d["relations"] = d["relations"][:1] * limits.MAX_RELATIONS
+    d["timings_ms"] = {f"stage{i:02d}": 1.0 for i in range(limits.MAX_TIMINGS)}
+    d["model"] = ""
+    d["model"] = "m" * (limits.MAX_DETECTIONS_BYTES - len(msgspec.msgpack.encode(d)) - 16)
     payload = msgspec.msgpack.encode(d)
-    assert len(payload) <= limits.MAX_DETECTIONS_BYTES
+    assert limits.MAX_DETECTIONS_BYTES - 64 <= len(payload) <= limits.MAX_DETECTIONS_BYTES
     return payload

@@ -11,7 +11,7 @@ from shared import limits
 from shared.bus import Codec, DecodeFailure, codec_for
 from shared.messages import Detections
 from tests.shared.factories import detections_builtins
-from tests.shared.oversized import OVER_LIMIT, many_entities, maximal, over_limit
+from tests.shared.oversized import OVER_LIMIT, many_entities, maximal, over_limit, runs
 
 CODEC: Codec[Detections] = codec_for(Detections)
 
@@ -46,9 +46,11 @@ def test_the_same_sample_within_the_limits_decodes() -> None:
     ("edit", "message"),
     [
         (lambda d: d["entities"][0].update(centroid=[0.0, 0.0, 0.0, 0.0]), "length <= 3"),
-        (lambda d: d["entities"][0]["mask"].update(height=240, width=320, counts=[76800]), "mask is 240x320"),
+        (lambda d: d["entities"][0]["mask"].update(height=240, width=320, runs=runs(76800)), "mask is 240x320"),
+        (lambda d: d["entities"][0]["mask"].update(runs=runs(1, 2)), "mask runs cover 3 pixels, 480x640"),
+        (lambda d: d["entities"][0]["mask"].update(runs=b"\x01\x02"), "mask runs hold 2 bytes"),
     ],
-    ids=["vec3-of-four", "mask-not-camera-size"],
+    ids=["vec3-of-four", "mask-not-camera-size", "runs-not-covering-the-mask", "runs-not-uint32"],
 )
 def test_other_length_errors_stay_invalid(edit: object, message: str) -> None:
     d = detections_builtins()
@@ -73,16 +75,16 @@ def test_each_over_limit_sample_allocates_little(name: str) -> None:
     assert peak < 256 * 1024, f"{name}: {peak} bytes"
 
 
-# A decoded Detections holds at most this many bytes of Python objects per byte of payload: a one-byte
-# run length becomes an 8-byte list slot (small ints are shared), every other field costs less per byte.
-DECODED_BYTES_PER_PAYLOAD_BYTE = 10
+# A decoded Detections holds at most this many bytes of Python objects per byte of payload: blobs (mask runs,
+# points, depth) are views of the payload, and the objects that cost more than their bytes (entities,
+# attributes, relations) are capped in number.
+DECODED_BYTES_PER_PAYLOAD_BYTE = 2
 
 
 def test_maximal_messages_stay_within_the_documented_memory_bound() -> None:
-    payloads = [maximal(seq) for seq in range(3)]
-    for payload in payloads:
-        assert len(payload) > limits.MAX_DETECTIONS_BYTES * 0.95
+    for seq in range(3):
+        payload = maximal(seq)
         peak, result = peak_decode_bytes(payload)
         assert isinstance(result, Detections), result
-        assert len(result.entities) * limits.MAX_MASK_RUNS * 8 > 0.9 * peak  # the runs are what it holds
-        assert peak <= DECODED_BYTES_PER_PAYLOAD_BYTE * limits.MAX_DETECTIONS_BYTES, peak
+        assert len(result.entities) == limits.MAX_ENTITIES and len(result.relations) == limits.MAX_RELATIONS
+        assert len(payload) < peak <= DECODED_BYTES_PER_PAYLOAD_BYTE * limits.MAX_DETECTIONS_BYTES, peak

@@ -21,7 +21,8 @@ def test_every_message_round_trips(msg: msgspec.Struct) -> None:
 def test_every_wire_type_has_an_example_and_a_versioned_encoding() -> None:
     assert {type(m) for m in examples()} == set(WIRE_TYPES)
     for cls in WIRE_TYPES:
-        assert cls.encoding() == f"application/msgpack;timesight/{cls.__name__}@1"
+        assert cls.encoding() == f"application/msgpack;timesight/{cls.__name__}@{cls.SCHEMA_VERSION}"
+    assert Detections.encoding() == "application/msgpack;timesight/Detections@2"
 
 
 def test_wrong_field_type_is_rejected_with_the_field_path() -> None:
