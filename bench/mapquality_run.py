@@ -81,6 +81,15 @@ class Record:
         return counts
 
 
+def render_camera(camera: CameraInfo, max_width: int = 320) -> CameraInfo:
+    """``camera`` scaled down by a whole factor to at most ``max_width`` pixels across: the truth is rendered
+    at this size (a 640x480 render per frame is more than the bench keeps up with on two shared cores;
+    perception's node code upsamples the masks to the frame's size)."""
+    k = max(1, -(-camera.width // max_width))
+    return CameraInfo(width=camera.width // k, height=camera.height // k, fx=camera.fx / k, fy=camera.fy / k,
+                      cx=(camera.cx + 0.5) / k - 0.5, cy=(camera.cy + 0.5) / k - 0.5)  # fmt: skip
+
+
 def in_view(f: FrameRecord, p_map: tuple[float, float, float] | list[float]) -> bool:
     """Whether map point ``p_map`` lies in the frame's image, within range and not behind a true surface."""
     p = transform_points(invert(f.T_map_camera), np.asarray([p_map], dtype=np.float64))[0]
@@ -106,7 +115,7 @@ class Observer:
     def __init__(self, bus: Bus, world: World, camera: CameraSettings, perfect: bool) -> None:
         self.bus = bus
         self.perfect = perfect
-        self.camera = TruthCamera(world, camera.info())
+        self.camera = TruthCamera(world, render_camera(camera.info()))
         self.record = Record()
         self.truths: list[GroundTruth] = []  # in stamp order
         self._shown = -1  # index of the truth the camera's scene holds
@@ -199,17 +208,21 @@ class Run:
     def sim_now_ns(self) -> int:
         return self.control(op="truth").stamp_ns
 
-    def settle(self, timeout_s: float = 20.0) -> int:
-        """Wait until the observer has recorded a frame taken after now (perception and the truth render
-        lag behind the camera); returns now's sensor stamp (ns)."""
+    def settle(self, timeout_s: float = 120.0) -> int:
+        """Wait until the observer has recorded a frame taken after now (perception and the truth renders
+        lag behind the camera, more so on a busy host); returns now's sensor stamp (ns). Raises StackError
+        when it is still behind after ``timeout_s``: figures read then would miss frames."""
         now = self.sim_now_ns()
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
+            self.check()
             with self.observer.record.lock:
                 if self.observer.record.frames and self.observer.record.frames[-1].stamp_ns >= now:
-                    break
+                    return now
             time.sleep(0.1)
-        return now
+        raise StackError(
+            f"{self.bus.robot}: the bench's truth renders are still behind the frames after {timeout_s:.0f} s"
+        )
 
 
 @dataclass(frozen=True)
