@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 from services.planner.grounding import MAX_OFFERS, Referent, accepted, candidates, matches, offer_question, offers
@@ -128,6 +128,10 @@ def _substitutions(plan: Plan, request: PlanRequest) -> list[Issue]:
         if not related or any(obj.id in {o.id for o in matches(ref, view)} for ref in related):
             continue
         ref = related[0]
+        since = request.new_since_ns
+        anywhere = [replace(r, room=None, support=None, near=None) for r in related]
+        if since is not None and obj.first_seen_ns >= since and any(obj in matches(r, view) for r in anywhere):
+            continue  # the lost object, seen again elsewhere since the task started (the rules backend's choice)
         exact = matches(ref, view)
         if exact:
             named = ", ".join(view.describe(o.id) for o in exact[:MAX_OFFERS])

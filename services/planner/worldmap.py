@@ -27,6 +27,7 @@ OBJECT_SIZE_M: dict[str, tuple[float, float, float]] = {
     "box": (0.30, 0.22, 0.18),
     "plant": (0.22, 0.22, 0.40),
 }
+DEFAULT_SIZE_M = (0.10, 0.10, 0.10)  # a label of a deployment's own vocabulary
 
 
 def furniture_boxes(world: World) -> F64:
@@ -63,7 +64,7 @@ def map_from_world(world: World, stamp_ns: int) -> MapSnapshot:
     objects = furniture_objects(world, stamp_ns)
     relations: list[MapRelation] = []
     for o in world.objects:
-        size = OBJECT_SIZE_M[o.label]
+        size = OBJECT_SIZE_M.get(o.label, DEFAULT_SIZE_M)
         base = world.object_base(o)
         position = [base[0], base[1], base[2] + size[2] / 2]
         objects.append(_object(o.id, o.label, o.colour, world.room_of(base[:2]), position, list(size), stamp_ns))
