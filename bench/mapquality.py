@@ -12,11 +12,12 @@ doing; one that is bad only with the model is the model's.
    ``--dwell`` wall seconds each). Then GET /map is matched one to one against the truth (objects and
    furniture; same class, centroid within 0.5 m, Hungarian): ``precision`` (matched / map objects
    that are not ``missing``), ``recall`` (of the things at least 3 of the frames the map received showed
-   with 40 pixels or more within 4 m: ``seen_objects``), ``duplicates`` (an extra node of a matched
+   with 40 pixels or more at 320x240 within 4 m: ``seen_objects``), ``duplicates`` (an extra node of a matched
    class within 0.5 m of a thing's box), ``spurious``, ``missed``, ``position_error_p50_m``, per class
    and for furniture and small objects apart.
-2. Scripted changes, each followed by the look a person would expect: a mapped object nearest the user
-   is looked at from behind the user (the person hides it), then from its own viewpoint (revealed);
+2. Scripted changes, planned from the truth (the same in both modes), each followed by the look a
+   person would expect: the object nearest the user that the user's figure covers from a free spot
+   behind them is looked at from there (hidden), then from its own viewpoint (revealed);
    ``--moves`` objects go to a free spot on other surveyed furniture (the robot looks at the old place,
    then at the new one): ``moves_mapped`` / ``moves_total``, with the observations (frames showing the
    object at its new place) until the map held an object of its class within 0.5 m there and whether
@@ -25,15 +26,19 @@ doing; one that is bad only with the model is the model's.
    dropped or marked missing (the hidden one included).
 3. ``idf1``: IDF1 of object identities over the whole run (motmetrics): per frame the map received, the
    true things it showed against the map's objects (replayed from its events) whose centroid lies in
-   that view, not behind a true surface.
+   that view, not behind a true surface, or within 0.5 m of a thing of their class the frame showed.
+
+A run whose detections never reach the bench or the map (say, a message version the bench does not
+speak) stops with the drops counted rather than score an empty map.
 
 Every figure comes from one run per world and mode; the scripted changes are seeded (``--seed``).
 Writes bench/results/mapquality.json (``worlds`` -> world -> figures, ``perfect_perception`` -> the same)
 and bench/results/mapquality.png (each map over its floor plan: matched, duplicate, spurious, missed).
 
-    .venv/bin/python bench/mapquality.py                      # default: 3 worlds x 2 modes, about 5 min
-    .venv/bin/python bench/mapquality.py --quick              # apartment, 6 viewpoints, 1 move: about 1.5 min
+    .venv/bin/python bench/mapquality.py                      # default: 3 worlds x 2 modes, 5.5 min (shared host)
+    .venv/bin/python bench/mapquality.py --quick              # apartment, 6 viewpoints, 1 move: about 1 min
     .venv/bin/python bench/mapquality.py --worlds office --modes perfect --viewpoints 4
+    .venv/bin/python bench/mapquality.py --worlds apartment --camera demo --time-scale 2 --dwell 1.5  # the demo's
 
 ``--jobs`` (2) stacks run at once, each with its own robot id on the one router; ``--jobs 1`` runs
 them one after another.
