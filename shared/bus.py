@@ -108,7 +108,8 @@ class BusMetrics:
         with self._lock:
             self.received[name] += 1
 
-    def count_dropped(self, name: str, cause: str, detail: str) -> None:
+    def count_dropped(self, name: str, cause: str, detail: str, traceback: bool = False) -> None:
+        """Count one drop; ``traceback`` (inside an ``except`` block) adds the exception's to the lines logged."""
         kind = (name, cause)
         now = self._clock()
         with self._lock:
@@ -123,12 +124,12 @@ class BusMetrics:
         elif last is None:
             log.warning(
                 "dropped a sample on %s (%s): %s; drops of this kind are counted, logged at most every %.0f s",
-                name, cause, detail, DROP_LOG_INTERVAL_S,
+                name, cause, detail, DROP_LOG_INTERVAL_S, exc_info=traceback,
             )  # fmt: skip
         else:
             log.warning(
                 "dropped %d samples on %s (%s) in the last %.0f s (%d in all), the latest: %s",
-                total - last[1], name, cause, now - last[0], total, detail,
+                total - last[1], name, cause, now - last[0], total, detail, exc_info=traceback,
             )  # fmt: skip
 
     def snapshot(self) -> dict[str, Any]:
@@ -361,9 +362,8 @@ class Bus:
                 on_message(msg)
             except Rejected as e:
                 self.metrics.count_dropped(name, e.cause, e.detail)
-            except Exception as e:  # a handler bug must not kill Zenoh's thread
-                self.metrics.count_dropped(name, "handler_error", repr(e))
-                log.exception("handler for %s failed", name)
+            except Exception as e:  # a handler bug must not kill Zenoh's thread, nor flood the log
+                self.metrics.count_dropped(name, "handler_error", repr(e), traceback=True)
 
         sub = self.session.declare_subscriber(self.key(topic, robot), callback)
         self._owned.append(sub)

@@ -112,4 +112,28 @@ def test_a_consumer_counts_the_messages_it_rejects(router: str, caplog: pytest.L
     assert rx.metrics.snapshot()["dropped"] == {f"{KEY_NAME}:rejected": 6}
     lines = [r for r in caplog.records if r.name == "timesight.bus"]
     assert len(lines) == 1 and "seq 0: no room for it" in lines[0].getMessage()
-    assert lines[0].exc_info is None  # counted, not a traceback
+    assert not lines[0].exc_info  # counted, not a traceback
+
+
+def test_a_failing_handler_is_counted_with_one_traceback(router: str, caplog: pytest.LogCaptureFixture) -> None:
+    handled = threading.Event()
+
+    def on_message(msg: Detections) -> None:
+        if msg.seq < 5:
+            raise KeyError(msg.seq)  # a bug in the consumer
+        handled.set()
+
+    with (
+        caplog.at_level(logging.WARNING, "timesight.bus"),
+        Bus.open(client_settings(router)) as rx,
+        Bus.open(client_settings(router)) as tx,
+    ):
+        rx.subscribe(DETECTIONS, on_message)
+        publisher = blocking_publisher(tx)
+        for seq in range(6):
+            publisher.put(detections(1, seq=seq))
+        assert handled.wait(10)
+    assert rx.metrics.snapshot()["dropped"] == {f"{KEY_NAME}:handler_error": 5}
+    lines = [r for r in caplog.records if r.name == "timesight.bus"]
+    assert len(lines) == 1 and "KeyError(0)" in lines[0].getMessage()
+    assert lines[0].exc_info is not None and lines[0].exc_info[0] is KeyError
