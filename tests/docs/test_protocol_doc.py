@@ -49,7 +49,8 @@ def test_limits_table_is_what_the_code_enforces() -> None:
 
     assert number("payload bytes of `sensors/rgbd`") == RGBD.max_bytes
     assert number("payload bytes of `perception/detections`") == DETECTIONS.max_bytes
-    assert number("payload bytes of `sim/truth` and of `map` replies") == SIM_TRUTH.max_bytes == MAP_QUERY.max_bytes
+    replies = number("payload bytes of `sim/truth` and of query replies (`map`, `sim/control`)")
+    assert replies == SIM_TRUTH.max_bytes == MAP_QUERY.max_bytes
     assert number("payload bytes of every other key") == STATE.max_bytes
     assert number("entities per Detections") == limits.MAX_ENTITIES
     assert number("relations per Detections") == limits.MAX_RELATIONS
