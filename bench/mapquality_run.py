@@ -1,4 +1,4 @@
-"""One map-quality run: the stack of one world, the survey, the scripted changes, and what the camera showed."""
+"""One map-quality run: the stack of one world, the observer that records what each frame showed, the survey."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import httpx
 import numpy as np
 
 from services.demo import Robot, Viewpoint
+from services.perception.nodes import NodeSettings
 from services.robotsim.bridge import SIM_CONTROL
 from services.robotsim.navigation import OccupancyGrid
 from services.robotsim.settings import CameraSettings
@@ -38,7 +39,7 @@ def sim_env(camera: CameraSettings) -> dict[str, str]:
 
 COARSE = 8  # true depth kept per frame at every 8th pixel, for "is this point in view" after the run
 OCCLUSION_MARGIN_M = 0.3  # a point this much behind the true surface at its pixel is hidden
-MAX_RANGE_M = 4.0  # perception's distance filter
+MAX_RANGE_M = NodeSettings().max_range_m  # perception's distance filter
 
 
 class StackError(RuntimeError):
