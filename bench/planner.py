@@ -7,13 +7,20 @@ the world file, not by the planner. A plan counts when the validator passes it a
 are the intended ids. The baseline in the same run is label-only grounding (the same templates
 with the phrase reduced to "a <label>": the nearest object of the class), which shows what the
 qualifiers are worth. Ambiguous probes ("the bottle" among several) must ask a question and
-probes naming an absent colour must be refused with the phrase quoted.
+probes naming an absent colour must ask about it ("There is no green bottle; ...") and not act.
+
+The generated instruction set (tests/planner/instructions.py, heldout.py: template families over
+the worlds' facts, with fillers, typos and several clause orders) is reported per kind for its
+tuning families, the held-out families whose misses were read (``exposed_families``) and the
+held-out families never looked at (``heldout_families``): valid and correct rate, and silent
+substitutions (a plan that picks an object the instruction did not name).
 
     .venv/bin/python bench/planner.py                       # rules backend
     .venv/bin/python bench/planner.py --llm-url http://127.0.0.1:8080/v1 --llm-model gemma --limit 20
     .venv/bin/python bench/planner.py --execute 6           # + deliveries in the simulator, controller on/off
 
-Writes bench/results/planner.json (valid_grounded_rate, ..., execution) and bench/results/planner.png.
+Writes bench/results/planner.json (valid_grounded_rate, ..., tuning/exposed/heldout_families, execution)
+and bench/results/planner.png.
 """
 
 from __future__ import annotations
@@ -343,7 +350,9 @@ def plot(result: dict[str, Any], path: Path) -> None:
 
     worlds = list(result["per_world"])
     execution = result.get("execution")
-    fig, axes = plt.subplots(1, 2 if execution else 1, figsize=(11 if execution else 7, 3.5), squeeze=False)
+    sets = [k for k in ("tuning_families", "exposed_families", "heldout_families") if k in result]
+    panels = 1 + bool(execution) + bool(sets)
+    fig, axes = plt.subplots(1, panels, figsize=(6.5 * panels, 3.8), squeeze=False)
     ax = axes[0][0]
     x = range(len(worlds))
     ax.bar([i - 0.2 for i in x], [result["per_world"][w]["act"] for w in worlds], 0.4, label=result["backend"])
@@ -354,8 +363,23 @@ def plot(result: dict[str, Any], path: Path) -> None:
     ax.set_ylabel("valid grounded plans")
     ax.set_title(f"planner ({result['instructions']} instructions, p50 {result['latency_ms_p50']:.1f} ms)")
     ax.legend(loc="lower right")
+    if sets:
+        fam = axes[0][1]
+        kinds = sorted({k for key in sets for k in result[key]["correct_rate"]})
+        width = 0.8 / len(sets)
+        for n, key in enumerate(sets):
+            rates = [result[key]["correct_rate"].get(k, 0.0) for k in kinds]
+            label = f"{key.split('_')[0]} (p50 {result[key]['latency_ms_p50']:.1f} ms)"
+            fam.bar([i + width * (n - (len(sets) - 1) / 2) for i in range(len(kinds))], rates, width, label=label)
+        fam.axhline(0.95, color="grey", linestyle="--", linewidth=1)
+        fam.set_xticks(range(len(kinds)), kinds, rotation=35, ha="right")
+        fam.set_ylim(0, 1.05)
+        fam.set_ylabel("correct")
+        subs = ", ".join(f"{key.split('_')[0]} {result[key]['silent_substitutions']}" for key in sets)
+        fam.set_title(f"generated instructions per kind; silent substitutions: {subs}")
+        fam.legend(loc="lower left", fontsize=8)
     if execution:
-        ex = axes[0][1]
+        ex = axes[0][panels - 1]
         modes = list(execution)
         for k, (key, label) in enumerate((("seconds_mean", "wall s per task"), ("goals_mean", "goals per task"))):
             ex.bar([i + 0.4 * k - 0.2 for i in range(len(modes))], [execution[m][key] for m in modes], 0.4, label=label)
