@@ -1,7 +1,7 @@
 """Template families the tuning families (tests/planner/instructions.py) never use, written apart from the grammar.
 
 ``HELD_OUT`` has never been looked at while the grammar was worked on; bench/planner.py reports it as
-``heldout_families``. ``EXPOSED`` (two sets) were held out too until their misses were read to find what
+``heldout_families``. ``EXPOSED`` (three sets) were held out too until their misses were read to find what
 the grammar lacked, so they are reported apart (``exposed_families``) and are no longer a blind measure.
 """
 
@@ -271,7 +271,7 @@ EXPOSED_B: tuple[Family, ...] = (
 
 EXPOSED += EXPOSED_B
 
-HELD_OUT: tuple[Family, ...] = (
+EXPOSED_C: tuple[Family, ...] = (
     (
         "c_fetch",
         "fetch",
@@ -384,6 +384,123 @@ HELD_OUT: tuple[Family, ...] = (
             ("um, bring me {np}, thanks", "fetch"),
             ("could you, er, put {np} on {fp}", "place"),
             ("i need {np} asap", "fetch"),
+        ),
+    ),
+)
+
+EXPOSED += EXPOSED_C
+
+HELD_OUT: tuple[Family, ...] = (
+    (
+        "d_fetch",
+        "fetch",
+        (
+            ("Could you possibly bring {np} my way?", "fetch"),
+            ("I'd appreciate it if you could get me {np}", "fetch"),
+            ("Please can you fetch me {np}", "fetch"),
+            ("Bring {np} please", "fetch"),
+            ("Can you pass {np} to me?", "fetch"),
+            ("Would you grab {np} for me, please?", "fetch"),
+        ),
+    ),
+    (
+        "d_fetch_not",
+        "fetch",
+        (
+            ("Get me the {label}, but not the {not} one", "fetch_not"),
+            ("Bring me a {label} that isn't the {not} one", "fetch_not"),
+        ),
+    ),
+    (
+        "d_place",
+        "place",
+        (
+            ("Would you put {np} on {fp}?", "place"),
+            ("Please set {np} onto {fp}", "place"),
+            ("Put {np} onto {fp} for me", "place"),
+            ("Place {np} back on {fp}, please", "place"),
+        ),
+    ),
+    (
+        "d_place_near",
+        "place",
+        (
+            ("Put {np} near {anchor}, please", "beside"),
+            ("Could you set {np} next to {anchor}?", "beside"),
+        ),
+    ),
+    (
+        "d_move",
+        "move",
+        (
+            ("Please carry {np} to the {room}", "move"),
+            ("Take {np} over to the {room}, please", "move"),
+            ("Can you move {np} to the {room}?", "move"),
+            ("I'd like {np} moved to the {room}", "move"),
+        ),
+    ),
+    (
+        "d_goto",
+        "goto",
+        (
+            ("Please go to the {room}", "goto"),
+            ("Can you head over to the {room}?", "goto"),
+            ("Go on into the {room}", "goto"),
+        ),
+    ),
+    (
+        "d_multi",
+        "multi",
+        (
+            ("Go to the {room}, and bring me {np}", "goto_fetch"),
+            ("Head into the {room} and fetch {np} for me", "goto_fetch"),
+            ("Place {np} on {fp}, then come over here", "place_come"),
+            ("Get me {np}. Also, put {np2} on {fp}.", "fetch_place"),
+        ),
+    ),
+    (
+        "d_pronoun",
+        "pronoun",
+        (
+            ("Take {np} and bring it to me", "fetch"),
+            ("Pick up {np}, then put it on {fp}", "place"),
+            ("There's {np_a}. Can you bring it over?", "fetch"),
+            ("Find {np} and put it on {fp}", "place"),
+            ("Grab {np}. Take it to the {room}, please.", "move"),
+        ),
+    ),
+    (
+        "d_ambiguous",
+        "ambiguous",
+        (
+            ("Please fetch the {label}", "clarify"),
+            ("Bring the {label} here", "clarify"),
+        ),
+    ),
+    (
+        "d_impossible",
+        "impossible",
+        (
+            ("Can you pick up {fp}?", "carry"),
+            ("Fetch {fp}", "carry"),
+            ("Put {np} in the {other}", "into"),
+        ),
+    ),
+    (
+        "d_absent",
+        "absent",
+        (
+            ("Bring the {absent} {label} to me", "absent"),
+            ("I need the {absent} {label}, please", "absent"),
+        ),
+    ),
+    (
+        "d_noisy",
+        "noisy",
+        (
+            ("uh, could you bring me {np}", "fetch"),
+            ("put {np} on {fp}, um, please", "place"),
+            ("hmm, i'd like {np}", "fetch"),
         ),
     ),
 )
