@@ -483,7 +483,7 @@ HELD_OUT: tuple[Family, ...] = (
         (
             ("Can you pick up {fp}?", "carry"),
             ("Fetch {fp}", "carry"),
-            ("Put {np} in the {other}", "into"),
+            ("Could you put {np} in the {other}?", "into"),
         ),
     ),
     (
