@@ -2,11 +2,52 @@
 
 from __future__ import annotations
 
+import struct
+
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 U8 = NDArray[np.uint8]
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic); C4, C8 and CC are other segments
+JPEG_SOF = frozenset({0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF})
+
+
+def compressed_size(encoding: str, data: bytes | memoryview) -> tuple[int, int]:
+    """(width, height) that a ``png`` or ``jpeg`` image's header states, read without decoding it.
+
+    Raises ValueError when the header cannot be read. Checking it first keeps a small file that claims
+    a huge image from being decoded into memory its camera never promised.
+    """
+    head = memoryview(data)  # JPEG segments are skipped by their lengths: nothing is copied
+    if encoding == "png":
+        if len(head) < 24 or bytes(head[:8]) != PNG_SIGNATURE or bytes(head[12:16]) != b"IHDR":
+            raise ValueError("png data has no IHDR header")
+        width, height = struct.unpack(">II", head[16:24])
+        return width, height
+    at = 2
+    if bytes(head[:2]) != b"\xff\xd8":
+        raise ValueError("jpeg data does not start with SOI")
+    while at + 4 <= len(head):
+        if head[at] != 0xFF:
+            raise ValueError(f"jpeg header is corrupt at byte {at}")
+        marker = head[at + 1]
+        if marker == 0xFF:  # fill byte
+            at += 1
+            continue
+        if 0xD0 <= marker <= 0xD9 or marker == 0x01:  # markers without a length
+            at += 2
+            continue
+        (length,) = struct.unpack(">H", head[at + 2 : at + 4])
+        if marker in JPEG_SOF:
+            if at + 9 > len(head):
+                break
+            height, width = struct.unpack(">HH", head[at + 5 : at + 9])
+            return width, height
+        at += 2 + length
+    raise ValueError("jpeg data has no frame header")
 
 
 def decode_rgb(encoding: str, data: bytes | memoryview, width: int, height: int) -> U8:
@@ -21,6 +62,9 @@ def decode_rgb(encoding: str, data: bytes | memoryview, width: int, height: int)
         return np.frombuffer(data, dtype=np.uint8).reshape(height, width, 3)
     if encoding not in ("jpeg", "png"):
         raise ValueError(f"unknown rgb encoding {encoding!r} (expected rgb8, jpeg or png)")
+    stated = compressed_size(encoding, data)
+    if stated != (width, height):
+        raise ValueError(f"{encoding} image is {stated[0]}x{stated[1]}, camera says {width}x{height}")
     bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
     if bgr is None:
         raise ValueError(f"{encoding} data could not be decoded (corrupt or truncated)")
