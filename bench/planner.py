@@ -376,7 +376,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
         fam.set_ylim(0, 1.05)
         fam.set_ylabel("correct")
         subs = ", ".join(f"{key.split('_')[0]} {result[key]['silent_substitutions']}" for key in sets)
-        fam.set_title(f"generated instructions per kind; silent substitutions: {subs}")
+        fam.set_title(f"generated instructions; silent substitutions {subs}", fontsize=10)
         fam.legend(loc="lower left", fontsize=8)
     if execution:
         ex = axes[0][panels - 1]
@@ -510,9 +510,10 @@ def main() -> int:
     )
     ap.add_argument(
         "--families",
-        choices=("tuning", "heldout", "both", "none"),
+        choices=("tuning", "seen", "heldout", "both", "none"),
         default="both",
-        help="generated instruction families to run (tests/planner/instructions.py, heldout.py)",
+        help="generated instruction families to run (tests/planner/instructions.py, heldout.py): tuning; seen "
+        "(tuning and exposed); heldout (exposed and held-out); both (all three)",
     )
     ap.add_argument("--time-scale", type=float, default=8.0, help="simulated seconds per wall second (--execute)")
     args = ap.parse_args()
@@ -521,11 +522,12 @@ def main() -> int:
     if args.llm_url:
         backend = OpenAIBackend(ChatClient(args.llm_url, args.llm_model, args.llm_key, timeout_s=60.0))
     result = run(backend, args.limit)
-    if args.families in ("tuning", "both"):
+    if args.families in ("tuning", "seen", "both"):
         result["tuning_families"] = run_families(backend, grammar.TUNING, "tuning")
+    if args.families in ("seen", "heldout", "both"):
+        result["exposed_families"] = run_families(backend, EXPOSED, "exposed")
     if args.families in ("heldout", "both"):
         result["heldout_families"] = run_families(backend, HELD_OUT, "held-out")
-        result["exposed_families"] = run_families(backend, EXPOSED, "exposed")
     if args.execute:
         result["execution"] = execute(args.execute, args.time_scale)
     args.out.parent.mkdir(parents=True, exist_ok=True)

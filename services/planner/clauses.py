@@ -84,7 +84,7 @@ def parse_clause(c: str) -> Clause:
         (rf"^(?P<obj>(?:the|a|an|my|your|our) .+?) (?:back |over )?(?:to|for) {_USER}$", "deliver", ""),
         (rf"^{_GO} (?:back )?(?:over )?(?:to )?(?:me|here|us|the user|where i am)$", "goto", "me"),
         (r"^come (?:back|over|along)$", "goto", "me"),
-        (rf"^{_DELIVER} (?:me|us) (?P<obj>.+?)(?: back| here| over)?$", "deliver", ""),
+        (rf"^{_DELIVER} (?:me|us) (?:over |back |here )?(?P<obj>.+?)(?: back| here| over)?$", "deliver", ""),
         (
             r"^(?:i want|i would like|i need) (?P<rest>.+ (?:on|onto|in|into|inside|next to|beside|near|by) .+)$",
             "place",

@@ -93,6 +93,8 @@ _CONTRACTIONS = {
     r"\bdoesn't\b": "does not", r"\bisn't\b": "is not", r"\baren't\b": "are not", r"\blet's\b": "let us",
     r"\bwhere's\b": "where is", r"\bthat's\b": "that is", r"\bwe'll\b": "we will", r"\bwon't\b": "will not",
     r"\bthey're\b": "they are", r"\bhere's\b": "here is", r"\bwanna\b": "want to", r"\bgonna\b": "going to",
+    r"\b(?:i|we) (?:could|can) (?:really )?use\b": "i need",
+    r"\b(take|bring|put|carry|move) (it|them) (?:over )?there\b": r"\1 \2 to there",
     r"\bgimme\b": "give me", r"\blemme\b": "let me", r"\bpls\b": "please", r"\bplz\b": "please",
     r"\boff you go\b": "go", r"\bthx\b": "thanks", r"\bu\b": "you", r"\bya\b": "you", r"\br\b": "are",
     r"\bur\b": "your",
@@ -112,7 +114,7 @@ _LEAD_INS = re.compile(
     r"you (?:should|could|can|need to|have to|must|may)|go ahead and|try to|"
     r"any chance you could|do you think you could|let us|lets|your (?:task|job) is to|the (?:task|job) is to|time to|"
     r"i would appreciate it if you (?:would|could)|how about you|why do not you|do me a favou?r and|"
-    r"help me (?:and|by)|please)\b[\s,]*"
+    r"help me (?:and|by)|mind|please)\b[\s,]*"
 )
 _SUBJECT = re.compile(
     r"^(?:i|we|you|the robot|it)\s+(?:(?:will|shall|should|must|can|could|would|then|first|now|also|"
@@ -194,7 +196,7 @@ def read(text: str, view: MapView) -> Reading:
 
 
 def _read(text: str, view: MapView) -> Reading:
-    text = text.lower().replace("’", "'").replace("-", " ")
+    text = re.sub(r"\s[-–—]+\s|—", ". ", text.lower()).replace("’", "'").replace("-", " ")  # a dash ends a sentence
     text = re.sub(r"[^a-z0-9',.!?;:\n ]+", " ", text)
     for pattern, full in _CONTRACTIONS.items():
         text = re.sub(pattern, full, text)

@@ -46,6 +46,8 @@ class _State:
         self.at: str | None = None  # unknown pose within the start room: the first GOTO always drives
         self.holding = request.holding
         self.last = request.last_object
+        self.placed: dict[str, str] = {}  # object -> the support this plan puts it on
+        self.last_place: str | None = None  # what "there" means
         self.group: list[str] = []  # what "them" refers to
         self.steps: list[Step] = []
         self.notes: list[str] = []
@@ -254,6 +256,8 @@ class RulesBackend:
         state.holding = None
 
     def _place(self, obj: str, support: str, state: _State) -> None:
+        state.placed[obj] = support
+        state.last_place = support
         state.goto(support)
         state.add(Step(skill="PLACE", target=support, object=obj))
         state.holding = None
@@ -276,6 +280,13 @@ class RulesBackend:
                     self._hand(obj, state)
                 return
         for obj_phrase, dest_phrase, prep in place_splits(rest):
+            if dest_phrase == "there" and state.last_place is not None:
+                objs = self._objects(obj_phrase, state, request, view, "take")
+                for obj in objs:  # "it should be in the study; take it there": once is enough
+                    if state.placed.get(obj) != state.last_place:
+                        self._pick(obj, state, view)
+                        self._place(obj, state.last_place, state)
+                return
             try:
                 dest_ref = parse_referent(dest_phrase, view)
                 objs = self._objects(obj_phrase, state, request, view, "take")
