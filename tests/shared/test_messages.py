@@ -92,3 +92,10 @@ def test_map_json_is_plain_and_tagged() -> None:
     snap_json = msgspec.json.decode(msgspec.json.encode(examples()[4]))
     assert snap_json["objects"][0]["type"] == "object"
     assert snap_json["relations"][0]["type"] == "relation"
+
+
+def test_a_version_1_detections_is_refused_as_schema() -> None:
+    codec = Codec(Detections)
+    with pytest.raises(DecodeFailure) as e:
+        codec.decode(codec.encode(detections()), "application/msgpack;timesight/Detections@1")
+    assert e.value.cause == "schema"
