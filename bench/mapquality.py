@@ -33,9 +33,9 @@ speak) stops with the drops counted rather than score an empty map.
 
 Every figure comes from one run per world and mode; the scripted changes are seeded (``--seed``).
 Writes bench/results/mapquality.json (``worlds`` -> world -> figures, ``perfect_perception`` -> the same)
-and bench/results/mapquality.png (each map over its floor plan: matched, duplicate, spurious, missed).
+and bench/results/mapquality.png (each map over its floor plan: matched, duplicate, off centre, spurious, missed).
 
-    .venv/bin/python bench/mapquality.py                      # default: 3 worlds x 2 modes, 5.5 min (shared host)
+    .venv/bin/python bench/mapquality.py                      # default: 3 worlds x 2 modes, 5.1-5.5 min (shared host)
     .venv/bin/python bench/mapquality.py --quick              # apartment, 6 viewpoints, 1 move: about 1 min
     .venv/bin/python bench/mapquality.py --worlds office --modes perfect --viewpoints 4
     .venv/bin/python bench/mapquality.py --worlds apartment --camera demo --time-scale 2 --dwell 1.5  # the demo's

@@ -1,4 +1,4 @@
-"""The map-quality figure: each surveyed map over its floor plan, matched, duplicate, spurious and missed marked."""
+"""The map-quality figure: each surveyed map over its floor plan, its nodes and the truth marked by their roles."""
 
 from __future__ import annotations
 
@@ -53,6 +53,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
             groups = (
                 ("matched", [pos[i] for i in matched_map], "o", "green"),
                 ("duplicate", [pos[i] for i in roles["duplicates"]], "s", "orange"),
+                ("off its thing's centre", [pos[i] for i in roles["off_centre"]], "^", "purple"),
                 ("spurious", [pos[i] for i in roles["spurious"]], "x", "red"),
                 ("missed (truth)", [t["position"] for t in m["truth"] if t["id"] in missed], "o", "none"),
             )

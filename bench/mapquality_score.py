@@ -46,6 +46,7 @@ class Matching:
 
     pairs: dict[str, tuple[str, float]]
     duplicates: dict[str, str]  # map id -> the truth id it duplicates
+    off_centre: dict[str, str]  # map id -> the unmatched truth id it stands for, too far from its centre
     spurious: list[str]  # map ids that are no real thing
     missed: list[str]  # truth ids shown at least MIN_SEEN times and not matched
 
@@ -84,8 +85,9 @@ def match(truth: Sequence[Thing], mapped: Sequence[Mapped]) -> Matching:
             continue
         owner[min(near)[1]].append(m.id)
     duplicates = {m: t for t, ms in owner.items() for m in ms[1:]}
+    off_centre = {ms[0]: t for t, ms in owner.items() if ms and t not in pairs}
     missed = [t.id for t in truth if t.seen >= MIN_SEEN and t.id not in pairs]
-    return Matching(pairs, duplicates, spurious, missed)
+    return Matching(pairs, duplicates, off_centre, spurious, missed)
 
 
 def box_distance(t: Thing, p: Sequence[float]) -> float:
@@ -113,6 +115,7 @@ def score(
         "precision": _ratio(len(matched), len(ms)),
         "recall": _ratio(sum(t.id in m.pairs for t in seen), len(seen)),
         "duplicates": sum(d in ids for d in m.duplicates),
+        "off_centre": sum(o in ids for o in m.off_centre),
         "spurious": sum(s in ids for s in m.spurious),
         "missed": sum(t.id in m.missed for t in ts),
         "position_error_p50_m": round(statistics.median(errors), 4) if errors else None,
@@ -132,6 +135,7 @@ def score_map(truth: Sequence[Thing], mapped: Sequence[Mapped]) -> dict[str, Any
         "roles": {
             "matched": {t: mid for t, (mid, _) in m.pairs.items()},
             "duplicates": m.duplicates,
+            "off_centre": m.off_centre,
             "spurious": m.spurious,
             "missed": m.missed,
         },

@@ -22,6 +22,7 @@ def test_a_second_node_of_a_thing_is_a_duplicate_and_an_unmapped_thing_a_miss() 
     assert s["roles"]["matched"] == {"cup_a": "cup-1", "shelf": "shelf-1"}
     assert s["roles"]["duplicates"] == {"cup-2": "cup_a"}
     assert s["roles"]["missed"] == ["cup_b"]
+    assert s["roles"]["off_centre"] == {} and s["off_centre"] == 0
     assert (s["true_objects"], s["map_objects"], s["matched"], s["duplicates"], s["missed"]) == (3, 3, 2, 1, 1)
     assert s["precision"] == pytest.approx(2 / 3, abs=1e-4)
     assert s["recall"] == pytest.approx(2 / 3, abs=1e-4)
@@ -45,7 +46,8 @@ def test_another_class_or_a_far_node_is_no_match() -> None:
     s = score_map(truth, mapped)
     assert s["matched"] == 0 and s["precision"] == 0.0
     assert s["roles"]["spurious"] == ["m-1"]  # no mug near it
-    assert s["roles"]["duplicates"] == {}  # b-1 is b's one node, placed too far off to match it
+    assert s["roles"]["duplicates"] == {}
+    assert s["roles"]["off_centre"] == {"b-1": "b"}  # b's one node, placed too far off to match it
     assert s["roles"]["missed"] == ["a", "b"]
 
 
