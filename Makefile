@@ -54,8 +54,8 @@ format: venv
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
 
-bench: venv-test  ## every benchmark; each writes bench/results/NAME.json
-	@set -e; for f in bench/*.py; do echo "== $$f"; $(PY) $$f $(ARGS); done
+bench: venv-test  ## every benchmark; each writes bench/results/NAME.json (bench/NAME_part.py are their modules)
+	@set -e; for f in $$(ls bench/*.py | grep -v '_'); do echo "== $$f"; $(PY) $$f $(ARGS); done
 
 train: venv-train  ## reproduce the shipped scene-graph model (resumes from runs/ checkpoints)
 	$(PY) -m services.perception.training.train $(ARGS)
