@@ -196,11 +196,12 @@ def read(text: str, view: MapView) -> Reading:
 
 
 def _read(text: str, view: MapView) -> Reading:
-    text = re.sub(r"\s[-–—]+\s|—", ". ", text.lower()).replace("’", "'").replace("-", " ")  # a dash ends a sentence
+    text = re.sub(r"\s[-–—]+\s(?=(?:not|but|except|any)\b)", ", ", text.lower())  # "the cup - not the red one"
+    text = re.sub(r"\s[-–—]+\s|—", ". ", text).replace("’", "'").replace("-", " ")  # a dash ends a sentence
     text = re.sub(r"[^a-z0-9',.!?;:\n ]+", " ", text)
     for pattern, full in _CONTRACTIONS.items():
         text = re.sub(pattern, full, text)
-    text = _FILLERS.sub(" ", " " + _SO_IT_IS.sub("", text) + " ")  # before typos: they are no neighbours
+    text = _FILLERS.sub(_drop_filler, " " + _SO_IT_IS.sub("", text) + " ")  # before typos: no neighbours
     text, corrected = _correct(text, view)
     colours = "|".join(sorted(view.synonyms.colours, key=len, reverse=True))
     clauses: list[str] = []
@@ -210,7 +211,7 @@ def _read(text: str, view: MapView) -> Reading:
 
 
 def _clauses(sentence: str, colours: str) -> list[str]:
-    s = _tidy(_FILLERS.sub(" ", " " + _SO_IT_IS.sub("", sentence) + " "))
+    s = _tidy(_FILLERS.sub(_drop_filler, " " + _SO_IT_IS.sub("", sentence) + " "))
     s = _OTHER_ONE.sub(r"mention the \2 but not the \1\2", s)
     s = re.sub(rf"\b(\w+) (?:that|which) (?:is|are) not ({colours})\b", r"\1 but not the \2 one", s)
     s = re.sub(rf"\b(\w+) (?:that|which) (?:is|are|looks|seems) ({colours})\b", r"\2 \1", s)
@@ -251,7 +252,7 @@ def _strip(s: str) -> str:
     s = _tidy(s)
     while previous != s:
         previous = s
-        s = _tidy(_FILLERS.sub(" ", f" {s} "))
+        s = _tidy(_FILLERS.sub(_drop_filler, f" {s} "))
         s = _tidy(_LEAD_INS.sub("", s))
     return s
 
@@ -310,7 +311,7 @@ def _correct(text: str, view: MapView) -> tuple[str, list[tuple[str, str]]]:
             or after in names
             or view.synonyms.singular(after) in names
         )
-        best = _closest(word, known, 2 if len(word) >= 7 else 1, content, mapword)
+        best = _closest(word, known, 2 if len(word) >= 7 else 1, content, mapword, after in DETERMINERS)
         if best is not None:
             words[k] = content.get(best, best)
             corrected.append((word, words[k]))
@@ -318,11 +319,13 @@ def _correct(text: str, view: MapView) -> tuple[str, list[tuple[str, str]]]:
     return "".join(parts), corrected
 
 
-def _closest(word: str, known: tuple[str, ...], max_edits: int, content: dict[str, str], mapword: bool) -> str | None:
+def _closest(
+    word: str, known: tuple[str, ...], max_edits: int, content: dict[str, str], mapword: bool, before_the: bool
+) -> str | None:
     """The known word within ``max_edits``. Among equally close ones: the map's words when the neighbours say
-    a map word stands here (``mapword``), else the grammar's; then two letters swapped; then verbs; then any
-    word but verbs of what no skill does; then a neighbouring key hit; then a letter dropped or doubled over
-    one replaced; then the same first letter; a tie left is none."""
+    a map word stands here (``mapword``), else the grammar's; before "the", a preposition; then two letters
+    swapped; then verbs; then any word but verbs of what no skill does; then a letter dropped or doubled; then
+    a neighbouring key hit; then the same first letter; a tie left is none."""
     found = process.extract(word, known, scorer=DamerauLevenshtein.distance, score_cutoff=max_edits, limit=8)
     if not found:
         return None
@@ -330,16 +333,27 @@ def _closest(word: str, known: tuple[str, ...], max_edits: int, content: dict[st
     tied = sorted({c for c, d, _ in found if d == best})
     for keep in (
         (lambda c: c in content) if mapword else (lambda c: c not in content),
+        lambda c: c in PREPOSITIONS or not before_the,
         lambda c: sorted(c) == sorted(word),  # two letters swapped
         lambda c: c in VERBS,
         lambda c: c not in UNDOABLE,
-        lambda c: _neighbour_key(c, word),
         lambda c: abs(len(c) - len(word)) == 1,
+        lambda c: _neighbour_key(c, word),
+        lambda c: c == "onto" or c not in PREPOSITIONS,
         lambda c: c[0] == word[0],
     ):
         if len({content.get(c, c) for c in tied}) > 1:
             tied = [c for c in tied if keep(c)] or tied
     return tied[0] if len({content.get(c, c) for c in tied}) == 1 else None
+
+
+PREPOSITIONS = frozenset({"on", "onto", "in", "into", "to", "at", "by", "from", "near", "beside", "under", "upon"})
+
+
+def _drop_filler(m: re.Match[str]) -> str:
+    """A filler goes with the commas around it, but a comma only before it separated two clauses."""
+    said = m.group(0).strip()
+    return ", " if said.startswith(",") and not said.endswith(",") else " "
 
 
 FILLER_WORDS = frozenset(
