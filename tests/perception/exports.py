@@ -12,11 +12,15 @@ from __future__ import annotations
 import os
 import warnings
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import linear_sum_assignment
 
+from services.perception.detector import Instances
+from services.perception.postprocess import mask_iou_matrix
 from shared.messages import RGBDFrame
 from tests.perception.scenes import camera_pose, render_boxes
 
@@ -51,11 +55,19 @@ def offline_ultralytics(config_dir: Path) -> None:
 
 
 def export_yolo_seg(
-    folder: Path, yaml: str = "yolo11n-seg.yaml", imgsz: int = 640, end2end: bool = False, seed: int = 0
+    folder: Path,
+    yaml: str = "yolo11n-seg.yaml",
+    imgsz: int = 640,
+    nms: bool | None = None,
+    seed: int = 0,
+    images: list[NDArray[np.uint8]] | None = None,
 ) -> Path:
     """``YOLO(yaml)`` with random weights, batch norms set on noisy test images, exported to ONNX.
 
-    ``end2end``: export the NMS-free one-to-one head (YOLO26's), else the head that needs NMS.
+    ``nms``: Ultralytics' export option: None = the head that needs NMS after the graph, False = the
+    NMS-free one-to-one head (YOLO26's ``end2end``), True = NMS inside the graph. ``images``: the RGB
+    images the batch norms are set on (default: two noisy views); parity needs scores that do not
+    saturate to 1.0 on the images compared, or NMS between tied boxes has no defined order.
     """
     import torch
     from ultralytics import YOLO
@@ -68,8 +80,8 @@ def export_yolo_seg(
         if isinstance(module, torch.nn.BatchNorm2d):
             module.reset_running_stats()
             module.momentum = None  # a plain average over the calibration batch
-    images = np.stack([noisy_view(s) for s in range(2)])
-    batch = torch.from_numpy(images).permute(0, 3, 1, 2).float() / 255
+    calibration = np.stack(images if images is not None else [noisy_view(s) for s in range(2)])
+    batch = torch.from_numpy(calibration).permute(0, 3, 1, 2).float() / 255
     net.train()
     with torch.no_grad():
         net(torch.nn.functional.interpolate(batch, size=(imgsz, imgsz)))
@@ -80,8 +92,9 @@ def export_yolo_seg(
             branch[-1].bias += CLASS_PRIOR_SHIFT
     with warnings.catch_warnings():  # the tracer warns about shape-dependent branches
         warnings.simplefilter("ignore")
-        path = Path(model.export(format="onnx", imgsz=imgsz, nms=False if end2end else None, verbose=False))
-    target = folder / f"{Path(yaml).stem}-{imgsz}{'-end2end' if end2end else ''}.onnx"
+        path = Path(model.export(format="onnx", imgsz=imgsz, nms=nms, verbose=False))
+    suffix = {None: "", False: "-end2end", True: "-nms"}[nms]
+    target = folder / f"{Path(yaml).stem}-{imgsz}{suffix}.onnx"
     path.replace(target)
     return target
 
@@ -117,3 +130,34 @@ def export_maskrcnn(model: object, path: Path, height: int = 240, width: int = 3
             dynamic_axes={"images": [1, 2], "boxes": [0], "labels": [0], "scores": [0], "masks": [0, 2, 3]},
         )  # fmt: skip
     return path
+
+
+def match(
+    adapter: Instances, masks: NDArray[np.bool_]
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float32]]:
+    """Hungarian matching on mask IoU: adapter rows, reference rows, their IoUs."""
+    iou = mask_iou_matrix(adapter.masks, masks)
+    rows, cols = linear_sum_assignment(-iou)
+    return rows, cols, iou[rows, cols]
+
+
+def ultralytics_predict(path: Path, rgb: NDArray[np.uint8], imgsz: int, conf: float, iou: float) -> Any:
+    from ultralytics import YOLO
+
+    offline_ultralytics(path.parent / "ultralytics")
+    model = YOLO(str(path), task="segment")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        # the predictor takes BGR; retina_masks: masks at the original image's size, as the adapter gives them
+        return model.predict(rgb[..., ::-1].copy(), imgsz=imgsz, conf=conf, iou=iou, retina_masks=True)[0]
+
+
+def score_gap_threshold(scores: NDArray[np.float32], below: int) -> float:
+    """A threshold in the widest gap among the ``below`` best scores, so tiny numeric differences between
+    torch and onnxruntime cannot move an instance across it."""
+    s = np.sort(scores)[::-1][:below]
+    gaps = s[:-1] - s[1:]
+    k = int(np.argmax(gaps[3:])) + 3  # keep at least 4
+    if gaps[k] <= 1e-3:
+        raise ValueError(f"scores too close to split: {s}")
+    return float((s[k] + s[k + 1]) / 2)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -12,13 +11,11 @@ from typing import Any
 import numpy as np
 import onnx
 import pytest
-from numpy.typing import NDArray
 from onnx import TensorProto, helper
-from scipy.optimize import linear_sum_assignment
 
-from services.perception.detector import Instances, load_detector
+from services.perception.detector import load_detector
 from services.perception.maskrcnn import MaskRCNNDetector
-from services.perception.postprocess import Thresholds, mask_iou_matrix
+from services.perception.postprocess import Thresholds
 from services.perception.session import ModelContractError
 from services.perception.yolo import YoloSegDetector
 from tests.conftest import ROOT
@@ -27,9 +24,11 @@ from tests.perception.exports import (
     build_maskrcnn,
     export_maskrcnn,
     export_yolo_seg,
+    match,
     noisy_frame,
     noisy_view,
-    offline_ultralytics,
+    score_gap_threshold,
+    ultralytics_predict,
 )
 
 MR_H, MR_W = 240, 320
@@ -40,6 +39,7 @@ class Exports:
     folder: Path
     yolo: Path
     yolo_end2end: Path
+    yolo_nms: Path
     maskrcnn: Path
     maskrcnn_model: Any
 
@@ -53,38 +53,19 @@ def exports(tmp_path_factory: pytest.TempPathFactory) -> Exports:
     return Exports(
         folder=folder,
         yolo=export_yolo_seg(folder, "yolo11n-seg.yaml", 640),
-        yolo_end2end=export_yolo_seg(folder, "yolo26n-seg.yaml", 320, end2end=True),
+        yolo_end2end=export_yolo_seg(folder, "yolo26n-seg.yaml", 320, nms=False),
+        yolo_nms=export_yolo_seg(folder, "yolo11n-seg.yaml", 320, nms=True),
         maskrcnn=export_maskrcnn(model, folder / "maskrcnn.onnx", MR_H, MR_W),
         maskrcnn_model=model,
     )
 
 
-def match(
-    adapter: Instances, masks: NDArray[np.bool_]
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float32]]:
-    """Hungarian matching on mask IoU: adapter rows, reference rows, their IoUs."""
-    iou = mask_iou_matrix(adapter.masks, masks)
-    rows, cols = linear_sum_assignment(-iou)
-    return rows, cols, iou[rows, cols]
-
-
-def ultralytics_predict(path: Path, rgb: NDArray[np.uint8], imgsz: int, conf: float, iou: float) -> Any:
-    from ultralytics import YOLO
-
-    offline_ultralytics(path.parent / "ultralytics")
-    model = YOLO(str(path), task="segment")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        # the predictor takes BGR; retina_masks: masks at the original image's size, as the adapter gives them
-        return model.predict(rgb[..., ::-1].copy(), imgsz=imgsz, conf=conf, iou=iou, retina_masks=True)[0]
-
-
-@pytest.mark.parametrize(("which", "imgsz"), [("yolo", 640), ("yolo_end2end", 320)])
+@pytest.mark.parametrize(("which", "imgsz"), [("yolo", 640), ("yolo_end2end", 320), ("yolo_nms", 320)])
 def test_yolo_seg_matches_the_ultralytics_predictor(exports: Exports, which: str, imgsz: int) -> None:
     path = getattr(exports, which)
     detector = load_detector(path)
     assert isinstance(detector, YoloSegDetector) and detector.input_hw == (imgsz, imgsz)
-    assert detector.end2end == (which == "yolo_end2end") and len(detector.class_names) == 80
+    assert detector.end2end == (which != "yolo") and len(detector.class_names) == 80
     rgb = noisy_view(seed=5)  # 480x640: letterboxed with padding above and below
     thresholds = Thresholds(entity_score=0.25, nms_iou=0.7, max_detections=300, min_area_px=1)
     ours = detector.detect(detector.infer(rgb), thresholds)
@@ -97,16 +78,6 @@ def test_yolo_seg_matches_the_ultralytics_predictor(exports: Exports, which: str
     np.testing.assert_array_equal(ours.class_ids[rows], theirs.boxes.cls.numpy().astype(np.int64)[cols])
     np.testing.assert_allclose(ours.boxes_xyxy[rows], theirs.boxes.xyxy.numpy()[cols], atol=0.5)
     np.testing.assert_allclose(ours.scores[rows], theirs.boxes.conf.numpy()[cols], atol=1e-4)
-
-
-def score_gap_threshold(scores: NDArray[np.float32], below: int) -> float:
-    """A threshold in the widest gap among the ``below`` best scores, so tiny numeric differences between
-    torch and onnxruntime cannot move an instance across it."""
-    s = np.sort(scores)[::-1][:below]
-    gaps = s[:-1] - s[1:]
-    k = int(np.argmax(gaps[3:])) + 3  # keep at least 4
-    assert gaps[k] > 1e-3, f"scores too close to split: {s}"
-    return float((s[k] + s[k + 1]) / 2)
 
 
 def test_maskrcnn_matches_torchvision_in_eval_mode(exports: Exports) -> None:
