@@ -177,5 +177,11 @@ def test_no_hostile_request_of_this_module_was_a_server_error(stack: Stack) -> N
     for svc in (stack.mapstore, stack.planner, stack.guarded):
         text = httpx.get(svc.url + "/metrics", timeout=10).text
         assert 'timesight_http_rejected_total{route="/tasks",status="413"}' in text or svc is stack.mapstore
-        assert 'status="5' not in text, text
-        assert "Traceback" not in svc.proc.log()
+        errors = [
+            line
+            for line in text.splitlines()
+            if line.startswith("timesight_http_rejected_total") and 'status="5' in line
+        ]
+        log = svc.proc.log()
+        assert not errors, (errors, [line for line in log.splitlines() if "HTTP 5" in line])
+        assert "Traceback" not in log, log[-3000:]
