@@ -52,10 +52,10 @@ def candidates(view: MapView, ref: Referent, since_ns: int | None, held: str | N
 
 
 def question(what: str, looked: int, described: list[str]) -> str:
-    """What the robot asks: "I did not find the blue bottle. I found a blue mug on the kitchen counter and a
-    purple bottle in the living room; which one?" (``looked``: places searched; ``described``: the
-    candidates as MapView.describe names them)."""
-    where = f" in the {looked} place{'s' if looked != 1 else ''} I looked at" if looked else ""
+    """What the robot asks: "I did not find the blue bottle; I looked in 2 places. I found a blue mug on the
+    kitchen counter and a purple bottle in the living room; which one?" (``looked``: places searched;
+    ``described``: the candidates as MapView.describe names them)."""
+    where = f"; I looked in {looked} place{'s' if looked != 1 else ''}" if looked else ""
     if not described:
         return f"I did not find the {what}{where}. Where is it now?"
     phrases = [_indefinite(d) for d in described]

@@ -56,12 +56,10 @@ def test_the_question_names_each_candidate_with_where_it_is() -> None:
     view = kitchen_without_the_blue_bottle(("mug-9", "mug", "blue", "kitchen"))
     two = question("blue bottle", 3, [view.describe("mug-9"), view.describe("bottle-2")])
     assert two == (
-        "I did not find the blue bottle in the 3 places I looked at. I found a blue mug on the kitchen counter "
+        "I did not find the blue bottle; I looked in 3 places. I found a blue mug on the kitchen counter "
         "and a red bottle on the living room shelf; which one?"
     ), two
-    assert (
-        question("blue bottle", 1, []) == "I did not find the blue bottle in the 1 place I looked at. Where is it now?"
-    )
+    assert question("blue bottle", 1, []) == "I did not find the blue bottle; I looked in 1 place. Where is it now?"
     assert question("blue bottle", 0, ["the orange book in the kitchen"]).endswith(
         "I found an orange book in the kitchen; which one?"
     )

@@ -509,7 +509,8 @@ def test_a_search_that_finds_nothing_asks_the_user_and_says_where_it_looked(worl
         assert task.state == "needs_clarification", task
         assert task.explanations[-1].reason == "not_found"
         assert "1 places (counter-1)" in task.explanations[-1].text, task.explanations[-1]
-        assert task.question is not None and task.question.startswith("I did not find the blue bottle in the 1 place")
+        assert task.question is not None
+        assert task.question.startswith("I did not find the blue bottle; I looked in 1 place."), task.question
         assert not any(g.action == "pick" for g in robot.goals)
         [look] = looks(robot.goals)
         assert any("search: skipping table-1 (no_path)" in e.message for e in planner.book.events(task_id))
