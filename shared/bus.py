@@ -68,6 +68,9 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
     cfg.insert_json5("transport/shared_memory/enabled", json.dumps(settings.shared_memory))
     cfg.insert_json5("connect/timeout_ms", json.dumps(settings.connect_timeout_ms))
+    if settings.user:
+        cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(settings.user))
+        cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(settings.password))
     return cfg
 
 

@@ -42,6 +42,12 @@ class ZenohSettings(Struct, frozen=True, forbid_unknown_fields=True):
     multicast_scouting: bool = False
     shared_memory: bool = True
     connect_timeout_ms: int = 2000
+    user: str = ""
+    password: str = ""
+
+    def __post_init__(self) -> None:
+        if bool(self.user) != bool(self.password):
+            raise ValueError("zenoh.user and zenoh.password are set together or not at all")
 
 
 class CommonSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):

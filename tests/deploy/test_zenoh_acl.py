@@ -4,6 +4,9 @@ without valid credentials is refused, and each service's user may put and receiv
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -12,6 +15,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from services.mapstore.settings import MapstoreSettings
+from shared.bus import zenoh_config
+from shared.config import ConfigError, ZenohSettings, load_settings
 from tests.conftest import ROOT, Proc, free_port, wait_for_port
 
 pytestmark = pytest.mark.integration
@@ -44,15 +50,9 @@ def acl_router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     assert "access control on" in proc.log_path.read_text()
 
 
-def client_config(endpoint: str, user: str | None = None, password: str | None = None) -> zenoh.Config:
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", '"client"')
-    cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    if user is not None:
-        cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
-        cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
-    return cfg
+def client_config(endpoint: str, user: str = "", password: str = "") -> zenoh.Config:
+    """The Zenoh config a service builds from its settings (TIMESIGHT_ZENOH__USER / __PASSWORD)."""
+    return zenoh_config(ZenohSettings(mode="client", connect=[endpoint], user=user, password=password))
 
 
 @contextmanager
@@ -63,7 +63,7 @@ def session_of(endpoint: str, user: str) -> Iterator[zenoh.Session]:
 
 @pytest.mark.parametrize("credentials", [None, ("mapstore", "wrong"), ("intruder", "pw-map-93d1")])
 def test_a_client_without_valid_credentials_is_refused(acl_router: str, credentials: tuple[str, str] | None) -> None:
-    cfg = client_config(acl_router, *(credentials or (None, None)))
+    cfg = client_config(acl_router, *(credentials or ("", "")))
     with pytest.raises(zenoh.ZError, match="Unable to connect"):
         zenoh.open(cfg)
 
@@ -122,3 +122,30 @@ def test_liveliness_tokens_are_seen_by_the_healthcheck(acl_router: str) -> None:
                 break
         token.undeclare()
     assert seen == {"timesight/r1/alive/mapstore"}
+
+
+def test_the_services_read_their_zenoh_login_from_the_environment() -> None:
+    env = {"TIMESIGHT_ZENOH__USER": "mapstore", "TIMESIGHT_ZENOH__PASSWORD": PASSWORDS["mapstore"]}
+    settings = load_settings(MapstoreSettings, "mapstore", env=env)
+    assert (settings.zenoh.user, settings.zenoh.password) == ("mapstore", PASSWORDS["mapstore"])
+    with pytest.raises(ConfigError, match="set together"):
+        load_settings(MapstoreSettings, "mapstore", env={"TIMESIGHT_ZENOH__USER": "mapstore"})
+
+
+def test_a_service_process_logs_in_with_its_settings(acl_router: str) -> None:
+    """``timesight health`` (a service process reading TIMESIGHT_ZENOH__USER / __PASSWORD, as under the ACL
+    overlay) logs in and sees the map store's token; with no credentials the router refuses it."""
+
+    def health(env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+        cmd = [sys.executable, "-m", "services", "health", "mapstore", "--mode", "client", "--connect", acl_router]
+        return subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True, timeout=60, cwd=ROOT)
+
+    with session_of(acl_router, "mapstore") as ms:
+        token = ms.liveliness().declare_token("timesight/r1/alive/mapstore")
+        logged_in = health({"TIMESIGHT_ZENOH__USER": "planner", "TIMESIGHT_ZENOH__PASSWORD": PASSWORDS["planner"]})
+        anonymous = health({})
+        token.undeclare()
+    assert logged_in.returncode == 0, logged_in.stdout + logged_in.stderr
+    assert "mapstore is alive" in logged_in.stdout
+    assert anonymous.returncode != 0
+    assert "cannot open a Zenoh client session" in anonymous.stdout + anonymous.stderr
