@@ -1,8 +1,8 @@
 """Template families the tuning families (tests/planner/instructions.py) never use, written apart from the grammar.
 
-``HELD_OUT`` has never been looked at while the grammar was worked on; bench/planner.py reports it as
-``heldout_families``. ``EXPOSED`` (three sets) were held out too until their misses were read to find what
-the grammar lacked, so they are reported apart (``exposed_families``) and are no longer a blind measure.
+``HELD_OUT`` is the blind set: no miss of it has been read while the grammar was worked on;
+bench/planner.py reports it as ``heldout_families``. ``EXPOSED`` holds held-out sets whose misses have
+been read to find what the grammar lacked: reported apart (``exposed_families``), no blind measure.
 """
 
 from __future__ import annotations
