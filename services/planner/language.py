@@ -8,6 +8,7 @@ to be done; "there is a plate on the sofa" becomes a ``mention`` the next "it" r
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cache
 from weakref import WeakKeyDictionary
@@ -331,7 +332,7 @@ def _closest(
         return None
     best = min(d for _, d, _ in found)
     tied = sorted({c for c, d, _ in found if d == best})
-    for keep in (
+    keeps: tuple[Callable[[str], bool], ...] = (
         (lambda c: c in content) if mapword else (lambda c: c not in content),
         lambda c: c in PREPOSITIONS or not before_the,
         lambda c: sorted(c) == sorted(word),  # two letters swapped
@@ -341,7 +342,8 @@ def _closest(
         lambda c: _neighbour_key(c, word),
         lambda c: c == "onto" or c not in PREPOSITIONS,
         lambda c: c[0] == word[0],
-    ):
+    )
+    for keep in keeps:
         if len({content.get(c, c) for c in tied}) > 1:
             tied = [c for c in tied if keep(c)] or tied
     return tied[0] if len({content.get(c, c) for c in tied}) == 1 else None

@@ -159,7 +159,8 @@ Rules: GOTO an object before LOOK_AT or PICK it; GOTO a piece of furniture befor
 before HANDOVER; the gripper holds one object at a time. When several objects fit the instruction equally well,
 return no steps and a short question in "question". Never act on another object than the one named: when no
 object has the colour, label or place the user said, return no steps and ask whether the closest one will do
-("There is no green cup; there is a white cup on the kitchen counter. Shall I bring that one?"). Reply with one JSON object matching this schema, nothing else:
+("There is no green cup; there is a white cup on the kitchen counter. Shall I bring that one?").
+Reply with one JSON object matching this schema, nothing else:
 {schema}
 Example, for "bring me the red cup" with cup-2 the only red cup:
 {{"reasoning": "cup-2 is the red cup", "steps": [{{"skill": "GOTO", "target": "cup-2", "object": null}},
