@@ -390,7 +390,7 @@ EXPOSED_C: tuple[Family, ...] = (
 
 EXPOSED += EXPOSED_C
 
-HELD_OUT: tuple[Family, ...] = (
+EXPOSED_D: tuple[Family, ...] = (
     (
         "d_fetch",
         "fetch",
@@ -501,6 +501,123 @@ HELD_OUT: tuple[Family, ...] = (
             ("uh, could you bring me {np}", "fetch"),
             ("put {np} on {fp}, um, please", "place"),
             ("hmm, i'd like {np}", "fetch"),
+        ),
+    ),
+)
+
+EXPOSED += EXPOSED_D
+
+HELD_OUT: tuple[Family, ...] = (
+    (
+        "e_fetch",
+        "fetch",
+        (
+            ("Can you get {np} for me?", "fetch"),
+            ("Please could you bring over {np}", "fetch"),
+            ("I would like you to fetch {np}", "fetch"),
+            ("Hand {np} to me, please", "fetch"),
+            ("Go fetch {np} for me", "fetch"),
+            ("Could I have {np}, please?", "fetch"),
+        ),
+    ),
+    (
+        "e_fetch_not",
+        "fetch",
+        (
+            ("I want the {label}, not the {not} one", "fetch_not"),
+            ("Fetch the {label} except the {not} one", "fetch_not"),
+        ),
+    ),
+    (
+        "e_place",
+        "place",
+        (
+            ("Can you put {np} on {fp}, please?", "place"),
+            ("Set {np} on {fp}", "place"),
+            ("Move {np} over to {fp}", "place"),
+            ("Would you place {np} on {fp}?", "place"),
+        ),
+    ),
+    (
+        "e_place_near",
+        "place",
+        (
+            ("Place {np} next to {anchor}", "beside"),
+            ("Leave {np} beside {anchor}", "beside"),
+        ),
+    ),
+    (
+        "e_move",
+        "move",
+        (
+            ("Could you bring {np} to the {room}?", "move"),
+            ("Take {np} to the {room} for me", "move"),
+            ("Please move {np} into the {room}", "move"),
+            ("Carry {np} over to the {room}, please", "move"),
+        ),
+    ),
+    (
+        "e_goto",
+        "goto",
+        (
+            ("Go over to the {room}", "goto"),
+            ("Can you navigate to the {room}, please?", "goto"),
+            ("Head into the {room}, please", "goto"),
+        ),
+    ),
+    (
+        "e_multi",
+        "multi",
+        (
+            ("Go into the {room}, then get me {np}", "goto_fetch"),
+            ("Drive to the {room} and fetch me {np}", "goto_fetch"),
+            ("Set {np} on {fp} and then come to me", "place_come"),
+            ("Bring me {np}, then place {np2} on {fp}", "fetch_place"),
+        ),
+    ),
+    (
+        "e_pronoun",
+        "pronoun",
+        (
+            ("Pick up {np} and hand it to me", "fetch"),
+            ("Find {np}, then take it to the {room}", "move"),
+            ("Grab {np} and set it on {fp}", "place"),
+            ("There is {np_a}. Please put it on {fp}.", "place"),
+            ("Get {np} and bring it here, please", "fetch"),
+        ),
+    ),
+    (
+        "e_ambiguous",
+        "ambiguous",
+        (
+            ("Get the {label}, please", "clarify"),
+            ("Pass me the {label}", "clarify"),
+        ),
+    ),
+    (
+        "e_impossible",
+        "impossible",
+        (
+            ("Hand me {fp}", "carry"),
+            ("Please grab {fp}", "carry"),
+            ("Set {np} inside the {other}", "into"),
+        ),
+    ),
+    (
+        "e_absent",
+        "absent",
+        (
+            ("Hand me the {absent} {label}", "absent"),
+            ("Could I have the {absent} {label}?", "absent"),
+        ),
+    ),
+    (
+        "e_noisy",
+        "noisy",
+        (
+            ("um could you get me {np}", "fetch"),
+            ("uh place {np} on {fp} please", "place"),
+            ("er, bring me {np}", "fetch"),
         ),
     ),
 )
