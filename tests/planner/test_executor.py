@@ -406,7 +406,7 @@ def test_a_search_that_ended_on_a_bottle_the_grasp_found_absent_searches_again_w
         task = planner.wait(task_id, lambda t: len(looks(robot.goals)) >= 2 or t.state in TERMINAL)
         appear(bottle, "bottle-8", [3.4, 7.3, 0.88], "bedroom")
         task = planner.wait(task_id, lambda t: len(t.search_plans) == 2 or t.state in TERMINAL)
-        assert len(task.search_plans) == 2, task  # before, one search per task: it failed here
+        assert len(task.search_plans) == 2, task  # the first search's end was lost: a second one
         first, second = task.search_plans
         seen = len(looks(robot.goals))
         planner.wait(task_id, lambda t: len(looks(robot.goals)) > seen or t.state in TERMINAL)
@@ -465,7 +465,7 @@ def test_an_empty_grasp_after_a_look_plans_without_the_object_until_the_map_sees
 
 def test_a_second_empty_grasp_at_the_same_object_leads_to_a_search(world: dict) -> None:  # type: ignore[type-arg]
     # the map nudges the bottle during the first grasp (a replan, no look), then keeps it fresh where it
-    # is not: the second empty grasp is enough, the next plan searches (it used to grasp again and again)
+    # is not: the second empty grasp is enough, the next plan searches instead of grasping there again
     robot = ScriptedRobot(world["robot_bus"], hold={"pick"}, fail={"pick": ["no_object_at_target"] * 3})
     planner = Planner(world["router"], world["maps"].url, world["db"])
     events = world["robot_bus"].publisher(MAP_EVENTS)

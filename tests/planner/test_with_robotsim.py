@@ -1,8 +1,8 @@
 """The planner process driving the real simulator (``timesight sim``) over a real router.
 
-The map is the truth-fed stand-in (tests/planner/truth_map.py) until the e2e issue wires the
-real perception + mapstore loop; the geometry the planner sends is judged by the simulator's
-own reach, grasp, support and handover checks.
+The map is the truth-fed stand-in (tests/planner/truth_map.py; tests/e2e runs the real perception +
+mapstore loop); the geometry the planner sends is judged by the simulator's own reach, grasp, support
+and handover checks.
 """
 
 from __future__ import annotations
