@@ -27,7 +27,7 @@ from services.mapstore.projection import FrameView, observe
 from services.mapstore.relations import Relations
 from services.mapstore.settings import CoreSettings, FilterMode
 from services.mapstore.tracks import Track, TrackTable
-from services.mapstore.validate import usable_entities
+from services.mapstore.validate import LabelFilter
 from shared.messages import Detections, MapEvent, MapObject, MapSnapshot, RobotState, Room
 
 __all__ = ["CoreSettings", "FilterMode", "MapCore", "replay"]
@@ -59,6 +59,7 @@ class MapCore:
         self._identity = Identity(self._table, self._publisher, self._relations.evidence, self._log)
         self._lifecycle = Lifecycle(self._table, self._publisher, self._relations.evidence, self._identity)
         self._holding = Holding(self._table, self._publisher, self._identity)
+        self._labels = LabelFilter(settings.min_score, settings.label_map)
         self._assoc = association_params(settings)
         self._vis = visibility_params(settings)
 
@@ -107,6 +108,11 @@ class MapCore:
         """Live tracks, tentative ones included."""
         return len(self._table)
 
+    @property
+    def labels(self) -> LabelFilter:
+        """What the map made of the detector's labels: counts of those outside the vocabulary and dropped."""
+        return self._labels
+
     # ------------------------------------------------------------------------- updates
 
     def apply_detections(self, det: Detections) -> list[MapEvent]:
@@ -121,7 +127,7 @@ class MapCore:
         now = det.stamp_ns
         self._last_stamp_ns = max(self._last_stamp_ns, now)
         view = FrameView.of(det)
-        obs = observe(view, usable_entities(det, s.min_score), s.min_range_m, s.max_range_m)
+        obs = observe(view, self._labels.usable(det), s.min_range_m, s.max_range_m)
         tracks = table.live()
         near = view.near(table.bank.mean[TrackTable.slots(tracks)], s.max_range_m)
         matches = match(view, obs, tracks, near, table, self._assoc)

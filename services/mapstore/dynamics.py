@@ -5,6 +5,8 @@ the depth range, and at least ``min_unoccluded_fraction`` of its projected surfa
 the frame's min-pooled coarse depth by more than a margin (half the object's largest extent plus
 ``occlusion_margin_m``, so its own far side does not count as occluded). Cells without a depth reading
 say nothing. An expected-visible track without a detection loses existence; an occluded one does not.
+Its place is *seen empty* when the depth lies beyond that margin behind ``empty_fraction`` of its points:
+the camera sees through where it should be.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ class VisibilityParams:
     occlusion_margin_m: float
     min_unoccluded_fraction: float
     min_apparent_fraction: float = 0.0  # an object smaller than this share of the image width is not expected seen
+    empty_fraction: float = 0.4  # share of surface points with depth seen beyond them: the place is seen empty
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,7 @@ class Visibility:
     in_view: B  # centroid in the image margin and depth range
     visible: B  # in view and not occluded: a miss here is evidence of absence
     occluded: B  # in view but hidden behind nearer depth (or no depth reading)
+    empty: B  # visible, and the depth seen through where it should be: its place is empty, whatever the detector
 
 
 def in_view(
@@ -94,7 +98,7 @@ def expected_visibility(
     T = centroids.shape[0]
     if T == 0:
         empty = np.zeros(0, dtype=bool)
-        return Visibility(empty, empty, empty)
+        return Visibility(empty, empty, empty, empty)
     view = in_view(camera, T_camera_map, centroids, extent_max_m, params, min_apparent)
     look = view[points.owner]  # a track out of view is not visible whatever its points: skip them
     owner = points.owner[look]
@@ -110,9 +114,14 @@ def expected_visibility(
     margin = params.occlusion_margin_m + 0.5 * extent_max_m[owner]
     unoccluded = known & (pz <= observed + margin)
     n_known = np.bincount(owner[known], minlength=T)
-    frac = np.where(n_known > 0, np.bincount(owner[unoccluded], minlength=T) / np.maximum(n_known, 1), 0.0)
+    share = np.maximum(n_known, 1)
+    frac = np.where(n_known > 0, np.bincount(owner[unoccluded], minlength=T) / share, 0.0)
     visible = view & (n_known > 0) & (frac >= params.min_unoccluded_fraction)
-    return Visibility(in_view=view, visible=visible, occluded=view & ~visible)
+    # An object there but not detected shows its own surface at its points' depth; gone, the camera sees
+    # past them (min-pooled depth can only hide that, never fake it)
+    through = np.bincount(owner[known & (observed > pz + margin)], minlength=T) / share
+    empty = visible & (through >= params.empty_fraction)
+    return Visibility(in_view=view, visible=visible, occluded=view & ~visible, empty=empty)
 
 
 def update_logodds(logodds: F64, hit: B, miss: B, hit_step: float, miss_step: float | F64, max_logodds: float) -> F64:

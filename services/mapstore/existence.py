@@ -31,6 +31,7 @@ def visibility_params(s: CoreSettings) -> VisibilityParams:
         occlusion_margin_m=s.occlusion_margin_m,
         min_unoccluded_fraction=s.min_unoccluded_fraction,
         min_apparent_fraction=s.min_apparent_fraction,
+        empty_fraction=s.empty_fraction,
     )
 
 
@@ -39,7 +40,9 @@ def update_existence(
 ) -> None:
     """Existence log-odds, miss streaks and tentative misses of ``live`` (tracks not held, near the view or
     detected; ``hit`` aligned with them): a detection raises existence, an expected-visible miss lowers it
-    (weighted by the object's apparent size), an occluded or out-of-view one leaves it."""
+    (weighted by the object's apparent size), an occluded or out-of-view one leaves it. A frame that sees
+    the place empty (depth beyond it) counts in full, however recently the last miss was counted: it is
+    evidence of absence that does not depend on the detector."""
     if not live:
         return
     s = table.settings
@@ -51,25 +54,33 @@ def update_existence(
     # the detector has already seen this very object
     seen = ps.seen_apparent[slots]
     visible = np.zeros(len(live), dtype=bool)  # expected seen: only a track not detected needs to know
+    empty = np.zeros(len(live), dtype=bool)
     floor = np.minimum(s.min_apparent_fraction, seen)
     look = np.flatnonzero(~hit)  # not detected: was it expected seen? (out of view: no, whatever its points)
     look = look[in_view(view.camera, view.T_cam_map, bank.mean[slots[look]], ext[look], vis, floor[look])]
     if look.size:
-        visible[look] = expected_visibility(
+        v = expected_visibility(
             view.camera, view.T_cam_map, bank.mean[slots[look]], table.points_of(slots[look]),
             ext[look], view.depth, view.grid, vis, min_apparent=floor[look],
-        ).visible  # fmt: skip
+        )  # fmt: skip
+        visible[look], empty[look] = v.visible, v.empty
     counted = counted_misses(table, live, visible & ~hit, view.camera_position, now)
+    for k in np.flatnonzero(empty & ~counted).tolist():
+        live[k].miss_at_ns, live[k].miss_cam = now, view.camera_position.copy()
+    counted |= empty
     weight = np.ones(len(live))
     if counted.any():
         apparent = apparent_fraction(view.camera, view.depth_of(bank.mean[slots]), ext)
         ramp = miss_weight(apparent, s.min_apparent_fraction, s.miss_full_apparent_fraction)
-        weight = np.where(apparent >= seen, 1.0, ramp)
+        weight = np.where((apparent >= seen) | empty, 1.0, ramp)
     ps.logodds[slots] = update_logodds(
         ps.logodds[slots], hit, counted, s.logodds_hit, s.logodds_miss * weight, s.logodds_max
     )
     missed = visible & ~hit
     ps.miss_streak[slots] = np.where(hit, 0, ps.miss_streak[slots] + missed)
+    ps.empty_streak[slots] = np.where(
+        empty, ps.empty_streak[slots] + 1, np.where(hit | missed, 0, ps.empty_streak[slots])
+    )
     tentative = np.fromiter((t.state == TENTATIVE for t in live), dtype=bool, count=len(live))
     ps.tentative_misses[slots] += missed & tentative
 

@@ -61,8 +61,9 @@ class Lifecycle:
         return out
 
     def advance(self, touched: set[int], matched: Collection[int], now: int) -> list[MapEvent]:
-        """Drop or confirm the tentative tracks, then let the touched objects (keys) go missing, be removed,
-        be recognised as moved, or come back (``matched``: keys of the tracks detected in this frame)."""
+        """Drop or confirm the tentative tracks, then let the touched objects (keys) go missing (existence
+        below ``missing_below``, or their place seen empty ``empty_frames_missing`` frames in a row), be
+        removed, be recognised as moved, or come back (``matched``: keys of the tracks detected in this frame)."""
         s = self.settings
         ps = self.table.per_slot
         events: list[MapEvent] = []
@@ -78,8 +79,10 @@ class Lifecycle:
         order = sorted(touched)
         known = [self.table.tracks[tk] for tk in order if tk in self.table.tracks]
         k_slots = TrackTable.slots(known)
-        worry = (ps.logodds[k_slots] < _logit(max(s.remove_below, s.missing_below)) + 1e-6) | (
-            ps.miss_streak[k_slots] >= s.move_min_misses
+        worry = (
+            (ps.logodds[k_slots] < _logit(max(s.remove_below, s.missing_below)) + 1e-6)
+            | (ps.miss_streak[k_slots] >= s.move_min_misses)
+            | (ps.empty_streak[k_slots] >= s.empty_frames_missing)
         )
         check = {t.key for t, w in zip(known, worry.tolist(), strict=True) if w or t.state == "missing"}
         changed_one = False
@@ -93,7 +96,9 @@ class Lifecycle:
             if p < s.remove_below:
                 events += self.remove(t, now)
                 changed_one = True
-            elif t.state == "present" and p < s.missing_below:
+            elif t.state == "present" and (p < s.missing_below or t.empty_streak >= s.empty_frames_missing):
+                # its place seen empty frame after frame: missing now, and removed after a few more
+                t.logodds = min(t.logodds, _logit(s.missing_below))
                 t.state = "missing"
                 events += self.publisher.publish(t, now)
                 events += self.identity.merge_moved(t, now)

@@ -53,6 +53,9 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     splat_radius_m: PositiveFloat = 0.02  # world radius of one projected surface point
     # --- tracks and dynamics
     min_score: Fraction = 0.3  # entities below this score are ignored
+    # detector label -> map label for this deployment ("" drops the label); a label outside the shared
+    # vocabulary that it does not name is mapped under its own name
+    label_map: dict[str, str] = msgspec.field(default_factory=dict)
     max_range_m: PositiveFloat = 4.0  # detections and visibility beyond this depth are ignored (perception's filter)
     min_range_m: NonNegFloat = 0.2
     confirm_observations: PositiveInt = 2  # hits that turn a tentative track into an object
@@ -68,6 +71,8 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     occlusion_margin_m: NonNegFloat = 0.05  # surface point behind observed depth by more → occluded
     min_unoccluded_fraction: Fraction = 0.5  # of projected surface points, to count as visible
     min_apparent_fraction: Fraction = 0.05  # largest extent under this share of the image width: not expected seen
+    empty_fraction: Fraction = 0.4  # of a visible track's surface points with depth seen beyond them: place empty
+    empty_frames_missing: PositiveInt = 3  # frames in a row its place is seen empty that make an object missing
     # Negative evidence from a detector with weak, correlated recall (docs/TRACKING.md, "Misses"): frames
     # from one viewpoint moments apart fail together, so they count as one miss, not one per frame.
     miss_interval_s: NonNegFloat = 1.0  # a confirmed object loses at most one miss per this much sensor time ...

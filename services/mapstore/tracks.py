@@ -40,6 +40,7 @@ class PerSlot:
         self.hits = np.zeros(n, dtype=np.int64)
         self.tentative_misses = np.zeros(n, dtype=np.int64)
         self.miss_streak = np.zeros(n, dtype=np.int64)
+        self.empty_streak = np.zeros(n, dtype=np.int64)
         self.seen_apparent = np.zeros(n)  # inf: never seen at a known size
 
     def grow(self, capacity: int) -> None:
@@ -96,10 +97,11 @@ class Track:
     hits = SlotField(int)
     tentative_misses = SlotField(int)
     miss_streak = SlotField(int)  # consecutive frames expected visible but not detected
+    empty_streak = SlotField(int)  # consecutive such frames that saw its place empty (not stored: it is brief)
 
     def __post_init__(self) -> None:
         self.colour = best_colour(self.colours)
-        self.hits, self.tentative_misses, self.miss_streak, self.seen_apparent = 1, 0, 0, None
+        self.hits, self.tentative_misses, self.miss_streak, self.empty_streak, self.seen_apparent = 1, 0, 0, 0, None
 
     @property
     def seen_apparent(self) -> float | None:

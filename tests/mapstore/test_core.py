@@ -338,6 +338,9 @@ def test_a_removed_object_seen_again_elsewhere_comes_back_under_its_id(rooms: li
 # ----------------------------------------------------------------------------- weak, intermittent recall
 
 HZ10_NS = 100_000_000
+# the bottle still there (its surface in the depth) but not detected: the detector's miss, not an empty place
+UNDETECTED_BOTTLE = replace(BOTTLE, label=None)
+UNDETECTED_CUP = replace(CUP, label=None)
 
 
 class StillCamera:
@@ -371,7 +374,7 @@ def test_an_object_missed_for_30_frames_from_a_still_camera_stays_present(rooms:
         sc.frame([TABLE, BOTTLE, CUP])
     assert sc.ids("bottle") == {"bottle-1": "present"}
     for _ in range(30):  # 3 s at 10 Hz: the detector keeps missing the bottle in the same view
-        sc.frame([TABLE, CUP])
+        sc.frame([TABLE, UNDETECTED_BOTTLE, CUP])
     assert sc.ids("bottle") == {"bottle-1": "present"}
 
 
@@ -381,7 +384,7 @@ def test_misses_over_several_seconds_from_a_still_camera_remove_it(rooms: list[R
         sc.frame([TABLE, BOTTLE, CUP])
     removed_at = None
     for k in range(150):  # 15 s
-        ev = sc.frame([TABLE, CUP])
+        ev = sc.frame([TABLE, UNDETECTED_BOTTLE, CUP])
         if any(e.kind == "object_removed" and e.payload.id == "bottle-1" for e in ev):  # type: ignore[union-attr]
             removed_at = k
             break
@@ -389,6 +392,21 @@ def test_misses_over_several_seconds_from_a_still_camera_remove_it(rooms: list[R
     # with the apparent size; this bottle is 7 % of the image width)
     assert removed_at is not None and 50 <= removed_at <= 130, removed_at
     assert sc.ids("bottle") == {}
+
+
+def test_a_place_seen_empty_for_3_frames_makes_the_object_missing_then_removed(rooms: list[Room], seed: int) -> None:
+    """The depth seen through where the bottle stood is evidence of absence that the detector's recall does not
+    weaken: 3 frames of it from one still camera make the bottle missing, a few more remove it."""
+    sc = still(rooms, seed)
+    for _ in range(6):
+        sc.frame([TABLE, BOTTLE, CUP])
+    states = []
+    for _ in range(8):
+        sc.frame([TABLE, CUP])
+        states.append(sc.ids("bottle").get("bottle-1", "gone"))
+    assert states[:2] == ["present", "present"] and states[2] == "missing", states
+    assert states[-1] == "gone", states
+    assert sc.ids("cup") == {"cup-1": "present"}
 
 
 def test_misses_from_changing_viewpoints_remove_it_within_seconds(rooms: list[Room], seed: int) -> None:
@@ -430,7 +448,7 @@ def test_a_small_object_seen_only_up_close_is_not_found_gone_from_afar(rooms: li
     sc = still(rooms, seed)
     walk(sc, [TABLE, BOTTLE, CUP], 6, centre=(1.2, 2.0, 1.3))  # 0.9 m from the cup: 7 % of the width
     assert sc.ids("cup") == {"cup-1": "present"}
-    assert not removed(walk(sc, [TABLE, BOTTLE], 40), "cup-1")  # from EYE, 2 m away: 3 %
+    assert not removed(walk(sc, [TABLE, BOTTLE, UNDETECTED_CUP], 40), "cup-1")  # from EYE, 2 m away: 3 %
     assert sc.ids("cup") == {"cup-1": "present"}
 
 
@@ -439,10 +457,10 @@ def test_a_red_bottle_elsewhere_does_not_take_over_a_missing_blue_bottle(rooms: 
     for _ in range(6):
         sc.frame([TABLE, BOTTLE, CUP])
     red = Box("red", "bottle", (1.6, 1.75, 0.9), (0.07, 0.07, 0.2), "red")
-    for _ in range(6):  # the blue bottle is missed where it stands; a red one is seen elsewhere
+    for _ in range(6):  # the blue bottle's place is seen empty; a red one is seen elsewhere
         sc.frame([TABLE, red, CUP])
     ids = sc.ids("bottle")
-    assert set(ids) == {"bottle-1", "bottle-2"}, ids
+    assert ids == {"bottle-2": "present"} and removed(sc.events, "bottle-1"), ids
     b2 = next(o for o in sc.core.snapshot().objects if o.id == "bottle-2")
     assert b2.attributes == {"colour": "red"} and np.linalg.norm(np.asarray(b2.position) - red.centre) < 0.05
     assert not any(e.kind == "object_moved" for e in sc.events)

@@ -54,17 +54,19 @@ def _visibility(
 def test_an_empty_spot_in_view_is_visible(rng: np.random.Generator) -> None:
     v = _visibility([], [0.0, 0.0, 1.0], rng, TARGET.centre)
     assert v.in_view[0] and v.visible[0] and not v.occluded[0]
+    assert v.empty[0]  # the camera sees the background through where the track's points are
 
 
 def test_an_object_present_is_visible(rng: np.random.Generator) -> None:
     v = _visibility([TARGET], [0.0, 0.0, 1.0], rng, TARGET.centre)
+    assert not v.empty[0]
     assert v.visible[0]
 
 
 def test_a_person_in_front_occludes(rng: np.random.Generator) -> None:
     person = Box("p", None, (1.0, 0.0, 0.9), (0.4, 0.5, 1.8))
     v = _visibility([person], [0.0, 0.0, 1.0], rng, TARGET.centre)
-    assert v.in_view[0] and v.occluded[0] and not v.visible[0]
+    assert v.in_view[0] and v.occluded[0] and not v.visible[0] and not v.empty[0]
 
 
 def test_behind_the_camera_or_beyond_range_is_not_in_view(rng: np.random.Generator) -> None:

@@ -16,6 +16,7 @@ from tests.mapstore.conftest import BOTTLE, EYE, TABLE
 SECOND_NS = 1_000_000_000
 # a person standing between the camera and the bottle
 PERSON = Box("person", None, (1.3, 1.4, 1.0), (0.4, 0.4, 2.0))
+UNDETECTED = Box("bottle", None, BOTTLE.centre, BOTTLE.size)  # there, its surface in the depth, not detected
 
 
 def bottle_track(table: TrackTable, shoot: Callable[..., Detections], confirmed: bool = True) -> Track:
@@ -52,16 +53,36 @@ def test_an_occluded_object_keeps_its_existence(table: TrackTable, shoot: Callab
 
 
 def test_the_same_view_moments_later_counts_one_miss(table: TrackTable, shoot: Callable[..., Detections]) -> None:
-    """The detector failing twice from one viewpoint is one piece of evidence, not two; a tentative track
-    (likely spurious) loses every time."""
+    """The detector failing twice from one viewpoint (the bottle still there) is one piece of evidence, not
+    two; a tentative track (likely spurious) loses every time."""
     t = bottle_track(table, shoot)
-    assert existence_after(table, t, shoot([TABLE], stamp_ns=SECOND_NS), hit=False) < 0
-    assert existence_after(table, t, shoot([TABLE], stamp_ns=SECOND_NS + SECOND_NS // 5), hit=False) == 0
-    assert existence_after(table, t, shoot([TABLE], stamp_ns=3 * SECOND_NS), hit=False) < 0
+    assert existence_after(table, t, shoot([TABLE, UNDETECTED], stamp_ns=SECOND_NS), hit=False) < 0
+    assert existence_after(table, t, shoot([TABLE, UNDETECTED], stamp_ns=SECOND_NS + SECOND_NS // 5), hit=False) == 0
+    assert existence_after(table, t, shoot([TABLE, UNDETECTED], stamp_ns=3 * SECOND_NS), hit=False) < 0
     moved_eye = (EYE[0], EYE[1] + 0.5, EYE[2])
-    assert existence_after(table, t, shoot([TABLE], eye=moved_eye, stamp_ns=3 * SECOND_NS + 1), hit=False) < 0
+    assert (
+        existence_after(table, t, shoot([TABLE, UNDETECTED], eye=moved_eye, stamp_ns=3 * SECOND_NS + 1), hit=False) < 0
+    )
     assert t.miss_streak == 4
     tentative = bottle_track(table, shoot, confirmed=False)
-    assert existence_after(table, tentative, shoot([TABLE], stamp_ns=SECOND_NS), hit=False) < 0
-    assert existence_after(table, tentative, shoot([TABLE], stamp_ns=SECOND_NS + 1), hit=False) < 0
+    assert existence_after(table, tentative, shoot([TABLE, UNDETECTED], stamp_ns=SECOND_NS), hit=False) < 0
+    assert existence_after(table, tentative, shoot([TABLE, UNDETECTED], stamp_ns=SECOND_NS + 1), hit=False) < 0
     assert tentative.tentative_misses == 2
+
+
+def test_a_place_seen_empty_counts_every_frame_and_a_detector_miss_does_not(
+    table: TrackTable, shoot: Callable[..., Detections]
+) -> None:
+    """Depth seen through where the bottle stood counts frame after frame from one view; the bottle still
+    there (its surface in the depth) but undetected counts once per miss_interval_s."""
+    t = bottle_track(table, shoot)
+    assert existence_after(table, t, shoot([TABLE, UNDETECTED], stamp_ns=SECOND_NS), hit=False) < 0
+    assert existence_after(table, t, shoot([TABLE, UNDETECTED], stamp_ns=SECOND_NS + 1), hit=False) == 0
+    assert t.empty_streak == 0
+    for k in range(3):
+        assert existence_after(table, t, shoot([TABLE], stamp_ns=SECOND_NS + 2 + k), hit=False) < 0
+    assert t.empty_streak == 3 and t.miss_at_ns == SECOND_NS + 4
+    existence_after(table, t, shoot([TABLE, BOTTLE], stamp_ns=2 * SECOND_NS), hit=True)
+    assert t.empty_streak == 0
+    existence_after(table, t, shoot([TABLE, PERSON], stamp_ns=3 * SECOND_NS), hit=False)  # hidden: says nothing
+    assert t.empty_streak == 0
