@@ -17,9 +17,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.perception.postprocess import SceneGraph
+from shared.camera import CameraInfo
 from shared.geometry import backproject, min_pool_depth, transform_points
 from shared.masks import encode_mask
-from shared.messages import CameraInfo, DepthCoarse, Entity, Relation
+from shared.messages import DepthCoarse, Entity, Relation
 from shared.vocabulary import COLOURS
 
 F32 = NDArray[np.float32]
