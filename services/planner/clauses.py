@@ -101,11 +101,12 @@ def parse_clause(c: str) -> Clause:
         (rf"^{_DELIVER} (?P<obj>.+?) (?:back |over |here )?(?:to|for) {_USER}$", "deliver", ""),
         (rf"^{_DELIVER} (?P<obj>.+?) (?:back|over) here$", "deliver", ""),
         (rf"^{_DELIVER} (?P<obj>.+?) here$", "deliver", ""),
+        (r"^(?:bring|carry) (?P<obj>.+?) (?:over|back|along)$", "deliver", ""),
         (r"^(?:put|set|place|drop|leave|lay) (?P<obj>.+?) (?:down|away)$", "put_down", ""),
         (r"^(?:put|set|place|drop|lay) (?:down|away) (?P<obj>.+)$", "put_down", ""),
         (r"^(?:hand over|handover|hand it over|give it back|hand it back|give it to me)$", "handover", ""),
         (rf"^{_LOOK} (?P<obj>.+)$", "look", ""),
-        (rf"^{_GO} (?:back )?(?:over )?(?:to|into|towards|toward|over to|in|inside) (?P<dest>.+)$", "goto", ""),
+        (rf"^{_GO} (?:back |on |over )*(?:to|into|towards|toward|over to|in|inside) (?P<dest>.+)$", "goto", ""),
         (r"^(?:enter|visit) (?P<dest>.+)$", "goto", ""),
         (
             rf"^{_PLACE} (?P<rest>.+ (?:{'|'.join(DEST_PREPS)}|next to|beside|near|by|close to|in front of) .+)$",
@@ -123,7 +124,8 @@ def parse_clause(c: str) -> Clause:
         groups = m.groupdict()
         if kind == "place":
             verb = fixed or groups["verb"]
-            return Clause("place", obj=groups["rest"], dest=verb)  # split later, against the map
+            rest = re.sub(r" for (?:me|us)$", "", groups["rest"])  # "put the cup on the table for me"
+            return Clause("place", obj=rest, dest=verb)  # split later, against the map
         if fixed == "me":
             return Clause("goto", dest="me")
         return Clause(kind, obj=groups.get("obj"), dest=groups.get("dest"))

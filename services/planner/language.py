@@ -94,7 +94,7 @@ _CONTRACTIONS = {
     r"\bdoesn't\b": "does not", r"\bisn't\b": "is not", r"\baren't\b": "are not", r"\blet's\b": "let us",
     r"\bwhere's\b": "where is", r"\bthat's\b": "that is", r"\bwe'll\b": "we will", r"\bwon't\b": "will not",
     r"\bthey're\b": "they are", r"\bhere's\b": "here is", r"\bwanna\b": "want to", r"\bgonna\b": "going to",
-    r"\b(?:i|we) (?:could|can) (?:really )?use\b": "i need",
+    r"\b(?:i|we) (?:could|can) (?:really )?use\b": "i need", r"\b(?:over )?(?:my|our) way\b": "to me",
     r"\b(take|bring|put|carry|move) (it|them) (?:over )?there\b": r"\1 \2 to there",
     r"\bgimme\b": "give me", r"\blemme\b": "let me", r"\bpls\b": "please", r"\bplz\b": "please",
     r"\boff you go\b": "go", r"\bthx\b": "thanks", r"\bu\b": "you", r"\bya\b": "you", r"\br\b": "are",
@@ -114,7 +114,7 @@ _LEAD_INS = re.compile(
     r"i (?:was wondering|wonder) if you could|is it possible (?:for you )?to|are you able to|"
     r"you (?:should|could|can|need to|have to|must|may)|go ahead and|try to|"
     r"any chance you could|do you think you could|let us|lets|your (?:task|job) is to|the (?:task|job) is to|time to|"
-    r"i would appreciate it if you (?:would|could)|how about you|why do not you|do me a favou?r and|"
+    r"i would appreciate it(?: if you (?:would|could))?|how about you|why do not you|do me a favou?r and|"
     r"help me (?:and|by)|mind|please)\b[\s,]*"
 )
 _SUBJECT = re.compile(
@@ -152,6 +152,10 @@ _GOES = re.compile(
     r"should be|needs to be|has to be|must be|ought to go|is going|be put) "
     r"(on|onto|in|into|to|inside|next to|beside|near|by|in front of)\b"
 )
+_WANT_DONE = re.compile(  # "i'd like the mug moved to the kitchen"
+    r"^(?:i would like|i want|i need|i would love) (.+?) (?:moved|taken|put|placed|brought|carried) "
+    r"(to|into|onto|on|in|next to|beside|near)\b"
+)
 _ORDER_BEFORE = re.compile(r"^before (?:you )?(.+?),\s*(.+)$")
 _ORDER_AFTER = re.compile(r"^(?:after|once|when) (?:you )?(?:have |are )?(?:done )?(.+?),\s*(.+)$")
 _INFIX_BEFORE = re.compile(r"^(.+?),? (?:and )?before (?:you )?(.+)$")
@@ -173,7 +177,8 @@ _STATEMENT = re.compile(
 )
 _SENTENCES = re.compile(r"[.!?;:\n]+")
 _NEGATED_ONE = re.compile(
-    r",?\s*(?:but |and )?(?:any(?:thing)? but|any (?:except|other than)|not|except(?: for)?|other than|apart from) "
+    r",?\s*(?:but |and )?(?:any(?:thing)? but|any (?:except|other than)|(?:that|which) (?:is|are) not|not|"
+    r"except(?: for)?|other than|apart from) "
     r"(?=(?:the|a|that|this)\b)"
 )
 _OTHER_ONE = re.compile(r"^not the ((?:\w+ )*?)(\w+), (?:but )?the other one\b")
@@ -224,6 +229,7 @@ def _clauses(sentence: str, colours: str) -> list[str]:
     s = re.sub(_PARTICLE, "", s)
     s = _SO_IT_IS.sub("", s)
     s = _GOES.sub(r"put \1 \2 ", s)
+    s = _WANT_DONE.sub(r"move \1 \2 ", s)
     s = _tidy(s)
     for pattern, swap in ((_ORDER_BEFORE, True), (_ORDER_AFTER, False)):
         m = pattern.match(_strip(s))
