@@ -41,8 +41,8 @@ def update_existence(
     """Existence log-odds, miss streaks and tentative misses of ``live`` (tracks not held, near the view or
     detected; ``hit`` aligned with them): a detection raises existence, an expected-visible miss lowers it
     (weighted by the object's apparent size), an occluded or out-of-view one leaves it. A frame that sees
-    the place empty (depth beyond it) counts in full, however recently the last miss was counted: it is
-    evidence of absence that does not depend on the detector."""
+    the place of a movable object empty (depth beyond it) counts in full, however recently the last miss
+    was counted: it is evidence of absence that does not depend on the detector."""
     if not live:
         return
     s = table.settings
@@ -57,13 +57,16 @@ def update_existence(
     empty = np.zeros(len(live), dtype=bool)
     floor = np.minimum(s.min_apparent_fraction, seen)
     look = np.flatnonzero(~hit)  # not detected: was it expected seen? (out of view: no, whatever its points)
+    static = frozenset(s.static_labels)
     look = look[in_view(view.camera, view.T_cam_map, bank.mean[slots[look]], ext[look], vis, floor[look])]
     if look.size:
         v = expected_visibility(
             view.camera, view.T_cam_map, bank.mean[slots[look]], table.points_of(slots[look]),
             ext[look], view.depth, view.grid, vis, min_apparent=floor[look],
         )  # fmt: skip
-        visible[look], empty[look] = v.visible, v.empty
+        # furniture stays put: a large piece seen from a new side is not a place seen empty
+        movable = np.fromiter((live[k].label not in static for k in look.tolist()), dtype=bool, count=look.size)
+        visible[look], empty[look] = v.visible, v.empty & movable
     counted = counted_misses(table, live, visible & ~hit, view.camera_position, now)
     for k in np.flatnonzero(empty & ~counted).tolist():
         live[k].miss_at_ns, live[k].miss_cam = now, view.camera_position.copy()

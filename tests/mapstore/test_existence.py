@@ -86,3 +86,15 @@ def test_a_place_seen_empty_counts_every_frame_and_a_detector_miss_does_not(
     assert t.empty_streak == 0
     existence_after(table, t, shoot([TABLE, PERSON], stamp_ns=3 * SECOND_NS), hit=False)  # hidden: says nothing
     assert t.empty_streak == 0
+
+
+def test_furniture_is_never_found_gone_by_depth_alone(table: TrackTable, shoot: Callable[..., Detections]) -> None:
+    """A table seen from a new side shows depth beyond its stored points too: for furniture only the
+    detector's rate-limited misses count."""
+    det = shoot([TABLE, BOTTLE])
+    obs = observe(FrameView.of(det), det.entities, 0.2, 4.0)
+    t = table.open(obs.entities[0], obs.depth_m[0], 0)
+    t.id, t.state = "table-1", "present"
+    assert existence_after(table, t, shoot([BOTTLE], stamp_ns=SECOND_NS), hit=False) < 0
+    assert existence_after(table, t, shoot([BOTTLE], stamp_ns=SECOND_NS + 1), hit=False) == 0
+    assert t.empty_streak == 0
