@@ -16,6 +16,7 @@ from shared.messages import ActionGoal, MapEvent, MapObject, RobotState
 
 log = logging.getLogger("timesight.planner.explainer")
 
+SAME_PLACE_M = 0.05  # a "move" along the same support shorter than this is the map re-estimating, not a move
 # What the Task Planner does with an explanation ("ask": the task waits for the user's answer).
 Hint = Literal["replan", "look_again", "other_support", "give_up", "ask"]
 
@@ -92,6 +93,8 @@ class RulesExplainer:
                 ago = _ago(view, event.stamp_ns)
                 if src == dst:
                     shift = math.dist(event.from_position[:2], obj.position[:2])
+                    if shift < SAME_PLACE_M:
+                        continue  # a re-estimate where it stood (its height), not a move: an older event may say
                     return (
                         f"The {name} was moved {shift:.2f} m along {dst} {ago}.",
                         "Replan with its new position.",

@@ -91,3 +91,15 @@ def test_an_empty_grasp_names_the_object_the_place_and_the_likely_cause() -> Non
     e = RulesExplainer().explain(failure("no_object_at_target"), view("apartment"), [], None)
     assert e.text.startswith("No bottle was within grasp tolerance on the kitchen table at (1.70, 2.10)."), e.text
     assert e.text.endswith("someone may have moved it."), e.text
+
+
+def test_a_move_event_that_only_re_estimates_the_position_is_not_given_as_the_cause() -> None:
+    # the map's "moved" event for a centroid that rose on the same shelf is no move: the grasp's own
+    # reason explains the failure, not "moved 0.00 m"
+    v = view("apartment")
+    bottle = v.objects["bottle-1"]
+    risen = msgspec.structs.replace(bottle, position=[*bottle.position[:2], bottle.position[2] + 0.1])
+    event = MapEvent(revision=101, kind="object_moved", payload=risen, stamp_ns=v.now_ns,
+                     from_position=bottle.position, from_room="kitchen")  # fmt: skip
+    e = RulesExplainer().explain(failure("no_object_at_target"), v, [event], None)
+    assert "moved 0.00 m" not in e.text and e.text.startswith("No bottle was within grasp tolerance"), e.text
