@@ -16,7 +16,7 @@ import msgspec
 import numpy as np
 from msgspec import Meta, Struct
 
-from shared.camera import CameraInfo
+from shared.camera import CameraInfo as CameraInfo  # re-exported: messages are where callers look for it
 from shared.geometry import check_transform_list
 from shared.limits import (
     MAX_ATTRIBUTES,

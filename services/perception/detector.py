@@ -1,9 +1,8 @@
-"""The Detector protocol, its instance results, and recognising which kind of detector an ONNX file holds."""
+"""The Detector protocol, and recognising which kind of detector an ONNX file holds."""
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, Protocol, get_args
 
@@ -11,8 +10,11 @@ import numpy as np
 import onnxruntime as ort
 from numpy.typing import NDArray
 
-from services.perception.postprocess import SceneGraph, SGEntity, Thresholds
+from services.perception.maskrcnn import MaskRCNNDetector
+from services.perception.model import SceneGraphModel
+from services.perception.postprocess import SceneGraph, Thresholds
 from services.perception.session import ModelContractError, open_session
+from services.perception.yolo import YoloSegDetector
 
 log = logging.getLogger(__name__)
 
@@ -48,28 +50,6 @@ class Detector(Protocol):
     def postprocess(self, raw: Any, thresholds: Thresholds | None = None) -> SceneGraph:
         """Entities (and, for scene-graph models, relations) of one frame's raw outputs."""
         ...
-
-
-@dataclass(frozen=True, slots=True)
-class Instances:
-    """Instance segmentation of one image in its own pixels, best score first."""
-
-    boxes_xyxy: NDArray[np.float32]  # (N, 4) x0, y0, x1, y1, pixels of the camera image
-    class_ids: NDArray[np.int64]  # (N,) indices into the detector's class names
-    scores: NDArray[np.float32]  # (N,) in [0, 1]
-    masks: NDArray[np.bool_]  # (N, H, W) at the camera image's resolution
-
-
-def instances_to_graph(instances: Instances, class_names: list[str], min_area_px: int) -> SceneGraph:
-    """Every instance with at least ``min_area_px`` mask pixels becomes a thing entity named by its class;
-    a class id outside ``class_names`` is named ``class <id>`` (so a label map sees it as unmapped)."""
-    entities = []
-    areas = instances.masks.sum(axis=(1, 2))
-    for i in np.flatnonzero(areas >= max(min_area_px, 1)).tolist():
-        c = int(instances.class_ids[i])
-        label = class_names[c] if 0 <= c < len(class_names) else f"class {c}"
-        entities.append(SGEntity(label, c, float(instances.scores[i]), instances.masks[i], True))
-    return SceneGraph(entities, [])
 
 
 def _describe(args: list[ort.NodeArg]) -> str:
@@ -115,10 +95,6 @@ def load_detector(
     ``input_hw``: the (height, width) to run a graph with a free input size at (yolo-seg, maskrcnn);
     None: the size the file states, or for Mask R-CNN the camera image's own. Raises ModelContractError.
     """
-    from services.perception.maskrcnn import MaskRCNNDetector
-    from services.perception.model import SceneGraphModel
-    from services.perception.yolo import YoloSegDetector
-
     path = Path(path)
     session = open_session(path, providers, intra_op_threads, spinning)
     found = recognise(session)

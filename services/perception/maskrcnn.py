@@ -18,7 +18,7 @@ import numpy as np
 import onnxruntime as ort
 from numpy.typing import NDArray
 
-from services.perception.detector import Instances, instances_to_graph
+from services.perception.instances import Instances, instances_to_graph
 from services.perception.postprocess import SceneGraph, Thresholds
 from services.perception.session import ModelContractError
 

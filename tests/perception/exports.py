@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from services.perception.detector import Instances
+from services.perception.instances import Instances
 from services.perception.postprocess import mask_iou_matrix
 from shared.messages import RGBDFrame
 from tests.perception.scenes import camera_pose, render_boxes

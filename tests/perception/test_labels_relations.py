@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.perception.detector import Instances, instances_to_graph
+from services.perception.instances import Instances, instances_to_graph
 from services.perception.labels import COCO_LABEL_MAP, LabelMap, UnmappedLabels
 from services.perception.nodes import Frame, NodeSettings, build_nodes
 from services.perception.postprocess import SceneGraph, SGEntity, SGRelation
