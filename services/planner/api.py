@@ -249,10 +249,11 @@ def _answer(core: PlannerCore, metrics: Metrics, task: TaskRecord, answer: str) 
 
 def _submit(core: PlannerCore, metrics: Metrics, instruction: str) -> MsgspecResponse:
     """Blocking: snapshot, plan, create the task, queue it. An object that no map object fits is searched
-    for (the task's first plan is a search: services/planner/search.py); refused with 422 when searching is
-    off or there is nowhere to look."""
+    for (the task's first plan is a search: services/planner/search.py), also when something close could be
+    offered (the question comes after a fruitless search); with searching off or nowhere to look it is a
+    422, or the offer's question."""
     outcome, view = _outcome(core, metrics, instruction)
-    if outcome.status == "failed" and outcome.missing is not None:
+    if outcome.missing is not None:
         search = core.executor.search_plan(view, outcome.missing)
         if search is not None:
             metrics.submitted.labels("search").inc()

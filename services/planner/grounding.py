@@ -53,8 +53,11 @@ class NotInMapError(GroundingError):
 
 def not_in_map(message: str, ref: Referent) -> GroundingError:
     """The error for a referent that matches nothing: NotInMapError for a graspable object, else plain."""
-    graspable = ref.kind == "object" and ref.label is not None and not shipped_synonyms().is_furniture(ref.label)
-    return NotInMapError(message, ref) if graspable else GroundingError(message)
+    return NotInMapError(message, ref) if _graspable(ref) else GroundingError(message)
+
+
+def _graspable(ref: Referent) -> bool:
+    return ref.kind == "object" and ref.label is not None and not shipped_synonyms().is_furniture(ref.label)
 
 
 class AmbiguityError(GroundingError):
@@ -68,7 +71,13 @@ class AmbiguityError(GroundingError):
 
 class SubstituteOffer(AmbiguityError):
     """Nothing fits the referent exactly; ``question`` offers ``candidates`` instead ("Shall I bring that?").
-    The same instruction planned again with a yes (or an answer naming one) takes it."""
+    The same instruction planned again with a yes (or an answer naming one) takes it. ``searchable`` is the
+    referent when the offers describe something else (another colour, a close label) and the exact object
+    could be carried: it may lie where the map has not looked, so the planner searches before asking."""
+
+    def __init__(self, message: str, question: str, candidates: list[str], searchable: Referent | None = None) -> None:
+        super().__init__(message, question, candidates)
+        self.searchable = searchable
 
 
 @dataclass(frozen=True)
@@ -527,10 +536,12 @@ def _offered(ref: Referent, view: MapView, robot_xy: Point2 | None, answers: Seq
         )
     if verdict:
         offered = verdict
+    exact_elsewhere = reason == "elsewhere"  # the object itself is mapped, only not where it was named: ask
     raise SubstituteOffer(
         f"{no_match_message(ref, view)}; offering {listed([o.id for o in offered])} ({reason.replace('_', ' ')})",
         offer_question(ref, reason, offered, view, act),
         [o.id for o in offered],
+        searchable=None if exact_elsewhere or not _graspable(ref) else ref,
     )
 
 

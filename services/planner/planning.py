@@ -10,7 +10,7 @@ from typing import Literal, Protocol
 
 import msgspec
 
-from services.planner.grounding import AmbiguityError, GroundingError, NotInMapError, Referent
+from services.planner.grounding import AmbiguityError, GroundingError, NotInMapError, Referent, SubstituteOffer
 from services.planner.mapview import MapView
 from services.planner.request import BackendError, BackendOutputError, PlanRequest, Rejection
 from services.planner.skills import Plan, Step
@@ -42,7 +42,8 @@ class PlanOutcome:
     question: str | None = None
     error: str | None = None
     issues: tuple[Issue, ...] = field(default_factory=tuple)
-    missing: Referent | None = None  # failed because no object in the map fits this one (it can be searched for)
+    # No object in the map fits this one (it can be searched for): a failure, or a question offering what comes close
+    missing: Referent | None = None
 
 
 @dataclass(frozen=True)
@@ -81,7 +82,8 @@ class TaskPlanner:
             try:
                 plan = self.backend.propose(request, rejections)
             except AmbiguityError as e:
-                return done("clarify", attempt, question=e.question, error=str(e))
+                searchable = e.searchable if isinstance(e, SubstituteOffer) else None
+                return done("clarify", attempt, question=e.question, error=str(e), missing=searchable)
             except GroundingError as e:
                 return done("failed", attempt, error=str(e), missing=e.ref if isinstance(e, NotInMapError) else None)
             except BackendOutputError as e:
