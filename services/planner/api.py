@@ -17,6 +17,7 @@ from pydantic import BaseModel, Field
 
 from services.metrics import HttpRejections, register_bus
 from services.planner.executor import Executor
+from services.planner.grounding import accepted
 from services.planner.mapview import MapView, Point2
 from services.planner.planning import PlanOutcome, TaskPlanner
 from services.planner.ports import MapSource, MapUnavailable
@@ -25,6 +26,7 @@ from services.planner.skills import plan_schema, skills_json
 from services.planner.tasks import FINAL, TERMINAL, TaskBook, TaskRecord
 from services.runtime import MAX_HTTP_BODY_BYTES, harden_http, token_matches
 from shared.bus import BusMetrics
+from shared.vocabulary import Synonyms
 
 MAX_SEQ = 2**63 - 1  # SQLite's largest integer: a larger event seq cannot be looked up, so it is a 422
 
@@ -54,6 +56,7 @@ class PlannerCore:
     map_source: MapSource
     user_xy: Point2 | None
     token: str = ""  # empty: the mutating endpoints are open (allowed only on loopback: services/runtime.py)
+    synonyms: Synonyms | None = None  # what people call the map's labels (None: the shipped synonyms.toml)
 
 
 class Metrics:
@@ -178,28 +181,30 @@ def resume_after(
     return int(last_event_id)
 
 
-def _plan(core: PlannerCore, metrics: Metrics, instruction: str, answers: tuple[str, ...] = ()) -> PlanOutcome:
-    """Blocking: snapshot the map and plan; raises 503 (map or backend down) or 422 (not groundable)."""
-    outcome, _ = _outcome(core, metrics, instruction, answers)
-    metrics.submitted.labels(outcome.status).inc()
-    if outcome.status == "failed":
-        raise _refusal(outcome, instruction)
-    return outcome
-
-
 def _refusal(outcome: PlanOutcome, instruction: str) -> HTTPException:
     return HTTPException(422, {"reason": outcome.error, "instruction": instruction, "attempts": outcome.attempts})
 
 
-def _outcome(
-    core: PlannerCore, metrics: Metrics, instruction: str, answers: tuple[str, ...] = ()
-) -> tuple[PlanOutcome, MapView]:
-    """Blocking: snapshot the map and plan on it; raises 503 (map or backend down)."""
+def _view(core: PlannerCore, metrics: Metrics) -> MapView:
+    """Blocking: the map as the planner reads it; raises 503 when the map is down."""
     try:
-        view = MapView(core.map_source.snapshot(), core.user_xy)
+        return MapView(core.map_source.snapshot(), core.user_xy, synonyms=core.synonyms)
     except MapUnavailable as e:
         metrics.submitted.labels("map_unavailable").inc()
         raise HTTPException(503, f"the map is unavailable: {e}") from e
+
+
+def _outcome(
+    core: PlannerCore,
+    metrics: Metrics,
+    instruction: str,
+    answers: tuple[str, ...] = (),
+    view: MapView | None = None,
+    chosen: str | None = None,
+) -> tuple[PlanOutcome, MapView]:
+    """Blocking: snapshot the map (unless ``view`` is one) and plan on it; raises 503 (map or backend down)."""
+    if view is None:
+        view = _view(core, metrics)
     try:
         prompt = core.map_source.prompt()
     except MapUnavailable:
@@ -212,6 +217,7 @@ def _outcome(
         robot_xy=None if state is None else (state.T_map_base[3], state.T_map_base[7]),
         answers=answers,
         map_prompt=prompt,
+        chosen=chosen,
     )
     t0 = time.perf_counter()
     outcome = core.planner.plan(request)
@@ -223,7 +229,9 @@ def _outcome(
 
 
 def _answer(core: PlannerCore, metrics: Metrics, task: TaskRecord, answer: str) -> MsgspecResponse:
-    """Blocking: plan the task's instruction again with the answer; queue it, or ask again."""
+    """Blocking: plan the task's instruction again with the answer and queue it, or ask again. An answer
+    naming one of the candidates the question after a search offered takes that object; a "no" to an
+    offer starts the search for the exact object (as a new task does), or ends a task that searched."""
     answers = (*task.answers, answer)
 
     def record(t: TaskRecord) -> str:
@@ -231,7 +239,26 @@ def _answer(core: PlannerCore, metrics: Metrics, task: TaskRecord, answer: str) 
         return f"answer: {answer}"
 
     core.book.update(task.id, record)
-    outcome = _plan(core, metrics, task.instruction, answers)
+    view = _view(core, metrics)
+    offered = [view.objects[i] for i in _asked_candidates(task) if i in view.objects]
+    verdict = accepted(offered, [answer], view) if offered else None
+    chosen = verdict[0].id if verdict is not None and len(verdict) == 1 else None
+    outcome, _ = _outcome(core, metrics, task.instruction, answers, view, chosen)
+    metrics.submitted.labels(outcome.status).inc()
+    if outcome.status == "failed" and outcome.missing is not None and not task.search_plans:
+        search = core.executor.search_plan(view, outcome.missing)
+        if search is not None:
+            core.book.add_plan(task.id, search, search=True)
+            queued = core.book.transition(task.id, "queued", "declined; searching", question=None)
+            core.executor.submit(task.id)
+            return MsgspecResponse(queued, status_code=202)
+    if outcome.status == "failed" and (verdict == [] or outcome.missing is not None):  # declined, nowhere to look
+        ended = core.book.transition(
+            task.id, "failed", f"answered: {outcome.error}", error=outcome.error, question=None
+        )
+        return MsgspecResponse(ended, status_code=202)
+    if outcome.status == "failed":
+        raise _refusal(outcome, task.instruction)
     if outcome.status == "clarify":
         question = outcome.question
 
@@ -240,11 +267,21 @@ def _answer(core: PlannerCore, metrics: Metrics, task: TaskRecord, answer: str) 
             return f"still ambiguous: {question}"
 
         return MsgspecResponse(core.book.update(task.id, ask), status_code=202)
-    steps = outcome.plan.steps if outcome.plan is not None else []
-    core.book.add_plan(task.id, steps)
+    plan = outcome.plan
+    core.book.add_plan(task.id, plan.steps if plan is not None else [], reasoning=_reasoning(outcome))
     queued = core.book.transition(task.id, "queued", "answered; queued", question=None)
     core.executor.submit(task.id)
     return MsgspecResponse(queued, status_code=202)
+
+
+def _asked_candidates(task: TaskRecord) -> list[str]:
+    """The objects the task's question after a fruitless search named, in its order (none otherwise)."""
+    last = task.explanations[-1] if task.explanations else None
+    return list(last.objects) if last is not None and last.reason == "not_found" else []
+
+
+def _reasoning(outcome: PlanOutcome) -> str | None:
+    return outcome.plan.reasoning or None if outcome.plan is not None else None
 
 
 def _submit(core: PlannerCore, metrics: Metrics, instruction: str) -> MsgspecResponse:
@@ -267,6 +304,6 @@ def _submit(core: PlannerCore, metrics: Metrics, instruction: str) -> MsgspecRes
         task = core.book.create(instruction, outcome.backend, state="needs_clarification", question=outcome.question)
         return MsgspecResponse(task, status_code=202)
     steps = outcome.plan.steps if outcome.plan is not None else []
-    task = core.book.create(instruction, outcome.backend, steps)
+    task = core.book.create(instruction, outcome.backend, steps, reasoning=_reasoning(outcome))
     core.executor.submit(task.id)
     return MsgspecResponse(task, status_code=202)

@@ -96,7 +96,7 @@ class Clarifier:
 
     def not_found(self, task: TaskRecord) -> None:
         """The searches (if any) found nothing the instruction names: explain where the task looked and ask
-        the user, offering what the map holds that may be it (``stand_ins`` at most)."""
+        the user, offering what the map holds that may be it (``ask_candidates`` at most)."""
         looked = looked_at(task)
         try:
             view: MapView | None = self.maps.view()
@@ -107,7 +107,7 @@ class Clarifier:
         if view is not None and ref is not None:
             view, _ = self.memory.without_absent(task.id, view, self.config.moved_tolerance_m)
             held = self.gripper.sync(view, self.inbox.robot_state())
-            seen = candidates(view, ref, self.memory.started_map_ns.get(task.id), held, self.config.stand_ins)
+            seen = candidates(view, ref, self.memory.started_map_ns.get(task.id), held, self.config.ask_candidates)
         what = ref.phrase() if ref is not None else "object"
         when = "it was not in the map when the task was given" if task.plans == 1 else "after it left the map"
         text = f"Looked for the {what} at {len(looked)} places ({', '.join(looked)}) {when}; no object fits."

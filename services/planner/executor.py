@@ -35,8 +35,6 @@ from services.planner.task_memory import TaskMemory
 from services.planner.tasks import FINAL, TERMINAL, TaskBook, TaskRecord
 from shared.messages import ActionFeedback, ActionResult, Detections, MapEvent, MapObject, RobotState
 
-__all__ = ["Executor", "ExecutorConfig"]  # the config is what service.py builds the executor with
-
 log = logging.getLogger("timesight.planner.executor")
 
 

@@ -22,7 +22,7 @@ class ExecutorConfig:
     max_searches: int = 2
     # objects the question after a fruitless search offers the user at most (services/planner/clarification.py;
     # 0: it asks where the object is, naming none)
-    stand_ins: int = 2
+    ask_candidates: int = 2
     # after each look of a search, a second view with the head turned this much (left, down; 0, 0: none)
     glance_deg: tuple[float, float] = (8.0, 6.0)
     camera_height_m: float = 1.4  # the robot's camera above the floor (the glance's tilt is about it)

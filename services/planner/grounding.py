@@ -333,6 +333,7 @@ OfferReason = Literal["elsewhere", "similar_colour", "other_colour", "close_labe
 MAX_OFFERS = 3
 AFFIRMATIVE = {"yes", "yeah", "yep", "yup", "sure", "ok", "okay", "please", "fine", "alright", "right", "correct"}
 NEGATIVE = {"no", "nope", "nah", "neither", "none", "don't", "dont", "not", "never"}
+ORDINALS = {"first": 0, "second": 1, "third": 2, "fourth": 3, "fifth": 4, "last": -1}
 
 
 def substitutes(ref: Referent, view: MapView) -> tuple[OfferReason, list[MapObject]] | None:
@@ -397,7 +398,7 @@ def _indefinite(phrase: str) -> str:
 
 def accepted(offered: list[MapObject], answers: Sequence[str], view: MapView) -> list[MapObject] | None:
     """What the user's newest telling answer makes of an offer: the offered objects it keeps (a yes to
-    a single offer, or a phrase or id naming some), ``[]`` for a no, None when no answer tells."""
+    a single offer, an ordinal, or a phrase or id naming some), ``[]`` for a no, None when no answer tells."""
     ids = {o.id: o for o in offered}
     for answer in reversed(answers):
         words = tokenize(answer)
@@ -410,6 +411,9 @@ def accepted(offered: list[MapObject], answers: Sequence[str], view: MapView) ->
             return offered
         if words and words[0] in AFFIRMATIVE:
             words = words[1:]
+        ordinal = next((ORDINALS[w] for w in words if w in ORDINALS), None)
+        if ordinal is not None and -len(offered) <= ordinal < len(offered):
+            return [offered[ordinal]]  # "the first one": in the order the question named them
         if words:
             kept = narrow(None, offered, [" ".join(words)], view)
             if len(kept) < len(offered):

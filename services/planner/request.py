@@ -32,6 +32,9 @@ class PlanRequest:
     # for the instruction's, when none of the exact colour fits. A search for a lost object first asks
     # for the exact colour: another cup of a similar colour is more often another cup.
     similar_colours: bool = True
+    # The object the user picked from the candidates the task's question named after a fruitless search: it
+    # stands for the instruction's object phrase that nothing in the map fits.
+    chosen: str | None = None
 
     @property
     def start_room(self) -> str | None:

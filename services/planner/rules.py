@@ -224,6 +224,8 @@ class RulesBackend:
             raise
         except GroundingError as e:
             missing = e
+        if request.chosen is not None and request.chosen in view.objects:
+            return view.objects[request.chosen]  # the user's answer named it
         since = request.new_since_ns
         if since is not None and (ref.room is not None or ref.support is not None or ref.near is not None):
             # The object left the place the instruction names: one of its kind and colour that the map first

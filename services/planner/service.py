@@ -6,13 +6,15 @@ import argparse
 import logging
 import threading
 from contextlib import ExitStack
+from pathlib import Path
 from typing import Any
 
 import uvicorn
 
 from services.planner.api import PlannerCore, create_app
 from services.planner.clients import HttpMapClient, ZenohRobotLink
-from services.planner.executor import Executor, ExecutorConfig
+from services.planner.executor import Executor
+from services.planner.executor_config import ExecutorConfig
 from services.planner.explainer import Explainer, RulesExplainer
 from services.planner.llm import ChatClient, LLMExplainer, OpenAIBackend
 from services.planner.planning import Backend, TaskPlanner, Uncertainty
@@ -27,6 +29,7 @@ from services.runtime import add_common_arguments, check_http_token, run_service
 from shared.bus import Bus
 from shared.config import ConfigError
 from shared.topics import ACTION_FEEDBACK, ACTION_RESULT, DETECTIONS, MAP_EVENTS, STATE
+from shared.vocabulary import Synonyms, load_synonyms
 from shared.world import WorldError, load_world
 
 log = logging.getLogger("timesight.planner")
@@ -73,20 +76,21 @@ def make_chat_client(settings: PlannerSettings) -> ChatClient:
     )
 
 
-def make_backend(settings: PlannerSettings) -> tuple[Backend, Explainer]:
-    """The configured task-planner backend and explainer."""
+def make_backend(settings: PlannerSettings, synonyms: Synonyms | None = None) -> tuple[Backend, Explainer]:
+    """The configured task-planner backend and explainer (``synonyms``: the rules backend's names for labels)."""
     rules_explainer: Explainer = RulesExplainer()
     if settings.backend == BackendKind.OPENAI:
         client = make_chat_client(settings)
         explainer = LLMExplainer(client) if settings.llm.explain else rules_explainer
         return OpenAIBackend(client), explainer
-    rules: Backend = RulesBackend()
+    rules: Backend = RulesBackend(synonyms=synonyms)
     return rules, rules_explainer
 
 
 def build_core(settings: PlannerSettings, map_source: Any, robot: Any) -> PlannerCore:
     """Everything but the transport: book, task planner, skill planner, explainer, executor."""
-    backend, explainer = make_backend(settings)
+    synonyms = load_synonyms(*(Path(p) for p in settings.synonyms_files))  # checked by main()
+    backend, explainer = make_backend(settings, synonyms)
     planner = TaskPlanner(
         backend, settings.max_plan_attempts, Uncertainty(std_m=settings.look_std_m, age_s=settings.look_age_s)
     )
@@ -113,14 +117,14 @@ def build_core(settings: PlannerSettings, map_source: Any, robot: Any) -> Planne
         look_frames=settings.look_frames,
         search_places=settings.search_places,
         max_searches=settings.max_searches,
-        stand_ins=settings.stand_ins,
+        ask_candidates=settings.ask_candidates,
         map_wait_s=settings.map_wait_s,
         glance_deg=(settings.glance_deg[0], settings.glance_deg[1]),
         camera_height_m=settings.camera_height_m,
     )
     visit = landmarks(world, settings.camera_height_m) if world is not None else []
     executor = Executor(book, planner, skills, explainer, map_source, robot, user_xy, config, landmarks=visit)
-    return PlannerCore(book, executor, planner, map_source, user_xy, settings.token)
+    return PlannerCore(book, executor, planner, map_source, user_xy, settings.token, synonyms)
 
 
 def serve(settings: PlannerSettings, bus: Bus, stop: threading.Event) -> None:
@@ -169,4 +173,8 @@ def main(args: argparse.Namespace) -> int:
             load_world(settings.world)
         except WorldError as e:
             raise ConfigError(f"planner world: {e}") from e
+    try:
+        load_synonyms(*(Path(p) for p in settings.synonyms_files))
+    except ValueError as e:
+        raise ConfigError(f"planner synonyms_files: {e}") from e
     return run_service("planner", settings, lambda bus, stop: serve(settings, bus, stop))

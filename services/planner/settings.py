@@ -70,4 +70,7 @@ class PlannerSettings(CommonSettings, frozen=True, forbid_unknown_fields=True, k
     )  # [0, 0]: one view per look
     search_places: Annotated[int, Meta(ge=0, le=100)] = 60  # looks a search for a lost target makes at most (0: none)
     max_searches: Annotated[int, Meta(ge=1, le=5)] = 2  # searches a task makes at most (docs/PLANNER.md)
-    stand_ins: Annotated[int, Meta(ge=0, le=5)] = 2  # sightings tried as the target after the searches (0: none)
+    # objects the question after a fruitless search offers the user at most (0: it asks where the object is)
+    ask_candidates: Annotated[int, Meta(ge=0, le=5)] = 2
+    # a deployment's synonyms files (shared/synonyms.toml's format) merged over the shipped one, in order
+    synonyms_files: list[str] = msgspec.field(default_factory=list)

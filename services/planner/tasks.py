@@ -74,6 +74,7 @@ class TaskRecord(msgspec.Struct, kw_only=True):
     error: str | None = None
     cancel_requested: bool = False
     search_plans: list[int] = []  # plans that look for a lost target (services/planner/search.py)
+    reasoning: str | None = None  # what the planner says of its plan: clauses skipped, words it did not know
 
     @property
     def searching(self) -> bool:
@@ -166,6 +167,7 @@ class TaskBook:
         question: str | None = None,
         error: str | None = None,
         search: bool = False,
+        reasoning: str | None = None,
     ) -> TaskRecord:
         """A new task with ``steps`` as its first plan; ``search``: that plan looks for the object first."""
         now = self._clock()
@@ -182,6 +184,7 @@ class TaskBook:
             question=question,
             error=error,
             search_plans=[1] if search else [],
+            reasoning=reasoning,
         )
         with self._cond:
             self._tasks[task.id] = task
@@ -228,14 +231,18 @@ class TaskBook:
             self._cond.notify_all()
             return _copy(task)
 
-    def add_plan(self, task_id: str, steps: Iterable[Step], search: bool = False) -> TaskRecord:
+    def add_plan(
+        self, task_id: str, steps: Iterable[Step], search: bool = False, reasoning: str | None = None
+    ) -> TaskRecord:
         """A new current plan (the pending steps of the old one are skipped); ``search``: it looks for a
-        lost target rather than carrying the instruction out."""
+        lost target rather than carrying the instruction out; ``reasoning``: the planner's words on it."""
         steps = list(steps)
         with self._cond:
             task = self._tasks[task_id]
             task.plans += 1
             task.plan = steps
+            if reasoning is not None:
+                task.reasoning = reasoning
             if search:
                 task.search_plans.append(task.plans)
             for s in task.steps:

@@ -122,7 +122,7 @@ def _substitutions(plan: Plan, request: PlanRequest) -> list[Issue]:
     out: list[Issue] = []
     for i, step in enumerate(plan.steps):
         obj = view.objects.get(step.target) if step.skill in ("PICK", "LOOK_AT") else None
-        if obj is None or obj.id in (request.tracked, request.holding) or is_furniture(obj):
+        if obj is None or obj.id in (request.tracked, request.holding, request.chosen) or is_furniture(obj):
             continue
         related = [ref for group in readings for ref in group if _related(ref, view.label(obj), view)]
         if not related or any(obj.id in {o.id for o in matches(ref, view)} for ref in related):

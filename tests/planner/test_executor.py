@@ -553,10 +553,10 @@ def test_a_failed_search_offers_new_objects_of_the_colour_under_another_name_and
 ) -> None:
     # the search finds no blue bottle, but a blue mug (the detector's likely name for it) and a red plate
     # appeared since the task began: the robot asks, naming the blue mug first and never the red plate (another
-    # colour, another class); with nothing to offer (stand_ins 0) it asks where the bottle is. It grasps nothing
+    # colour, another class); with nothing to offer (ask_candidates 0) it asks where the bottle is. It grasps nothing
     _new_blue_mug_and_red_plate(world)
     robot = ScriptedRobot(world["robot_bus"], hold={"navigate"})
-    planner, events = _searching_planner(world, stand_ins=offered)
+    planner, events = _searching_planner(world, ask_candidates=offered)
     try:
         task_id = lose_the_bottle_during_the_first_goto(planner, robot, world, events)
         task = planner.wait(task_id, ended)

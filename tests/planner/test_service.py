@@ -195,6 +195,34 @@ def test_an_object_not_in_the_map_is_searched_for_and_fetched_once_seen(
                 assert "4 places" in why and "not in the map when the task was given" in why, asked
                 assert asked["question"].startswith("I did not find the purple banana"), asked
                 assert "a yellow banana" in asked["question"], asked
+                # an answer naming one of the question's candidates takes that object
+                r = http.post(f"/tasks/{asked['id']}/answer", json={"answer": "yes, the first one"})
+                assert r.status_code == 202 and r.json()["state"] == "queued", r.text
+                assert [s["target"] for s in r.json()["plan"]] == ["banana-1", "banana-1", "user", "user"], r.text
+                deadline = time.monotonic() + 60
+                while (done := http.get(f"/tasks/{asked['id']}").json())["state"] not in ("succeeded", "failed"):
+                    assert time.monotonic() < deadline, proc.log()
+                    time.sleep(0.2)
+                assert done["state"] == "succeeded", done
+                assert next(g for g in reversed(robot.goals) if g.action == "pick").label == "banana"
+
+                # the banana itself, in another room than the one named: asked at once; a "no" starts the search
+                r = http.post("/tasks", json={"instruction": "bring me the banana from the bedroom"})
+                assert r.status_code == 202 and r.json()["state"] == "needs_clarification", r.text
+                assert r.json()["search_plans"] == [] and "not in the bedroom" in r.json()["question"], r.text
+                declined = http.post(f"/tasks/{r.json()['id']}/answer", json={"answer": "no"})
+                assert declined.status_code == 202, declined.text
+                assert declined.json()["state"] == "queued" and declined.json()["search_plans"] == [2], declined.text
+                assert http.post(f"/tasks/{r.json()['id']}/cancel").status_code == 202
+                deadline = time.monotonic() + 60
+                while http.get(f"/tasks/{r.json()['id']}").json()["state"] != "cancelled":
+                    assert time.monotonic() < deadline, proc.log()
+                    time.sleep(0.2)
+
+                # a clause no skill can do is skipped, and the reply says so
+                r = http.post("/tasks", json={"instruction": "bring me the banana and sit down"})
+                assert r.status_code == 202 and "sit down" in (r.json()["reasoning"] or ""), r.text
+                assert http.post(f"/tasks/{r.json()['id']}/cancel").status_code == 202
 
                 # a green bottle the map has not seen: it turns up during the search, and is brought
                 r = http.post("/tasks", json={"instruction": "bring me the green bottle"})
@@ -252,3 +280,28 @@ def test_the_openai_backend_plans_through_the_service(spawn: Any, module_router:
     kinds = [r.get("response_format", {}).get("type") for r in llm.requests]
     assert kinds == ["json_schema", "json_object", "json_object"]  # llama.cpp fallback, then the retry
     assert "cup-9" in llm.requests[2]["messages"][-1]["content"]
+
+
+def test_a_deployment_synonyms_file_names_map_labels_and_a_malformed_one_stops_the_planner(
+    spawn: Any, module_router: str, tmp_path: Path
+) -> None:
+    extra = tmp_path / "synonyms.toml"
+    extra.write_text('[synonyms]\nbanana = ["plantain"]\n')
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[synonyms\nbanana = \n")
+    user = scene("apartment")["user_xy"]
+    with GoldenMapServer(snapshot("apartment")) as maps:
+        port = free_port()
+        args = ["planner", "--connect", module_router, "--map-url", maps.url, "--port", str(port)]
+        args += ["--database", str(tmp_path / "p.sqlite3"), "--user-position", str(user[0]), str(user[1])]
+        proc = spawn(args, {"TIMESIGHT_PLANNER__SYNONYMS_FILES": str(extra)})
+        wait_for_port(port, 30)
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as http:
+            r = http.post("/tasks", json={"instruction": "bring me the plantain"})
+        assert r.status_code == 202 and r.json()["plan"][1]["target"] == "banana-1", (r.text, proc.log())
+        proc.stop()
+
+        again = [*args[:5], "--port", str(free_port()), "--database", str(tmp_path / "q.sqlite3")]
+        bad = spawn(again, {"TIMESIGHT_PLANNER__SYNONYMS_FILES": str(broken)})
+        assert bad.popen.wait(30) != 0
+        assert "synonyms_files" in bad.log() and "broken.toml" in bad.log(), bad.log()
