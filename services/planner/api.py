@@ -242,7 +242,11 @@ def _answer(core: PlannerCore, metrics: Metrics, task: TaskRecord, answer: str) 
     view = _view(core, metrics)
     offered = [view.objects[i] for i in _asked_candidates(task) if i in view.objects]
     verdict = accepted(offered, [answer], view) if offered else None
-    chosen = verdict[0].id if verdict is not None and len(verdict) == 1 else None
+    if offered and (verdict is None or len(verdict) > 1):
+        # the question named these: planning again could take something close it did not name
+        again = core.book.update(task.id, lambda t: "the answer picks none of them; asking again")
+        return MsgspecResponse(again, status_code=202)
+    chosen = verdict[0].id if verdict else None
     outcome, _ = _outcome(core, metrics, task.instruction, answers, view, chosen)
     metrics.submitted.labels(outcome.status).inc()
     if outcome.status == "failed" and outcome.missing is not None and not task.search_plans:

@@ -195,7 +195,10 @@ def test_an_object_not_in_the_map_is_searched_for_and_fetched_once_seen(
                 assert "4 places" in why and "not in the map when the task was given" in why, asked
                 assert asked["question"].startswith("I did not find the purple banana"), asked
                 assert "a yellow banana" in asked["question"], asked
-                # an answer naming one of the question's candidates takes that object
+                # an answer that picks none of the question's candidates asks again; one naming one takes it
+                r = http.post(f"/tasks/{asked['id']}/answer", json={"answer": "the green one"})
+                assert r.status_code == 202 and r.json()["state"] == "needs_clarification", r.text
+                assert r.json()["question"] == asked["question"], r.text
                 r = http.post(f"/tasks/{asked['id']}/answer", json={"answer": "yes, the first one"})
                 assert r.status_code == 202 and r.json()["state"] == "queued", r.text
                 assert [s["target"] for s in r.json()["plan"]] == ["banana-1", "banana-1", "user", "user"], r.text
