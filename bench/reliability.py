@@ -1,7 +1,8 @@
 """Reliability benchmark: the stack probed from outside as a third party would, on loopback (issue #35).
 
 Run: .venv/bin/python bench/reliability.py [--soak-minutes 10] [--flood-s 60] [--only malformed,http_fuzz,...]
-Writes bench/results/reliability.json and bench/results/reliability.png (RSS over the flood and the soak).
+Writes bench/results/reliability.json and bench/results/reliability.png (RSS over the flood and the soak;
+``--out`` names the JSON, the plot goes beside it). ``--only flood`` runs the flood part alone.
 
 Every part starts real services (``python -m services ...``) over a real router on 127.0.0.1 and talks to
 them only through raw Zenoh sessions and HTTP, never through their code:
@@ -435,7 +436,9 @@ def run_flood(s: Stack, seconds: float, samples: list[tuple[float, float]]) -> d
     stop.set()
     publisher.join(30)
     applied_total = health(url)["frames_applied"]
-    say(f"flood: {sent[0]} Detections of {payload_mb:.1f} MB sent, {applied_total} applied, max RSS {max_rss:.0f} MB")
+    counts = mapping_counts(url)
+    say(f"flood: {sent[0]} Detections of {payload_mb:.1f} MB sent, {applied_total} applied, "
+        f"{counts['overwritten']:.0f} overwritten in the queue, max RSS {max_rss:.0f} MB")  # fmt: skip
     return {
         "seconds": seconds,
         "payload_mb": round(payload_mb, 2),
@@ -443,6 +446,8 @@ def run_flood(s: Stack, seconds: float, samples: list[tuple[float, float]]) -> d
         "points_per_entity": MAX_POINTS,
         "sent": sent[0],
         "frames_applied": applied_total,
+        "overwritten": int(counts["overwritten"]),
+        "entities_over_frame_cap": int(counts["over_frame_cap"]),
         "idle_rss_mb": round(idle, 1),
         "max_rss_mb": round(max_rss, 1),
         "rss_ratio": round(max_rss / idle, 2),
@@ -450,6 +455,18 @@ def run_flood(s: Stack, seconds: float, samples: list[tuple[float, float]]) -> d
         "admin_reset_s": None if reset_s is None else round(reset_s, 3),
         "crashes": len(s.dead()),
     }
+
+
+def mapping_counts(url: str) -> dict[str, float]:
+    """Detections a newer one pushed out of the map store's queue, and entities beyond its per-frame cap."""
+    out = {"overwritten": 0.0, "over_frame_cap": 0.0}
+    for line in httpx.get(url + "/metrics", timeout=10, follow_redirects=True).text.splitlines():
+        overwritten = 'cause="overwritten"' in line and DETECTIONS.suffix in line
+        if line.startswith("timesight_bus_dropped_total{") and overwritten:
+            out["overwritten"] += float(line.rsplit(" ", 1)[1])
+        elif line.startswith("timesight_map_entities_over_frame_cap "):
+            out["over_frame_cap"] = float(line.rsplit(" ", 1)[1])
+    return out
 
 
 def run_kill9(s: Stack) -> dict[str, Any]:
@@ -662,7 +679,7 @@ def run(args: argparse.Namespace, log_dir: Path) -> dict[str, Any]:
             result["soak"] = run_soak(s, args.soak_minutes, soak_rss)
     result["wall_s"] = round(time.monotonic() - t_start, 1)
     result["targets"] = verdict(result)
-    plot(flood_rss, soak_rss, RESULTS / "reliability.png")
+    plot(flood_rss, soak_rss, args.out.with_suffix(".png"))
     return result
 
 
@@ -745,7 +762,7 @@ def main() -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     report(result)
-    say(f"wrote {args.out} and {RESULTS / 'reliability.png'}")
+    say(f"wrote {args.out} and {args.out.with_suffix('.png')}")
     return 0
 
 

@@ -59,7 +59,7 @@ class MapCore:
         self._identity = Identity(self._table, self._publisher, self._relations.evidence, self._log)
         self._lifecycle = Lifecycle(self._table, self._publisher, self._relations.evidence, self._identity)
         self._holding = Holding(self._table, self._publisher, self._identity)
-        self._labels = LabelFilter(settings.min_score, settings.label_map)
+        self._labels = LabelFilter(settings.min_score, settings.label_map, settings.max_entities_per_frame)
         self._assoc = association_params(settings)
         self._vis = visibility_params(settings)
 

@@ -36,7 +36,7 @@ from pathlib import Path
 import msgspec
 
 from services.mapstore.graph import RoomGraph
-from services.mapstore.runner import CachedSnapshot, EventListener
+from services.mapstore.runner import CachedSnapshot, EventListener, Input, MappingCounts
 from services.mapstore.settings import MapstoreSettings
 from services.mapstore.store import JournalReader, StoreError
 from shared.messages import MapEvent, MapSnapshot, RobotState, Room
@@ -46,7 +46,7 @@ log = logging.getLogger("timesight.mapstore")
 MAX_RESTARTS = 5  # child restarts within RESTART_WINDOW_S before the front gives up
 RESTART_WINDOW_S = 60.0
 STATS_PERIOD_S = 1.0  # the child reports its counters (and the robot's state) at least this often
-ROBOT_PERIOD_S = 0.05  # ... and a new RobotState at most this often
+REPORT_MIN_PERIOD_S = 0.05  # ... and after an applied input (a new RobotState, frames_applied) at most this often
 
 
 class MapperUnavailable(RuntimeError):
@@ -59,6 +59,7 @@ class Stats(msgspec.Struct, frozen=True):
     last_apply_ms: float
     bus: dict[str, dict[str, int]]  # BusMetrics.snapshot() of the child's Zenoh session
     robot: RobotState | None  # the latest RobotState applied
+    counts: MappingCounts = msgspec.field(default_factory=MappingCounts)
 
 
 class Ready(msgspec.Struct, frozen=True, tag="ready"):
@@ -159,9 +160,12 @@ def child_main(conn: Connection, settings_json: bytes, parent: int) -> None:
     decoder = msgspec.msgpack.Decoder(Down)
     send_lock = threading.Lock()
 
+    sent_at = [0.0]
+
     def send(msg: Up) -> None:
         with send_lock:
             conn.send_bytes(encoder.encode(msg))
+            sent_at[0] = time.monotonic()
 
     try:
         store = MapStore(Path(settings.database), settings.robot, settings.synchronous)
@@ -176,19 +180,18 @@ def child_main(conn: Connection, settings_json: bytes, parent: int) -> None:
         with Bus.open(settings) as bus:
 
             def stats() -> Stats:
-                return Stats(runner.frames_applied, runner.last_apply_ms, bus.metrics.snapshot(), runner.robot_state)
+                return Stats(
+                    runner.frames_applied, runner.last_apply_ms, bus.metrics.snapshot(), runner.robot_state,
+                    runner.counts(),
+                )  # fmt: skip
 
-            sent_state = [0.0]
-
-            def on_state(state: RobotState) -> None:  # the viewer's robot: at most every ROBOT_PERIOD_S
-                now = time.monotonic()
-                if now - sent_state[0] >= ROBOT_PERIOD_S:
-                    sent_state[0] = now
+            def on_input(msg: Input) -> None:  # the robot and frames_applied: at most every REPORT_MIN_PERIOD_S
+                if time.monotonic() - sent_at[0] >= REPORT_MIN_PERIOD_S:
                     send(Report(stats()))
 
             # both on the worker thread, after the input is journalled and its events published
             runner.add_listener(lambda events: send(Batch(events, runner.cached().json, stats())))
-            runner.state_listener = on_state
+            runner.input_listener = on_input
             runner.attach(bus)
             send(Ready(runner.cached().json, stats()))
             while True:
@@ -224,6 +227,7 @@ class MapperProcess:
         self.frames_applied = 0
         self.last_apply_ms = 0.0
         self.bus_stats: dict[str, dict[str, int]] = {"received": {}, "dropped": {}}
+        self.mapping_counts = MappingCounts()
         self.failed: str | None = None  # why the child could not run (the service then stops)
         self._store_refused = False  # ... because it refused the database
         self._cached: CachedSnapshot | None = None
@@ -331,6 +335,7 @@ class MapperProcess:
     def _take_stats(self, stats: Stats) -> None:
         self.frames_applied, self.last_apply_ms, self.bus_stats = stats.frames_applied, stats.last_apply_ms, stats.bus
         self.robot_state = stats.robot
+        self.mapping_counts = stats.counts
 
     def _set_snapshot(self, data: bytes) -> None:
         snap = msgspec.json.decode(data, type=MapSnapshot)
@@ -373,6 +378,10 @@ class MapperProcess:
 
     def snapshot(self) -> MapSnapshot:
         return self.cached().snapshot
+
+    def counts(self) -> MappingCounts:
+        """As the mapping process last reported them (at most STATS_PERIOD_S ago)."""
+        return self.mapping_counts
 
     def path(self, a: str, b: str) -> list[str]:
         rooms = self.snapshot().rooms

@@ -1,6 +1,10 @@
 """The map store's engine: Zenoh inputs -> MapCore -> journal -> MapEvents, and cached snapshots.
 
-One worker thread applies Detections and RobotState in arrival order under a lock; each batch of
+One worker thread applies Detections and RobotState in arrival order under a lock. Detections are
+the latest evidence of what the camera sees: at most ``detections_queued`` wait (the oldest gives way to
+a newer one, counted as dropped ``overwritten``), so a publisher faster than mapping costs neither memory
+nor latency; RobotState waits without a bound (it is small, and a pick or release must not be lost). A
+Detections the core refuses (ValueError) is counted as dropped ``rejected``. Each batch of
 events is committed to the journal before it is published on Zenoh or handed to HTTP/SSE clients, so
 an acknowledged revision always survives a crash. The core's full state goes with a batch only when
 the batch holds an event the journal cannot redo (MapCore.needs_snapshot), or every
@@ -11,10 +15,11 @@ worker swaps in the new immutable snapshot, and its JSON is encoded once per rev
 
 from __future__ import annotations
 
+import itertools
 import logging
-import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
@@ -32,6 +37,67 @@ from shared.topics import DETECTIONS, MAP_EVENTS, MAP_QUERY, STATE
 log = logging.getLogger("timesight.mapstore")
 
 EventListener = Callable[[list[MapEvent]], None]
+Input = Detections | RobotState
+
+
+class Inbox:
+    """The worker's queue, fed from Zenoh's threads: inputs in arrival order, at most ``max_detections``
+    Detections among them (a new one then pushes out the oldest); RobotState is never dropped."""
+
+    def __init__(self, max_detections: int) -> None:
+        self._detections: deque[tuple[int, Detections]] = deque()
+        self._states: deque[tuple[int, RobotState]] = deque()
+        self._max_detections = max_detections
+        self._arrival = itertools.count()
+        self._cond = threading.Condition()
+        self._closed = False
+
+    def put_detections(self, det: Detections) -> bool:
+        """Queue ``det`` and return at once; True when it pushed out an older Detections."""
+        with self._cond:
+            overwritten = len(self._detections) >= self._max_detections
+            if overwritten:
+                self._detections.popleft()
+            self._detections.append((next(self._arrival), det))
+            self._cond.notify()
+            return overwritten
+
+    def put_state(self, state: RobotState) -> None:
+        """Queue ``state`` and return at once."""
+        with self._cond:
+            self._states.append((next(self._arrival), state))
+            self._cond.notify()
+
+    def get(self) -> Input | None:
+        """The oldest input (blocks); None once closed."""
+        with self._cond:
+            while not self._detections and not self._states and not self._closed:
+                self._cond.wait()
+            if self._detections and (not self._states or self._detections[0][0] < self._states[0][0]):
+                return self._detections.popleft()[1]
+            if self._states:
+                return self._states.popleft()[1]
+            return None
+
+    def pending(self) -> int:
+        """Inputs waiting (Detections and RobotState)."""
+        with self._cond:
+            return len(self._detections) + len(self._states)
+
+    def close(self) -> None:
+        """Let the worker finish: :meth:`get` hands out what is queued, then None."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+
+
+class MappingCounts(msgspec.Struct, frozen=True):
+    """What the mapping worker holds and what its core left out or renamed, for /metrics."""
+
+    queued: int = 0  # inputs waiting for the worker
+    outside_vocabulary: int = 0  # entities mapped under a label the shared vocabulary lacks
+    labels_dropped: int = 0  # entities whose label the deployment's label map drops
+    over_frame_cap: int = 0  # entities beyond max_entities_per_frame in their frame, not mapped
 
 
 @dataclass(frozen=True)
@@ -55,6 +121,7 @@ class MapSource(Protocol):
 
     def cached(self) -> CachedSnapshot: ...
     def snapshot(self) -> MapSnapshot: ...
+    def counts(self) -> MappingCounts: ...
     def path(self, a: str, b: str) -> list[str]: ...
     def add_listener(self, listener: EventListener) -> None: ...
     def remove_listener(self, listener: EventListener) -> None: ...
@@ -67,6 +134,7 @@ class MapRunner:
 
     ``snapshot_every_revisions`` and ``snapshot_interval_s`` bound how many journalled events a restore
     re-applies on top of the stored state (both at most; a structural event stores the state at once).
+    ``detections_queued`` Detections at most wait to be mapped.
     """
 
     def __init__(
@@ -77,6 +145,7 @@ class MapRunner:
         seed: int = 0,
         snapshot_every_revisions: int = 200,
         snapshot_interval_s: float = 5.0,
+        detections_queued: int = 2,
     ) -> None:
         self.rooms = rooms
         self.core_settings = core_settings
@@ -92,13 +161,14 @@ class MapRunner:
         self._encoded: CachedSnapshot = CachedSnapshot(self._snapshot, msgspec.json.encode(self._snapshot))
         self._encode_lock = threading.Lock()
         self._listeners: list[EventListener] = []
-        self._inbox: queue.Queue[Detections | RobotState | None] = queue.Queue()
+        self.inbox = Inbox(detections_queued)
         self._worker: threading.Thread | None = None
         self._publish: Callable[[MapEvent], None] | None = None
         self.last_apply_ms = 0.0
         self.frames_applied = 0
         self.robot_state: RobotState | None = None
-        self.state_listener: Callable[[RobotState], None] | None = None  # after each RobotState is applied
+        self._counts = MappingCounts()  # of the core, swapped after each Detections like the snapshot
+        self.input_listener: Callable[[Input], None] | None = None  # after each input is applied
 
     def _restore(self) -> MapCore:
         saved = self.store.latest_state()
@@ -123,16 +193,21 @@ class MapRunner:
         """Subscribe to Detections and RobotState, publish MapEvents, serve the map queryable."""
         publisher = bus.publisher(MAP_EVENTS)
         self._publish = publisher.put
-        bus.subscribe(DETECTIONS, self._inbox.put)
-        bus.subscribe(STATE, self._inbox.put)
+
+        def on_detections(det: Detections) -> None:
+            if self.inbox.put_detections(det):
+                bus.reject(DETECTIONS, "overwritten", "a newer Detections replaced it before it was mapped")
+
+        bus.subscribe(DETECTIONS, on_detections)
+        bus.subscribe(STATE, self.inbox.put_state)
         bus.serve(MAP_QUERY, self.query)
-        self._worker = threading.Thread(target=self._work, name="mapstore-worker", daemon=True)
+        self._worker = threading.Thread(target=self._work, args=(bus,), name="mapstore-worker", daemon=True)
         self._worker.start()
 
     def stop(self) -> None:
         """Stop the worker and store the core's state, so the next start re-applies nothing."""
         if self._worker is not None:
-            self._inbox.put(None)
+            self.inbox.close()
             self._worker.join(timeout=5)
             self._worker = None
         with self._lock:
@@ -151,27 +226,33 @@ class MapRunner:
 
     # ------------------------------------------------------------------------- mapping
 
-    def _work(self) -> None:
-        while (msg := self._inbox.get()) is not None:
+    def _work(self, bus: Bus) -> None:
+        while (msg := self.inbox.get()) is not None:
             try:
                 self.apply(msg)
+            except ValueError as e:  # an input the core refuses (e.g. a mask of another size than its frame)
+                bus.reject(DETECTIONS if isinstance(msg, Detections) else STATE, "rejected", str(e))
             except Exception:
                 log.exception("failed to apply %s; the map is unchanged by it", type(msg).__name__)
 
-    def apply(self, msg: Detections | RobotState) -> list[MapEvent]:
+    def apply(self, msg: Input) -> list[MapEvent]:
         """Fold one input into the map, journal and announce the events (blocks for the commit)."""
         t0 = time.perf_counter()
         with self._lock:
             if isinstance(msg, Detections):
                 events = self.core.apply_detections(msg)
                 self.frames_applied += 1
+                labels = self.core.labels
+                self._counts = MappingCounts(
+                    0, labels.outside_vocabulary.total(), labels.dropped.total(), labels.over_cap
+                )
             else:
                 events = self.core.apply_state(msg)
                 self.robot_state = msg
             self._commit(events)
         self.last_apply_ms = (time.perf_counter() - t0) * 1000
-        if isinstance(msg, RobotState) and self.state_listener is not None:
-            self.state_listener(msg)
+        if self.input_listener is not None:
+            self.input_listener(msg)
         return events
 
     def _commit(self, events: list[MapEvent], force: bool = False) -> None:
@@ -215,6 +296,10 @@ class MapRunner:
     def snapshot(self) -> MapSnapshot:
         """The latest committed snapshot (never waits for mapping)."""
         return self._snapshot
+
+    def counts(self) -> MappingCounts:
+        """The queue's length now and the core's entity counts after the latest Detections (no lock)."""
+        return msgspec.structs.replace(self._counts, queued=self.inbox.pending())
 
     def query(self, params: Mapping[str, str]) -> MapSnapshot:
         """The MAP_QUERY answer: the snapshot, optionally narrowed by ``room=`` and ``label=``."""

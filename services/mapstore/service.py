@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +25,17 @@ from services.runtime import add_common_arguments, check_http_token, serve_http,
 from shared.lifecycle import setup_logging, stop_on_signals
 
 log = logging.getLogger("timesight.mapstore")
+
+
+# the mapping worker's queue and what its core left out or renamed (MappingCounts), read at scrape time
+MAPPING_GAUGES = [
+    ("timesight_map_queued", "inputs waiting to be mapped", "queued"),
+    ("timesight_map_labels_outside_vocabulary", "entities mapped under a label outside the vocabulary",
+     "outside_vocabulary"),
+    ("timesight_map_labels_dropped", "entities whose label the label map drops", "labels_dropped"),
+    ("timesight_map_entities_over_frame_cap", "entities beyond max_entities_per_frame, not mapped",
+     "over_frame_cap"),
+]  # fmt: skip
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -98,6 +109,12 @@ def serve(settings: MapstoreSettings) -> int:
         Gauge("timesight_map_apply_ms", "time of the latest update", registry=registry).set_function(
             lambda: runner.last_apply_ms
         )
+
+        def count_of(field: str) -> Callable[[], float]:
+            return lambda: float(getattr(runner.counts(), field))
+
+        for name, doc, field in MAPPING_GAUGES:
+            Gauge(name, doc, registry=registry).set_function(count_of(field))
         if isinstance(runner, MapRunner):
             runner.attach(bus)
 

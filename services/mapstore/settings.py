@@ -56,6 +56,9 @@ class CoreSettings(Struct, frozen=True, forbid_unknown_fields=True, kw_only=True
     # detector label -> map label for this deployment ("" drops the label); a label outside the shared
     # vocabulary that it does not name is mapped under its own name
     label_map: dict[str, str] = msgspec.field(default_factory=dict)
+    # the best scored entities of a frame that are mapped: mapping time grows with them, so a frame as
+    # large as the message limit (512) would stall mapping for seconds; perception sends up to 300
+    max_entities_per_frame: PositiveInt = 64
     max_range_m: PositiveFloat = 4.0  # detections and visibility beyond this depth are ignored (perception's filter)
     min_range_m: NonNegFloat = 0.2
     confirm_observations: PositiveInt = 2  # hits that turn a tentative track into an object

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from services.mapstore.core import MapCore, replay
-from services.mapstore.runner import MapRunner
+from services.mapstore.runner import Inbox, MapRunner
 from services.mapstore.settings import CoreSettings
 from services.mapstore.store import MapStore
 from services.mapstore.synthetic import Renderer, look_at
-from shared.messages import Detections, MapEvent, Room
+from shared.messages import Detections, MapEvent, RobotState, Room
 from tests.mapstore.test_core import AT, BOTTLE, CUP, EYE, STEP_NS, TABLE
 
 
@@ -108,3 +108,20 @@ def test_readers_get_the_committed_snapshot_without_the_mapping_lock(
     with r._lock:  # the worker is mid-frame
         assert r.cached() is first and r.snapshot() is first.snapshot
     r.store.close()
+
+
+def test_the_inbox_keeps_the_newest_detections_and_every_robot_state(seed: int) -> None:
+    dets = list(frames(seed, 6))
+    states = [RobotState(robot="r1", stamp_ns=k, T_map_base=np.eye(4).ravel().tolist()) for k in range(3)]
+    inbox = Inbox(max_detections=2)
+    overwritten = [inbox.put_detections(dets[0]), inbox.put_detections(dets[1])]
+    inbox.put_state(states[0])
+    overwritten += [inbox.put_detections(d) for d in dets[2:5]]  # pushes out dets 0, 1 and 2
+    inbox.put_state(states[1])
+    inbox.put_state(states[2])
+    overwritten.append(inbox.put_detections(dets[5]))  # pushes out dets 3
+    assert overwritten == [False, False, True, True, True, True]
+    assert inbox.pending() == 5
+    inbox.close()  # the worker still gets what is queued, in arrival order, then None
+    got = [inbox.get() for _ in range(6)]
+    assert got == [states[0], dets[4], states[1], states[2], dets[5], None]
