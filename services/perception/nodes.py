@@ -4,7 +4,8 @@ The paper's steps, made robust: each mask is eroded (edges bleed onto the backgr
 are rejected around the median (a mask that spills onto a wall behind the object), the remaining
 pixels are back-projected through the camera and ``T_map_camera``, and the visible surface is pushed
 back along the viewing ray by half the object's depth, so the centroid estimates the object's centre,
-not its front face. A distance filter drops far objects; relations survive only between kept entities.
+not its front face; the depth seen just beyond the mask's outline bounds how far back the object reaches.
+A distance filter drops far objects; relations survive only between kept entities.
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ class NodeSettings(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_o
     max_samples: int = 3000  # depth pixels per entity used for the centroid and extent
     relation_score: float = 0.3  # relations below this probability are dropped
     depth_coarse_factor: int = 8
+    outline_gap_px: int = 3  # the background ring starts this far outside the mask (mask edges bleed)...
+    outline_ring_px: int = 8  # ...and ends this far outside it
 
 
 @dataclass(frozen=True)
@@ -85,7 +88,7 @@ def build_nodes(
         core = cv2.erode(mask_crop.astype(np.uint8), kernel).astype(bool)
         if core.sum() < settings.min_depth_pixels:
             core = mask_crop
-        node = _lift(core, (y0, x0), frame, settings)
+        node = _lift(core, mask_crop, (y0, x0), frame, settings)
         if node is None:
             stats.no_depth += 1
             continue
@@ -151,11 +154,11 @@ def _full_res_crop(
 
 
 def _lift(
-    core: NDArray[np.bool_], origin: tuple[int, int], frame: Frame, s: NodeSettings
+    core: NDArray[np.bool_], mask: NDArray[np.bool_], origin: tuple[int, int], frame: Frame, s: NodeSettings
 ) -> tuple[F64, F64, F32, float] | None:
     """Robust centroid, extent, surface sample (map frame) and camera distance, or None without depth.
 
-    ``core`` is a crop of the image whose top-left pixel is ``origin`` (y, x).
+    ``core`` (the eroded mask) and ``mask`` are crops of the image whose top-left pixel is ``origin`` (y, x).
     """
     y0, x0 = origin
     vs, us = np.nonzero(core)
@@ -174,22 +177,58 @@ def _lift(
         return None
     p_cam = backproject(frame.camera, u[keep], v[keep], z[keep])
     # Visible surface -> centre: push back along the mean viewing ray by half the object's depth,
-    # taken as its width across the view (bottles, cups and boxes are about as deep as they are wide).
+    # taken as its width across the view (bottles, cups and boxes are about as deep as they are wide),
+    # but the centre stays in front of the middle between the nearest visible point and the background
+    # seen past the outline: a counter or shelf against a wall is as deep as the gap to the wall, not as
+    # deep as it is wide.
     lo, hi = np.percentile(p_cam, [2, 98], axis=0)
     width_across = float(hi[0] - lo[0])
-    ray = np.median(p_cam, axis=0)
-    ray /= max(float(np.linalg.norm(ray)), 1e-9)
-    centre_cam = np.median(p_cam, axis=0) + ray * 0.5 * width_across
+    surface = np.median(p_cam, axis=0)
+    ray = surface / max(float(np.linalg.norm(surface)), 1e-9)
+    along_m = p_cam @ ray
+    near_m, far_m = np.percentile(along_m, [2, 98])
+    behind_m = _background_along_ray(mask, origin, frame, ray, float(far_m) + s.outlier_floor_m, s)
+    push_m = min(0.5 * width_across, max(0.0, 0.5 * (float(near_m) + behind_m) - float(surface @ ray)))
+    centre_cam = surface + ray * push_m
     T = frame.T_map_camera
     centroid = transform_points(T, centre_cam[None, :])[0]
     p_map = transform_points(T, p_cam)
-    back_map = transform_points(T, p_cam + ray * width_across)  # the hidden far side, for the extent
+    back_map = transform_points(T, p_cam + ray * 2.0 * push_m)  # the hidden far side, for the extent
     both = np.concatenate([p_map, back_map])
     lo_m, hi_m = np.percentile(both, [2, 98], axis=0)
     extent = np.maximum(hi_m - lo_m, 0.01)
     step = max(1, len(p_map) // s.max_points)
     points = p_map[::step][: s.max_points].astype(np.float32)
     return centroid, extent, points, float(np.linalg.norm(centre_cam))
+
+
+def _background_along_ray(
+    mask: NDArray[np.bool_], origin: tuple[int, int], frame: Frame, ray: F64, beyond_m: float, s: NodeSettings
+) -> float:
+    """Median distance along ``ray`` (camera frame, m) of what a ring just outside the mask shows
+    farther than ``beyond_m``: the background behind the object; infinity when the ring shows none.
+    """
+    h, w = frame.depth_m.shape
+    pad = s.outline_ring_px
+    y0, x0 = origin
+    ya, xa = max(0, y0 - pad), max(0, x0 - pad)
+    yb, xb = min(h, y0 + mask.shape[0] + pad), min(w, x0 + mask.shape[1] + pad)
+    window = np.zeros((yb - ya, xb - xa), dtype=np.uint8)
+    window[y0 - ya : y0 - ya + mask.shape[0], x0 - xa : x0 - xa + mask.shape[1]] = mask
+    outer = cv2.dilate(window, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * pad + 1, 2 * pad + 1)))
+    gap = s.outline_gap_px
+    inner = cv2.dilate(window, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * gap + 1, 2 * gap + 1)))
+    vs, us = np.nonzero(outer.astype(bool) & ~inner.astype(bool))
+    z = frame.depth_m[vs + ya, us + xa]
+    valid = np.isfinite(z)
+    if valid.sum() < s.min_depth_pixels:
+        return float("inf")
+    u, v = (us[valid] + xa).astype(np.float64), (vs[valid] + ya).astype(np.float64)
+    along_m = backproject(frame.camera, u, v, z[valid]) @ ray
+    behind = along_m[along_m > beyond_m]
+    if len(behind) < s.min_depth_pixels:
+        return float("inf")
+    return float(np.median(behind))
 
 
 # Hue bins (OpenCV hue 0..180) of the chromatic colour names, checked in order.

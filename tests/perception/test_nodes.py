@@ -148,3 +148,39 @@ def test_centroid_from_a_simulator_frame_matches_ground_truth(tmp_path: object) 
     assert len(bottles) == 1
     np.testing.assert_allclose(bottles[0].centroid, centre, atol=0.05)
     assert bottles[0].attributes["colour"] == "blue"
+
+
+GREEN = (40, 160, 40)
+FLOOR = ((3.0, 0.0, -0.05), (10.0, 10.0, 0.1), (120, 120, 120))
+WALL = ((2.85, 0.0, 1.5), (0.1, 8.0, 3.0), (128, 128, 128))  # its front face at x = 2.8
+COUNTER = ((2.5, 0.0, 0.45), (0.6, 1.6, 0.9), GREEN)  # against the wall, 1.6 m wide, 0.6 m deep
+
+
+def green_counter(frame: Frame) -> SceneGraph:
+    rgb = frame.rgb.astype(int)
+    mask = (rgb[..., 1] - np.delete(rgb, 1, axis=2).max(axis=2)) > 60
+    return SceneGraph(entities=[SGEntity(label="counter", class_id=0, score=0.9, mask=mask, isthing=True)])
+
+
+@pytest.mark.parametrize("pitch", [0.0, 0.2, 0.35, 0.6])
+def test_a_wide_counter_against_a_wall_is_centred_in_front_of_the_wall(pitch: float) -> None:
+    """Pushed back by half its 1.6 m width the counter's node would sit 0.1 m or more beyond the wall."""
+    frame = decoded(render_boxes(camera_pose((0.0, 0.0, 1.2), 0.0, pitch), [FLOOR, WALL, COUNTER]))
+    (counter,), _, _ = build_nodes(green_counter(frame), frame, NodeSettings())
+    centre, size, _ = COUNTER
+    assert centre[0] - size[0] / 2 < counter.centroid[0] < centre[0] + 0.05  # behind its face, short of its back
+    assert abs(counter.centroid[0] - centre[0]) < 0.15
+    assert abs(counter.centroid[1] - centre[1]) < 0.02
+    assert abs(counter.centroid[2] - centre[2]) < 0.1
+    assert counter.extent[0] < 0.8  # about as deep as the gap to the wall, not as its width
+
+
+def test_a_cup_is_lifted_the_same_with_a_wall_close_behind_it() -> None:
+    """A small object is pushed back by half its width whatever the background past its outline."""
+    wall = ((1.62, 0.0, 1.5), (0.1, 8.0, 3.0), (128, 128, 128))  # 0.12 m behind the cup's back
+    open_room = decoded(render_boxes(T, [BOTTLE, CUP]))
+    walled = decoded(render_boxes(T, [BOTTLE, CUP, wall]))
+    (_, cup_open), _, _ = build_nodes(graph_from_colour(open_room), open_room, NodeSettings())
+    (_, cup_walled), _, _ = build_nodes(graph_from_colour(walled), walled, NodeSettings())
+    np.testing.assert_allclose(cup_walled.centroid, cup_open.centroid, atol=1e-6)
+    np.testing.assert_allclose(cup_walled.centroid, CUP[0], atol=0.02)
