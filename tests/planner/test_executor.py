@@ -14,7 +14,8 @@ import msgspec
 import pytest
 
 from services.planner.clients import HttpMapClient, ZenohRobotLink
-from services.planner.executor import Executor, ExecutorConfig
+from services.planner.executor import Executor
+from services.planner.executor_config import ExecutorConfig
 from services.planner.explainer import RulesExplainer
 from services.planner.mapview import MapView
 from services.planner.planning import TaskPlanner
