@@ -368,7 +368,10 @@ class Bus:
             except Exception as e:  # a handler bug must not kill Zenoh's thread, nor flood the log
                 self.metrics.count_dropped(name, "handler_error", repr(e), traceback=True)
 
-        sub = self.session.declare_subscriber(self.key(topic, robot), callback)
+        # on Zenoh's receiving thread (indirect=False): the default hands each sample to a Python thread
+        # through an unbounded channel, which a consumer slower than its publisher fills without limit
+        handler = zenoh.handlers.Callback(callback, indirect=False)
+        sub = self.session.declare_subscriber(self.key(topic, robot), handler)
         self._owned.append(sub)
         return sub
 
