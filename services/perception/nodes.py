@@ -193,7 +193,9 @@ def _lift(
     T = frame.T_map_camera
     centroid = transform_points(T, centre_cam[None, :])[0]
     p_map = transform_points(T, p_cam)
-    back_map = transform_points(T, p_cam + ray * 2.0 * push_m)  # the hidden far side, for the extent
+    # The extent keeps the width-as-depth prior: the map associates large objects by extent overlap, and
+    # extents cut to the gap behind the object make it lose the office's window desk and chair.
+    back_map = transform_points(T, p_cam + ray * width_across)  # the hidden far side, for the extent
     both = np.concatenate([p_map, back_map])
     lo_m, hi_m = np.percentile(both, [2, 98], axis=0)
     extent = np.maximum(hi_m - lo_m, 0.01)

@@ -172,7 +172,6 @@ def test_a_wide_counter_against_a_wall_is_centred_in_front_of_the_wall(pitch: fl
     assert abs(counter.centroid[0] - centre[0]) < 0.15
     assert abs(counter.centroid[1] - centre[1]) < 0.02
     assert abs(counter.centroid[2] - centre[2]) < 0.1
-    assert counter.extent[0] < 0.8  # about as deep as the gap to the wall, not as its width
 
 
 def test_a_cup_is_lifted_the_same_with_a_wall_close_behind_it() -> None:
