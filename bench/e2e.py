@@ -56,8 +56,6 @@ Writes bench/results/e2e.json and bench/results/e2e.png (success with intervals,
 from __future__ import annotations
 
 import argparse
-import json
-import signal
 import sys
 import tempfile
 import time
@@ -73,7 +71,8 @@ sys.path.insert(0, str(ROOT))
 
 from bench.e2e_episodes import candidates, episode, mapped, replayed_episodes, sample_targets  # noqa: E402
 from bench.e2e_score import explainer_cause_accuracy, paired_all, plot, summarise  # noqa: E402
-from bench.e2e_stack import ARMS, MODEL, SIM_ENV, STOP, Interrupted, StackError, sha256, stack, survey  # noqa: E402
+from bench.e2e_stack import ARMS, MODEL, SIM_ENV, STOP, sha256, stack, survey  # noqa: E402
+from bench.stack_errors import StackError, run_guarded  # noqa: E402
 from services.supervisor import Supervisor, free_port, wait_for_port  # noqa: E402
 from shared.bus import BusError  # noqa: E402
 from shared.world import load_world  # noqa: E402
@@ -285,22 +284,9 @@ def main() -> int:
     episodes = f"the episodes of {args.targets_from}" if args.targets_from else f"{args.episodes} episodes"
     say(f"e2e benchmark: {episodes} x {len(args.arms)} arms over {', '.join(args.worlds)}; logs in {log_dir}")
 
-    def terminate(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, terminate)
-    signal.signal(signal.SIGINT, signal.default_int_handler)  # even when started with SIGINT ignored (nohup, &)
-    try:
-        result = run(args, log_dir)
-    except (KeyboardInterrupt, Interrupted):
-        say(f"interrupted; every service stopped; logs in {log_dir}")
-        return 130
-    except StackError as e:
-        say(f"a service failed: {e}\nlogs in {log_dir}")
-        return 1
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    plot(result, args.out.with_suffix(".png"))
+    result = run_guarded(run, args, log_dir, plot, say)
+    if isinstance(result, int):
+        return result
     report(result)
     say(f"wall {result['wall_s'] / 60:.1f} min ({result['seconds_per_episode']:.1f} s per arm-episode); "
         f"wrote {args.out} and {args.out.with_suffix('.png')}; logs in {log_dir}")  # fmt: skip

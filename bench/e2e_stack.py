@@ -13,6 +13,7 @@ from typing import Any
 
 import httpx
 
+from bench.stack_errors import Interrupted, StackError
 from services.demo import SERVICES, Robot, viewpoints
 from services.robotsim.bridge import SIM_CONTROL
 from services.supervisor import Supervisor, free_port, wait_for_port
@@ -37,14 +38,6 @@ SIM_ENV = {
     "TIMESIGHT_SIM__CAMERA__FX": "262.5",
     "TIMESIGHT_SIM__CAMERA__FY": "262.5",
 }
-
-
-class StackError(RuntimeError):
-    """A service did not start or died; the message holds the tail of its log."""
-
-
-class Interrupted(Exception):
-    """The run is stopping (Ctrl-C, or another stack failed): a job ends at its next check."""
 
 
 STOP = threading.Event()

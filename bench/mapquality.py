@@ -47,9 +47,7 @@ them one after another.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import signal
 import sys
 import tempfile
 import threading
@@ -66,8 +64,9 @@ sys.path.insert(0, str(ROOT))
 
 from bench.mapquality_changes import do_changes, plan_changes  # noqa: E402
 from bench.mapquality_plot import plot  # noqa: E402
-from bench.mapquality_run import CAMERAS, Interrupted, Run, Setup, StackError, in_view, sim_env, stack, survey  # noqa: E402
+from bench.mapquality_run import CAMERAS, Run, Setup, in_view, sim_env, stack, survey  # noqa: E402
 from bench.mapquality_score import MATCH_M, MIN_SEEN, IdFrame, Mapped, Thing, idf1, score_map  # noqa: E402
+from bench.stack_errors import StackError, run_guarded  # noqa: E402
 from services.demo import viewpoints  # noqa: E402
 from services.robotsim.truth_detections import Seen, TruthCamera  # noqa: E402
 from services.supervisor import Supervisor, free_port, wait_for_port  # noqa: E402
@@ -332,22 +331,9 @@ def main() -> int:
     log_dir = args.logs or Path(tempfile.mkdtemp(prefix="timesight-mapquality-"))
     say(f"map-quality benchmark: {', '.join(args.worlds)} x {', '.join(args.modes)}; logs in {log_dir}")
 
-    def terminate(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, terminate)
-    signal.signal(signal.SIGINT, signal.default_int_handler)  # even when started with SIGINT ignored (nohup, &)
-    try:
-        result = run(args, log_dir)
-    except (KeyboardInterrupt, Interrupted):
-        say(f"interrupted; every service stopped; logs in {log_dir}")
-        return 130
-    except StackError as e:
-        say(f"a service failed: {e}\nlogs in {log_dir}")
-        return 1
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    plot(result, args.out.with_suffix(".png"))
+    result = run_guarded(run, args, log_dir, plot, say)
+    if isinstance(result, int):
+        return result
     say("")
     for line in table(result):
         say(line)

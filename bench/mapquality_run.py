@@ -13,6 +13,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 
+from bench.stack_errors import Interrupted, StackError
 from services.demo import Robot, Viewpoint
 from services.perception.nodes import NodeSettings
 from services.robotsim.bridge import SIM_CONTROL
@@ -40,14 +41,6 @@ def sim_env(camera: CameraSettings) -> dict[str, str]:
 COARSE = 8  # true depth kept per frame at every 8th pixel, for "is this point in view" after the run
 OCCLUSION_MARGIN_M = 0.3  # a point this much behind the true surface at its pixel is hidden
 MAX_RANGE_M = NodeSettings().max_range_m  # perception's distance filter
-
-
-class StackError(RuntimeError):
-    """A service did not start or died; the message holds the tail of its log."""
-
-
-class Interrupted(Exception):
-    """The run is stopping (Ctrl-C, or another stack failed): a job ends at its next look."""
 
 
 @dataclass(frozen=True)
