@@ -378,7 +378,9 @@ class Bus:
     def inbox(self, topic: Topic[M], capacity: int | None = None, robot: str | None = None) -> Inbox[M]:
         """Subscribe into a queue; ``capacity`` keeps only the newest samples (None: lossless)."""
         box: Inbox[M] = Inbox(topic.suffix, codec_for(topic.type), capacity, self.metrics, topic.max_bytes)
-        sub = self.session.declare_subscriber(self.key(topic, robot), box.push)
+        # push on Zenoh's receiving thread, as subscribe() does: a capacity bounds nothing behind an unbounded channel
+        handler = zenoh.handlers.Callback(box.push, indirect=False)
+        sub = self.session.declare_subscriber(self.key(topic, robot), handler)
         self._owned.append(sub)
         self._inboxes.append(box)
         return box
