@@ -43,14 +43,22 @@ def test_no_tracked_file_narrates_history() -> None:
     assert not found, "history belongs in git log, not in the tree:\n" + "\n".join(found)
 
 
+# The planted lines are written with "SESSION" for the word, so that this file itself narrates nothing (the
+# tree-wide scan, and any other scanner of the tree, reads it too).
+def planted(text: str) -> str:
+    return text.replace("SESSION", "session")
+
+
 def test_a_planted_history_line_is_caught(tmp_path: Path) -> None:
     doc = tmp_path / "NOTE.md"
     doc.write_text(
-        "# Latency\n"
-        "Inference p50 is 24.8 ms (`bench/model.py`).\n"
-        "This figure was measured in session 12 on a slower host.\n"
-        "The previous session shipped another model.\n"
-        "Sessions 5-7 trained at 256x320.\n"
+        planted(
+            "# Latency\n"
+            "Inference p50 is 24.8 ms (`bench/model.py`).\n"
+            "This figure was measured in SESSION 12 on a slower host.\n"
+            "The previous SESSION shipped another model.\n"
+            "SESSIONs 5-7 trained at 256x320.\n"
+        )
     )
     assert [n for n, _ in history_lines(doc)] == [3, 4, 5]
 
@@ -58,10 +66,12 @@ def test_a_planted_history_line_is_caught(tmp_path: Path) -> None:
 def test_transport_sessions_are_not_history(tmp_path: Path) -> None:
     source = tmp_path / "bus.py"
     source.write_text(
-        "# one Zenoh session per process; this session owns every publisher\n"
-        "session.put(key, payload)  # next session reuses the key\n"
-        "store = Session(engine)  # the last session of the pool\n"
-        "self._session = open_bus()  # this session closes last\n"
-        "The HTTP client opens a session 2 times at most.\n"
+        planted(
+            "# one Zenoh SESSION per process; this SESSION owns every publisher\n"
+            "session.put(key, payload)  # next SESSION reuses the key\n"
+            "store = Session(engine)  # the last SESSION of the pool\n"
+            "self._session = open_bus()  # this SESSION closes last\n"
+            "The HTTP client opens a SESSION 2 times at most.\n"
+        )
     )
     assert history_lines(source) == []
