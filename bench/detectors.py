@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from perception import sim_frames  # noqa: E402  (bench/perception.py: robotsim apartment frames)
+from perception import paced_stream, sim_frames  # noqa: E402  (bench/perception.py: robotsim apartment frames)
 
 from services.perception.detector import Detector, load_detector  # noqa: E402
 from services.perception.model import DEFAULT_MODEL_PATH  # noqa: E402
@@ -44,7 +44,7 @@ from services.perception.postprocess import Thresholds  # noqa: E402
 from services.supervisor import free_port, wait_for_port  # noqa: E402
 from shared.bus import Bus  # noqa: E402
 from shared.config import CommonSettings, ZenohSettings  # noqa: E402
-from shared.messages import Detections, RGBDFrame  # noqa: E402
+from shared.messages import RGBDFrame  # noqa: E402
 from shared.topics import DETECTIONS, RGBD  # noqa: E402
 from tests.perception.exports import (  # noqa: E402
     build_maskrcnn,
@@ -144,16 +144,7 @@ def perception_hz(model: Path, frames: list[RGBDFrame], seconds: float, rate_hz:
             for i in range(2):  # warm-up
                 pub.put(msgspec.structs.replace(frames[i], seq=i, stamp_ns=time.time_ns()))
                 box.get(timeout=60)
-            received: list[Detections] = []
-            t0 = time.monotonic()
-            i = 0
-            while time.monotonic() - t0 < seconds:
-                pub.put(msgspec.structs.replace(frames[i % len(frames)], seq=100 + i, stamp_ns=time.time_ns()))
-                i += 1
-                while (d := box.get(timeout=0)) is not None:
-                    received.append(d)
-                time.sleep(max(0.0, t0 + i / rate_hz - time.monotonic()))
-            elapsed = time.monotonic() - t0
+            received, i, elapsed = paced_stream(pub, box, frames, seconds, rate_hz, first_seq=100)
             hz = len(received) / elapsed
             print(f"  service: {len(received)} Detections for {i} frames in {elapsed:.1f} s = {hz:.2f} Hz")
             return hz

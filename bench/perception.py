@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from services.supervisor import free_port, wait_for_port  # noqa: E402
-from shared.bus import Bus  # noqa: E402
+from shared.bus import Bus, Inbox, TypedPublisher  # noqa: E402
 from shared.config import CommonSettings, ZenohSettings  # noqa: E402
 from shared.geometry import encode_depth_16uc1, pose_to_list  # noqa: E402
 from shared.messages import Detections, RGBDFrame  # noqa: E402
@@ -71,6 +71,28 @@ def sim_frames(n: int) -> list[RGBDFrame]:
     return frames
 
 
+def paced_stream(
+    pub: TypedPublisher[RGBDFrame],
+    box: Inbox[Detections],
+    frames: list[RGBDFrame],
+    seconds: float,
+    rate_hz: float,
+    first_seq: int,
+) -> tuple[list[Detections], int, float]:
+    """Publish ``frames`` round-robin at ``rate_hz`` for ``seconds`` (blocks), collecting what ``box`` receives
+    meanwhile; returns the Detections, the frames sent and the wall seconds."""
+    received: list[Detections] = []
+    t0 = time.monotonic()
+    i = 0
+    while time.monotonic() - t0 < seconds:
+        pub.put(msgspec.structs.replace(frames[i % len(frames)], seq=first_seq + i, stamp_ns=time.time_ns()))
+        i += 1
+        while (d := box.get(timeout=0)) is not None:
+            received.append(d)
+        time.sleep(max(0.0, t0 + i / rate_hz - time.monotonic()))
+    return received, i, time.monotonic() - t0
+
+
 def measure(
     model: str | None, pipelined: bool, frames: list[RGBDFrame], seconds: float, rate_hz: float
 ) -> dict[str, object]:
@@ -98,16 +120,7 @@ def measure(
                 pub.put(msgspec.structs.replace(frames[i % len(frames)], seq=i, stamp_ns=time.time_ns()))
                 box.get(timeout=30)
             # throughput: rate_hz in, count what comes back
-            received: list[Detections] = []
-            t0 = time.monotonic()
-            i = 0
-            while time.monotonic() - t0 < seconds:
-                pub.put(msgspec.structs.replace(frames[i % len(frames)], seq=1000 + i, stamp_ns=time.time_ns()))
-                i += 1
-                while (d := box.get(timeout=0)) is not None:
-                    received.append(d)
-                time.sleep(max(0.0, t0 + i / rate_hz - time.monotonic()))
-            elapsed = time.monotonic() - t0
+            received, i, elapsed = paced_stream(pub, box, frames, seconds, rate_hz, first_seq=1000)
             while (d := box.get(timeout=2)) is not None:
                 received.append(d)
             throughput = len(received) / elapsed
